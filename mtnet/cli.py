@@ -1,0 +1,161 @@
+"""The ``mtnet`` command line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from functools import wraps
+from pathlib import Path
+
+import click
+
+from mtnet import __version__
+
+
+def friendly_errors(func):
+    """Turn the package's own errors into one clear line, not a traceback."""
+
+    @wraps(func)
+    def wrapper(*args, **kwargs):
+        from mtnet.data.format import DatasetFormatError
+        from mtnet.hand.description import HandFormatError
+
+        try:
+            return func(*args, **kwargs)
+        except (DatasetFormatError, HandFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
+            raise click.ClickException(str(exc)) from None
+        except RuntimeError as exc:
+            from mtnet.sim.render import RenderError
+
+            if isinstance(exc, RenderError):
+                raise click.ClickException(str(exc)) from None
+            raise
+
+    return wrapper
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="mtnet")
+def main() -> None:
+    """Mirror Touch: predict a robot hand's touch from what a camera sees."""
+
+
+# --------------------------------------------------------------------- data
+@main.group()
+def data() -> None:
+    """Make, inspect, preview and import visuo-tactile datasets."""
+
+
+@data.command("generate")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory to create (or resume).")
+@click.option("--episodes", default=500, show_default=True, help="VT episodes (robot hand).")
+@click.option("--hand-sequences", default=100, show_default=True, help="Hand-dataset sequences (a human reproducing a VT episode).")
+@click.option("--seed", default=0, show_default=True, help="Dataset seed: same seed, same arrays.")
+@click.option("--width", default=160, show_default=True)
+@click.option("--height", default=120, show_default=True)
+@click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
+@click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A hand description JSON [default: the built-in robot hand].")
+@click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@friendly_errors
+def data_generate(out, episodes, hand_sequences, seed, width, height, workers, hand_file, force, quiet):
+    """Generate the synthetic VT and Hand datasets (resumable)."""
+    import time
+
+    from mtnet.data.generate import GenerateConfig, generate
+    from mtnet.data.info import dataset_info, format_info
+    from mtnet.hand.description import HandDescription
+
+    hand = HandDescription.load(hand_file) if hand_file else None
+    cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height)
+    start = time.perf_counter()
+    generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force)
+    if not quiet:
+        click.echo(f"wrote {out} in {time.perf_counter() - start:.1f} s")
+        click.echo(format_info(dataset_info(out)))
+
+
+@data.command("info")
+@click.argument("root", type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@friendly_errors
+def data_info(root, as_json):
+    """Counts, splits and per-sensor contact statistics of a dataset."""
+    from mtnet.data.info import dataset_info, format_info
+
+    info = dataset_info(root)
+    click.echo(json.dumps(info, indent=1) if as_json else format_info(info))
+
+
+@data.command("preview")
+@click.argument("root", type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--out", "out", default=None, type=click.Path(file_okay=False, path_type=Path), help="Output directory [default: ROOT/preview].")
+@click.option("--episodes", default=4, show_default=True, help="VT episodes on the contact sheet.")
+@click.option("--video-episode", default=None, type=int, help="Episode id for the MP4 [default: one with contact].")
+@friendly_errors
+def data_preview(root, out, episodes, video_episode):
+    """A contact-sheet PNG and short MP4s of episodes with their tactile maps."""
+    from mtnet.data.preview import write_preview
+
+    paths = write_preview(root, out, n_episodes=episodes, video_episode=video_episode)
+    for p in paths.values() if isinstance(paths, dict) else paths:
+        click.echo(str(p))
+
+
+@data.command("import")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory (created if missing).")
+@click.option("--video", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A video file of the recording.")
+@click.option("--frames", "frames_dir", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Or a directory of image frames (sorted by name).")
+@click.option("--tactile", required=True, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Forces: .npy (T,N,3) or (T,N), .npz with 'forces', or .csv (T rows, N*3 columns).")
+@click.option("--contact", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Optional (T,S) contact states [default: from forces].")
+@click.option("--joints", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Optional (T,J) joint angles.")
+@click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Hand description JSON [default: the built-in robot hand].")
+@click.option("--split", default="train", type=click.Choice(["train", "val", "test"]), show_default=True)
+@click.option("--fps", default=None, type=float, help="Frame rate of the tactile array, when it differs from the video's.")
+@click.option("--name", default=None, help="Free-text name of the recording.")
+@friendly_errors
+def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, split, fps, name):
+    """Add a recording (video or frames + tactile array) to a dataset."""
+    from mtnet.data.importer import import_recording
+    from mtnet.hand.description import HandDescription
+
+    if (video is None) == (frames_dir is None):
+        raise click.UsageError("give exactly one of --video or --frames")
+    hand = HandDescription.load(hand_file) if hand_file else None
+    result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand, contact=contact, joints=joints, split=split, fps=fps, name=name)
+    click.echo(json.dumps(result, indent=1, default=str))
+
+
+# --------------------------------------------------------------------- hand
+@main.group()
+def hand() -> None:
+    """Inspect and export hand descriptions."""
+
+
+@hand.command("export")
+@click.argument("path", type=click.Path(dir_okay=False, path_type=Path))
+@friendly_errors
+def hand_export(path):
+    """Write the built-in robot hand's description to PATH (JSON), to edit."""
+    from mtnet.hand.robot import default_robot_hand
+
+    default_robot_hand().save(path)
+    click.echo(str(path))
+
+
+@hand.command("info")
+@click.argument("path", required=False, type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@friendly_errors
+def hand_info(path):
+    """Validate a hand description and print its counts [default: built-in hand]."""
+    from mtnet.hand.description import HandDescription
+    from mtnet.hand.robot import default_robot_hand
+
+    h = HandDescription.load(path) if path else default_robot_hand()
+    click.echo(f"{h.name}: {h.n_taxels} taxels, {h.n_sensors} sensors, {h.n_fingers} fingers, {h.n_joints} joints (identity {h.identity()})")
+    for i, s in enumerate(h.sensors):
+        click.echo(f"  S{i:<3}{s.name:<20}{s.finger:<10}{len(h.sensor_taxels(i)):>5} taxels")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Datasets: the format, the synthetic generator, readers, import and preview."""

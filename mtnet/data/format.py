@@ -1,0 +1,224 @@
+"""The Mirror Touch dataset format (version 1), its writer and its readers.
+
+A dataset is a directory (full reference: ``docs/data-format.md``)::
+
+    dataset.json            manifest: format, version, hand, splits, episode list
+    robot_hand.json         the hand description every tactile array refers to
+    vt/ep_00000.npz         one VT episode per file (robot domain)
+    human/seq_00000.npz     one Hand-dataset sequence per file (human domain)
+    human/truth/seq_00000.json  the true time alignment of that sequence
+    human/pairs.csv         frame pairs: sequence, human_frame, episode, robot_frame
+
+Every ``.npz`` holds plain arrays (never pickled objects; read them with
+``np.load(path, allow_pickle=False)``) and a ``meta`` array holding one JSON
+string. Readers check the format name and version, every array's dtype and
+shape, and that the tactile arrays agree with the hand; a failure raises
+:class:`DatasetFormatError` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.io import atomic_savez, atomic_write_text
+
+FORMAT_NAME = "mtnet-dataset"
+FORMAT_VERSION = 1
+MANIFEST = "dataset.json"
+HAND_FILE = "robot_hand.json"
+VT_DIR = "vt"
+HUMAN_DIR = "human"
+TRUTH_DIR = "human/truth"
+PAIRS_FILE = "human/pairs.csv"
+SPLITS = ("train", "val", "test")
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file is missing, corrupt or inconsistent; the message names it."""
+
+
+# field -> (dtype kind, shape with symbols): T frames, H, W, N taxels, S sensors,
+# J joints, O objects, M pairs
+VT_FIELDS = {
+    "frames": (np.uint8, ("T", "H", "W", 3)),
+    "forces": (np.float32, ("T", "N", 3)),
+    "contact": (np.bool_, ("T", "S")),
+    "joints": (np.float32, ("T", "J")),
+    "hand_pose": (np.float32, ("T", 7)),
+    "object_pose": (np.float32, ("T", "O", 7)),
+    "timestamps": (np.float64, ("T",)),
+}
+HUMAN_FIELDS = {
+    "frames": (np.uint8, ("T", "H", "W", 3)),
+    "joints": (np.float32, ("T", "J")),
+    "hand_pose": (np.float32, ("T", 7)),
+    "object_pose": (np.float32, ("T", "O", 7)),
+    "timestamps": (np.float64, ("T",)),
+    "pairs": (np.int32, ("M", 2)),
+}
+
+
+@dataclass
+class Episode:
+    """One episode or sequence as read from disk (arrays as stored)."""
+
+    path: Path
+    meta: dict
+    arrays: dict[str, np.ndarray]
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        arrays = self.__dict__.get("arrays", {})
+        if name in arrays:
+            return arrays[name]
+        raise AttributeError(name)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.meta["frames"])
+
+
+def episode_file(index: int) -> str:
+    return f"{VT_DIR}/ep_{index:05d}.npz"
+
+
+def sequence_file(index: int) -> str:
+    return f"{HUMAN_DIR}/seq_{index:05d}.npz"
+
+
+def truth_file(index: int) -> str:
+    return f"{TRUTH_DIR}/seq_{index:05d}.json"
+
+
+# --------------------------------------------------------------------- writing
+def write_episode(path: str | Path, meta: dict, arrays: dict[str, np.ndarray], kind: str = "vt", compress: bool = True) -> None:
+    """Check ``arrays`` against the schema and write them atomically."""
+    fields = VT_FIELDS if kind == "vt" else HUMAN_FIELDS
+    meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "kind": kind, **meta}
+    out = {}
+    for name, (dtype, _) in fields.items():
+        if name not in arrays:
+            raise DatasetFormatError(f"{path}: missing array {name!r}")
+        out[name] = np.ascontiguousarray(arrays[name], dtype=dtype)
+    meta["frames"] = int(out["frames"].shape[0])
+    _check(Path(path), meta, out, fields, hand_sizes=None)
+    out["meta"] = np.array(json.dumps(meta))
+    atomic_savez(path, compress=compress, **out)
+
+
+# --------------------------------------------------------------------- reading
+def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool = True) -> Episode:
+    """Read and validate one ``.npz`` (VT episode or human sequence).
+
+    ``hand_sizes`` ({"N": taxels, "S": sensors, "J": joints}) makes the
+    tactile shapes be checked against the hand; ``frames=False`` skips
+    decoding the images (fast, for statistics).
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "meta" not in z.files:
+                raise DatasetFormatError(f"{path}: not a Mirror Touch episode (no 'meta' array)")
+            meta = json.loads(str(z["meta"]))
+            check_version(meta, path)
+            fields = VT_FIELDS if meta.get("kind") == "vt" else HUMAN_FIELDS
+            names = [n for n in fields if frames or n != "frames"]
+            missing = [n for n in names if n not in z.files]
+            if missing:
+                raise DatasetFormatError(f"{path}: missing arrays {', '.join(missing)}")
+            arrays = {n: z[n] for n in names}
+    except FileNotFoundError:
+        raise DatasetFormatError(f"{path}: file not found") from None
+    except DatasetFormatError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+        raise DatasetFormatError(
+            f"{path}: corrupt or truncated episode file ({type(exc).__name__}: {exc}); "
+            "delete it and run `mtnet data generate` again with the same settings to rewrite it"
+        ) from None
+    _check(path, meta, arrays, {n: f for n, f in fields.items() if n in arrays}, hand_sizes)
+    return Episode(path, meta, arrays)
+
+
+def check_version(meta: dict, path: Path) -> None:
+    if meta.get("format") != FORMAT_NAME:
+        raise DatasetFormatError(f"{path}: not a Mirror Touch file (format {meta.get('format')!r})")
+    if meta.get("version") != FORMAT_VERSION:
+        raise DatasetFormatError(
+            f"{path}: dataset format version {meta.get('version')!r}, but this mtnet reads version "
+            f"{FORMAT_VERSION}; regenerate the data or use a matching mtnet release"
+        )
+
+
+def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict | None) -> None:
+    sizes: dict[str, int] = dict(hand_sizes or {})
+    if "frames" in meta:
+        sizes.setdefault("T", int(meta["frames"]))
+    for name, (dtype, shape) in fields.items():
+        a = arrays[name]
+        if a.dtype != np.dtype(dtype):
+            raise DatasetFormatError(f"{path}: array {name!r} has dtype {a.dtype}, expected {np.dtype(dtype)}")
+        if a.ndim != len(shape):
+            raise DatasetFormatError(f"{path}: array {name!r} has shape {a.shape}, expected {len(shape)} dimensions {shape}")
+        for axis, (dim, want) in enumerate(zip(a.shape, shape)):
+            if isinstance(want, int):
+                ok = dim == want
+            else:
+                ok = sizes.setdefault(want, dim) == dim
+            if not ok:
+                what = {"N": "taxels (the hand's count)", "S": "sensors (the hand's count)", "J": "joints (the hand's count)", "T": "frames"}.get(str(want), str(want))
+                raise DatasetFormatError(
+                    f"{path}: array {name!r} has shape {a.shape}: axis {axis} is {dim} but should be {sizes[want]} {what}"
+                )
+        if a.dtype.kind == "f" and name in ("forces", "timestamps", "joints") and not np.isfinite(a).all():
+            raise DatasetFormatError(f"{path}: array {name!r} holds NaN or infinite values")
+
+
+# --------------------------------------------------------------------- manifest
+def read_manifest(root: str | Path) -> dict:
+    root = Path(root)
+    path = root / MANIFEST
+    if not path.exists():
+        raise DatasetFormatError(f"{root}: not a Mirror Touch dataset (no {MANIFEST}); create one with `mtnet data generate --out {root}`")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetFormatError(f"{path}: not valid JSON ({exc})") from None
+    check_version(manifest, path)
+    return manifest
+
+
+def write_manifest(root: str | Path, manifest: dict) -> None:
+    manifest = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **manifest}
+    atomic_write_text(Path(root) / MANIFEST, json.dumps(manifest, indent=1))
+
+
+def load_hand(root: str | Path):
+    from mtnet.hand.description import HandDescription
+
+    return HandDescription.load(Path(root) / HAND_FILE)
+
+
+def hand_sizes(hand) -> dict:
+    return {"N": hand.n_taxels, "S": hand.n_sensors, "J": hand.n_joints}
+
+
+def read_pairs(root: str | Path) -> np.ndarray:
+    """(M, 4) int array: sequence, human_frame, episode, robot_frame."""
+    path = Path(root) / PAIRS_FILE
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise DatasetFormatError(f"{path}: cannot read frame pairs ({exc})") from None
+    if data.size and data.shape[1] != 4:
+        raise DatasetFormatError(f"{path}: expected 4 columns (sequence, human_frame, episode, robot_frame)")
+    return data.reshape(-1, 4)
+
+
+def write_pairs(root: str | Path, rows: np.ndarray) -> None:
+    lines = ["sequence,human_frame,episode,robot_frame"] + [",".join(str(int(v)) for v in r) for r in rows]
+    atomic_write_text(Path(root) / PAIRS_FILE, "\n".join(lines) + "\n")

@@ -1,0 +1,333 @@
+"""Generate the synthetic VT and Hand datasets.
+
+Deterministic for a seed (every episode draws from its own seed derived
+from the dataset seed and its index, so the worker count does not matter),
+parallel across processes, resumable (finished files are kept and skipped),
+written atomically (a file exists whole or not at all).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.data import format as fmt
+from mtnet.hand.description import HandDescription
+from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
+
+DEFAULT_EPISODES = 500
+DEFAULT_HAND_SEQUENCES = 100
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    episodes: int = DEFAULT_EPISODES
+    hand_sequences: int = DEFAULT_HAND_SEQUENCES
+    seed: int = 0
+    width: int = 160
+    height: int = 120
+    val_fraction: float = 0.1
+    test_fraction: float = 0.15
+    unseen_fraction_of_test: float = 0.5
+    compress: bool = True
+
+    def validate(self) -> None:
+        if self.episodes < 1:
+            raise ValueError("--episodes must be at least 1")
+        if not 0 <= self.hand_sequences <= self.episodes:
+            raise ValueError(f"--hand-sequences must lie in [0, episodes={self.episodes}] (each reproduces a distinct VT episode)")
+        if self.width < 32 or self.height < 24:
+            raise ValueError("images must be at least 32 x 24 pixels")
+
+
+# ------------------------------------------------------------------ the plan
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+STREAM_PLAN, STREAM_SCRIPT, STREAM_LOOK, STREAM_HUMAN = 0, 1, 2, 3
+
+
+def make_plan(cfg: GenerateConfig) -> dict:
+    """Splits, objects and pairings of every episode and sequence, drawn up front."""
+    rng = _rng(cfg.seed, STREAM_PLAN)
+    n = cfg.episodes
+    order = rng.permutation(n)
+    n_test = int(round(n * cfg.test_fraction)) if n >= 3 else (1 if n >= 2 else 0)
+    n_val = int(round(n * cfg.val_fraction)) if n >= 3 else 0
+    split = np.array(["train"] * n, dtype=object)
+    split[order[:n_test]] = "test"
+    split[order[n_test : n_test + n_val]] = "val"
+    test_ids = order[:n_test]
+    unseen = set(test_ids[: int(round(len(test_ids) * cfg.unseen_fraction_of_test))].tolist())
+    episodes = []
+    for i in range(n):
+        if i in unseen:
+            obj = UNSEEN_OBJECTS[int(rng.integers(len(UNSEEN_OBJECTS)))]
+        else:
+            obj = SEEN_OBJECTS[int(rng.integers(len(SEEN_OBJECTS)))]
+        episodes.append({"id": i, "file": fmt.episode_file(i), "split": str(split[i]), "object": obj, "unseen_object": obj in UNSEEN_OBJECTS})
+    paired = np.sort(rng.choice(n, size=cfg.hand_sequences, replace=False)) if cfg.hand_sequences else []
+    sequences = [
+        {"id": j, "file": fmt.sequence_file(j), "truth": fmt.truth_file(j), "episode": int(e), "split": episodes[int(e)]["split"]}
+        for j, e in enumerate(paired)
+    ]
+    return {"episodes": episodes, "hand_sequences": sequences}
+
+
+# ------------------------------------------------------------------ workers
+def _episode_stats(hand: HandDescription, forces: np.ndarray, contact: np.ndarray) -> dict:
+    from mtnet.sim.contact import sensor_max_force
+
+    onsets = (contact[1:] & ~contact[:-1]).sum(0) + contact[0]
+    return {
+        "contact_frames": contact.sum(0).astype(int).tolist(),
+        "onsets": onsets.astype(int).tolist(),
+        "max_force": np.round(sensor_max_force(hand, forces).max(0), 4).tolist(),
+    }
+
+
+def _robot_script(hand: HandDescription, cfg: GenerateConfig, item: dict):
+    from mtnet.sim.episode import script_episode
+
+    return script_episode(hand, _rng(cfg.seed, STREAM_SCRIPT, item["id"]), item["object"])
+
+
+def _render(hand, script, look, cfg) -> tuple[np.ndarray, dict]:
+    from mtnet.hand.kinematics import Kinematics
+    from mtnet.sim.episode import poses_7
+    from mtnet.sim.render import SceneRenderer
+    from mtnet.geometry import matrix_to_pose
+
+    kin = Kinematics(hand)
+    frames = np.empty((script.n_frames, cfg.height, cfg.width, 3), dtype=np.uint8)
+    object_pose = np.empty((script.n_frames, len(script.objects), 7), dtype=np.float32)
+    hand_pose = np.empty((script.n_frames, 7), dtype=np.float32)
+    with SceneRenderer(hand, script.objects, look, width=cfg.width, height=cfg.height) as renderer:
+        for t in range(script.n_frames):
+            object_pose[t] = poses_7(script.object_world(kin, t))
+            hand_pose[t] = matrix_to_pose(script.base[t])
+            frames[t] = renderer.render(script.q[t], hand_pose[t], object_pose[t])
+        camera = {"intrinsics": renderer.intrinsics().tolist(), "world_to_camera": renderer.world_to_camera().tolist()}
+    return frames, {"camera": camera, "object_pose": object_pose, "hand_pose": hand_pose}
+
+
+def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) -> dict:
+    """Worker: simulate, render and write one VT episode; return its summary."""
+    from mtnet.sim.contact import ContactModel
+    from mtnet.sim.episode import FPS, simulate_forces
+    from mtnet.sim.render import SceneLook
+
+    hand = HandDescription.from_dict(hand_dict)
+    cfg = GenerateConfig(**cfg_dict)
+    script = _robot_script(hand, cfg, item)
+    contact_model = ContactModel(hand, script.objects)
+    forces = simulate_forces(hand, script, contact_model)
+    contact = contact_model.sensor_contact(forces)
+    look = SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot")
+    frames, extra = _render(hand, script, look, cfg)
+    stats = _episode_stats(hand, forces, contact)
+    meta = {
+        "domain": "robot",
+        "episode": item["id"],
+        "split": item["split"],
+        "object": item["object"],
+        "unseen_object": item["unseen_object"],
+        "objects": [o.to_dict() for o in script.objects],
+        "events": script.events,
+        "fps": FPS,
+        "hand_identity": hand.identity(),
+        "joint_names": hand.joint_names,
+        "contact_threshold_n": contact_model.params.contact_threshold,
+        "contact_params": contact_model.params.to_dict(),
+        "look": look.to_dict(),
+        "camera": extra["camera"],
+        "stats": stats,
+        "source": "synthetic",
+    }
+    arrays = {
+        "frames": frames,
+        "forces": forces,
+        "contact": contact,
+        "joints": script.q.astype(np.float32),
+        "hand_pose": extra["hand_pose"],
+        "object_pose": extra["object_pose"],
+        "timestamps": np.arange(script.n_frames) / FPS,
+    }
+    fmt.write_episode(Path(root) / item["file"], meta, arrays, kind="vt", compress=cfg.compress)
+    return {"frames": script.n_frames, "stats": stats}
+
+
+def generate_human_sequence(root: str, hand_dict: dict, cfg_dict: dict, item: dict, episode_item: dict) -> dict:
+    """Worker: a human hand reproduces VT episode ``item['episode']``."""
+    from mtnet.hand.human import human_hand
+    from mtnet.sim.episode import FPS, reproduce_by_human
+    from mtnet.sim.render import SceneLook
+    from mtnet.io import atomic_write_text
+
+    robot = HandDescription.from_dict(hand_dict)
+    cfg = GenerateConfig(**cfg_dict)
+    script = _robot_script(robot, cfg, episode_item)  # the same script the VT worker drew
+    rng = _rng(cfg.seed, STREAM_HUMAN, item["id"])
+    human = human_hand(rng)
+    rep = reproduce_by_human(robot, human, script, rng)
+    look = SceneLook.sample(rng, "human")
+    frames, extra = _render(human, rep.script, look, cfg)
+    pairs = rep.pairs(script.n_frames).astype(np.int32)
+    truth = {
+        "sequence": item["id"],
+        "episode": item["episode"],
+        "robot_time": np.round(rep.robot_time, 4).tolist(),
+        "speed": rep.speed,
+        "lead_frames": rep.lead_frames,
+        "pose_error_rad": np.round(rep.pose_error, 5).tolist(),
+        "note": "robot_time[i] is the (fractional) robot frame that human frame i shows; negative or past the end: no pair",
+    }
+    atomic_write_text(Path(root) / item["truth"], json.dumps(truth, indent=1))
+    meta = {
+        "domain": "human",
+        "sequence": item["id"],
+        "episode": item["episode"],
+        "split": item["split"],
+        "object": episode_item["object"],
+        "unseen_object": episode_item["unseen_object"],
+        "objects": [o.to_dict() for o in rep.script.objects],
+        "fps": FPS,
+        "human_hand": human.to_dict(),
+        "joint_names": human.joint_names,
+        "look": look.to_dict(),
+        "camera": extra["camera"],
+        "source": "synthetic",
+    }
+    arrays = {
+        "frames": frames,
+        "joints": rep.script.q.astype(np.float32),
+        "hand_pose": extra["hand_pose"],
+        "object_pose": extra["object_pose"],
+        "timestamps": np.arange(rep.script.n_frames) / FPS,
+        "pairs": pairs,
+    }
+    fmt.write_episode(Path(root) / item["file"], meta, arrays, kind="human", compress=cfg.compress)
+    return {"frames": rep.script.n_frames, "pairs": int(len(pairs))}
+
+
+def _worker_init() -> None:
+    # One llvmpipe thread per worker: the workers already fill the cores.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _finished(root: Path, item: dict, kind: str) -> bool:
+    """Whether ``item``'s file(s) exist whole; fills in its summary from the
+    file when the manifest was last saved before it finished."""
+    if kind == "human" and not (root / item["truth"]).exists():
+        return False
+    try:
+        ep = fmt.read_episode(root / item["file"], frames=False)
+    except fmt.DatasetFormatError:
+        return False
+    item["frames"] = ep.n_frames
+    if kind == "vt":
+        item["stats"] = ep.meta["stats"]
+    else:
+        item["pairs"] = int(len(ep.pairs))
+    return True
+
+
+# ------------------------------------------------------------------ driver
+def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None = None, workers: int | None = None, progress: bool = True, force: bool = False) -> dict:
+    """Generate (or finish generating) a dataset in ``root``; return its manifest."""
+    from tqdm import tqdm
+
+    from mtnet.hand.robot import default_robot_hand
+    from mtnet.sim.render import gl_backend
+
+    cfg.validate()
+    gl_backend()  # fail early, with the fix, when no GL library loads
+    root = Path(root)
+    hand = hand or default_robot_hand()
+    settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
+    if (root / fmt.MANIFEST).exists():
+        old = fmt.read_manifest(root)
+        if {"generator": old.get("generator"), "hand_identity": old.get("hand", {}).get("identity")} != settings:
+            if not force:
+                raise FileExistsError(
+                    f"{root} already holds a dataset made with other settings "
+                    f"(seed {old.get('generator', {}).get('seed')}, {len(old.get('episodes', []))} episodes); "
+                    "choose another --out, or pass --force to delete it and start over"
+                )
+            shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    hand.save(root / fmt.HAND_FILE)
+    plan = make_plan(cfg)
+    manifest = {
+        "name": root.name,
+        "source": "synthetic",
+        "generator": asdict(cfg),
+        "hand": {"file": fmt.HAND_FILE, "identity": hand.identity(), "taxels": hand.n_taxels, "sensors": hand.n_sensors, "fingers": hand.n_fingers, "sensor_names": hand.sensor_names, "joint_names": hand.joint_names},
+        "fps": 30,
+        "image": {"width": cfg.width, "height": cfg.height},
+        "complete": False,
+        **plan,
+    }
+    fmt.write_manifest(root, manifest)
+
+    hand_dict = hand.to_dict()
+    cfg_dict = asdict(cfg)
+    jobs = [("vt", e) for e in manifest["episodes"] if not _finished(root, e, "vt")]
+    jobs += [("human", s) for s in manifest["hand_sequences"] if not _finished(root, s, "human")]
+    skipped = len(manifest["episodes"]) + len(manifest["hand_sequences"]) - len(jobs)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
+    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, initial=0)
+    if skipped and progress:
+        bar.write(f"resuming: {skipped} finished files kept")
+    by_id = {e["id"]: e for e in manifest["episodes"]}
+    done_since_save = 0
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+        pending = {}
+        for kind, item in jobs:
+            if kind == "vt":
+                fut = pool.submit(generate_vt_episode, str(root), hand_dict, cfg_dict, item)
+            else:
+                fut = pool.submit(generate_human_sequence, str(root), hand_dict, cfg_dict, item, by_id[item["episode"]])
+            pending[fut] = item
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                item = pending.pop(fut)
+                item.update(fut.result())  # re-raises a worker's error here
+                bar.update(1)
+                done_since_save += 1
+            if done_since_save >= 25:  # so a resumed run knows what is finished
+                fmt.write_manifest(root, manifest)
+                done_since_save = 0
+    bar.close()
+
+    rows = []
+    for s in manifest["hand_sequences"]:
+        seq = fmt.read_episode(root / s["file"], frames=False)
+        for h, r in seq.pairs:
+            rows.append((s["id"], h, s["episode"], r))
+    if manifest["hand_sequences"]:
+        fmt.write_pairs(root, np.array(rows, dtype=np.int64).reshape(-1, 4))
+    manifest["complete"] = True
+    manifest["totals"] = totals(manifest)
+    fmt.write_manifest(root, manifest)
+    return manifest
+
+
+def totals(manifest: dict) -> dict:
+    out = {"episodes": len(manifest["episodes"]), "frames": sum(e.get("frames", 0) for e in manifest["episodes"])}
+    out["hand_sequences"] = len(manifest["hand_sequences"])
+    out["hand_frames"] = sum(s.get("frames", 0) for s in manifest["hand_sequences"])
+    out["pairs"] = sum(s.get("pairs", 0) for s in manifest["hand_sequences"])
+    for split in fmt.SPLITS:
+        out[f"{split}_episodes"] = sum(e["split"] == split for e in manifest["episodes"])
+    return out

@@ -1,0 +1,93 @@
+"""Summaries of a dataset: counts, splits and contact statistics per sensor.
+
+Everything comes from the manifest (each episode's statistics are recorded
+when it is written), so ``mtnet data info`` is instant even on a full dataset.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.data import format as fmt
+
+
+def dataset_info(root: str | Path) -> dict:
+    root = Path(root)
+    manifest = fmt.read_manifest(root)
+    hand = manifest["hand"]
+    episodes = manifest["episodes"]
+    sequences = manifest.get("hand_sequences", [])
+    missing = [e["id"] for e in episodes if "frames" not in e]
+    info = {
+        "path": str(root),
+        "format_version": manifest["version"],
+        "source": manifest.get("source"),
+        "complete": bool(manifest.get("complete")) and not missing,
+        "episodes": len(episodes),
+        "frames": int(sum(e.get("frames", 0) for e in episodes)),
+        "taxels": hand["taxels"],
+        "sensors": hand["sensors"],
+        "fingers": hand["fingers"],
+        "hand_identity": hand["identity"],
+        "image": manifest.get("image"),
+        "fps": manifest.get("fps", 30),
+        "splits": {},
+        "objects": {},
+        "hand_sequences": len(sequences),
+        "hand_frames": int(sum(s.get("frames", 0) for s in sequences)),
+        "pairs": int(sum(s.get("pairs", 0) for s in sequences)),
+        "unfinished_episodes": len(missing),
+    }
+    for split in fmt.SPLITS:
+        chosen = [e for e in episodes if e["split"] == split]
+        info["splits"][split] = {
+            "episodes": len(chosen),
+            "frames": int(sum(e.get("frames", 0) for e in chosen)),
+            "unseen_object_episodes": sum(bool(e.get("unseen_object")) for e in chosen),
+            "hand_sequences": sum(s["split"] == split for s in sequences),
+        }
+        info[f"{split}_episodes"] = len(chosen)
+    for e in episodes:
+        counts = info["objects"].setdefault(e["object"], {s: 0 for s in fmt.SPLITS})
+        counts[e["split"]] += 1
+
+    names = hand.get("sensor_names") or [f"S{i}" for i in range(hand["sensors"])]
+    done = [e for e in episodes if "stats" in e]
+    if done:
+        contact = np.array([e["stats"]["contact_frames"] for e in done], dtype=float)
+        onsets = np.array([e["stats"]["onsets"] for e in done], dtype=float)
+        peak = np.array([e["stats"]["max_force"] for e in done], dtype=float)
+        frames = max(1, sum(e["frames"] for e in done))
+        info["contact_fraction"] = float((np.array([np.any(np.array(e["stats"]["contact_frames"]) > 0) for e in done])).mean())
+        info["sensor_stats"] = [
+            {
+                "sensor": names[s],
+                "contact_frame_fraction": round(float(contact[:, s].sum() / frames), 4),
+                "episodes_touched": int((contact[:, s] > 0).sum()),
+                "onsets": int(onsets[:, s].sum()),
+                "max_force_n": round(float(peak[:, s].max()), 3),
+            }
+            for s in range(hand["sensors"])
+        ]
+    return info
+
+
+def format_info(info: dict) -> str:
+    lines = [
+        f"dataset      {info['path']}  (format v{info['format_version']}, {info['source']}"
+        + ("" if info["complete"] else f", INCOMPLETE: {info['unfinished_episodes']} episodes unfinished") + ")",
+        f"hand         {info['taxels']} taxels, {info['sensors']} sensors, {info['fingers']} fingers  (identity {info['hand_identity']})",
+        f"VT           {info['episodes']} episodes, {info['frames']} frames"
+        + (f", {info['image']['width']}x{info['image']['height']} at {info['fps']} Hz" if info.get("image") else ""),
+        f"Hand         {info['hand_sequences']} human sequences, {info['hand_frames']} frames, {info['pairs']} frame pairs",
+        "splits       " + "   ".join(f"{k}: {v['episodes']} ep / {v['frames']} fr ({v['unseen_object_episodes']} unseen-object, {v['hand_sequences']} human)" for k, v in info["splits"].items()),
+        "objects      " + ", ".join(f"{k} {sum(v.values())}" + (" (test only)" if v["train"] == v["val"] == 0 and v["test"] else "") for k, v in sorted(info["objects"].items())),
+    ]
+    if "sensor_stats" in info:
+        lines.append(f"contact      {info['contact_fraction']:.0%} of episodes have contact")
+        lines.append(f"  {'sensor':<18}{'contact frames':>15}{'episodes':>10}{'onsets':>8}{'max N':>8}")
+        for s in info["sensor_stats"]:
+            lines.append(f"  {s['sensor']:<18}{s['contact_frame_fraction']:>15.1%}{s['episodes_touched']:>10}{s['onsets']:>8}{s['max_force_n']:>8.2f}")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Simulation of the touch episodes: objects, contact and rendering."""

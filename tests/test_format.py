@@ -1,0 +1,86 @@
+import json
+
+import numpy as np
+import pytest
+
+from mtnet.data import format as fmt
+
+
+def arrays(T=5, N=1140, S=11, J=16, O=1, H=24, W=32):
+    rng = np.random.default_rng(0)
+    return {
+        "frames": rng.integers(0, 255, (T, H, W, 3), dtype=np.uint8),
+        "forces": rng.normal(size=(T, N, 3)).astype(np.float32),
+        "contact": rng.random((T, S)) > 0.5,
+        "joints": rng.normal(size=(T, J)).astype(np.float32),
+        "hand_pose": np.tile(np.array([0, 0, 0, 1, 0, 0, 0], np.float32), (T, 1)),
+        "object_pose": np.full((T, O, 7), np.nan, np.float32),
+        "timestamps": np.arange(T) / 30.0,
+    }
+
+
+def test_round_trip(tmp_path, robot_hand):
+    a = arrays()
+    path = tmp_path / "ep.npz"
+    fmt.write_episode(path, {"episode": 0}, a)
+    ep = fmt.read_episode(path, fmt.hand_sizes(robot_hand))
+    assert ep.meta["version"] == fmt.FORMAT_VERSION and ep.n_frames == 5
+    for k, v in a.items():
+        np.testing.assert_array_equal(ep.arrays[k], v)
+    # readable with numpy alone, no pickle
+    with np.load(path, allow_pickle=False) as z:
+        assert json.loads(str(z["meta"]))["format"] == "mtnet-dataset"
+    assert not list(tmp_path.glob(".*tmp"))  # atomic write left no temp file
+
+
+def test_truncated_file_rejected(tmp_path):
+    path = tmp_path / "ep_00003.npz"
+    fmt.write_episode(path, {}, arrays())
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(fmt.DatasetFormatError, match=r"ep_00003.npz: corrupt or truncated"):
+        fmt.read_episode(path)
+
+
+def test_garbage_file_rejected(tmp_path):
+    path = tmp_path / "ep.npz"
+    path.write_bytes(b"\x00" * 100)
+    with pytest.raises(fmt.DatasetFormatError, match=r"ep.npz: corrupt or truncated"):
+        fmt.read_episode(path)
+
+
+def test_wrong_version_rejected(tmp_path):
+    path = tmp_path / "ep.npz"
+    a = arrays()
+    np.savez(path, meta=np.array(json.dumps({"format": "mtnet-dataset", "version": 7, "kind": "vt", "frames": 5})), **a)
+    with pytest.raises(fmt.DatasetFormatError, match=r"ep.npz: dataset format version 7"):
+        fmt.read_episode(path)
+
+
+def test_shapes_that_disagree_with_the_hand(tmp_path, robot_hand):
+    path = tmp_path / "ep.npz"
+    fmt.write_episode(path, {}, arrays(N=1139))
+    with pytest.raises(fmt.DatasetFormatError, match=r"ep.npz: array 'forces'.*1139 but should be 1140 taxels"):
+        fmt.read_episode(path, fmt.hand_sizes(robot_hand))
+    fmt.write_episode(path, {}, arrays(S=10))
+    with pytest.raises(fmt.DatasetFormatError, match=r"'contact'.*should be 11 sensors"):
+        fmt.read_episode(path, fmt.hand_sizes(robot_hand))
+
+
+def test_inconsistent_frame_counts_rejected(tmp_path):
+    a = arrays()
+    a["forces"] = a["forces"][:4]
+    with pytest.raises(fmt.DatasetFormatError, match="should be 5 frames"):
+        fmt.write_episode(tmp_path / "ep.npz", {}, a)
+
+
+def test_nan_forces_rejected(tmp_path):
+    a = arrays()
+    a["forces"][2, 3, 0] = np.nan
+    with pytest.raises(fmt.DatasetFormatError, match="'forces' holds NaN"):
+        fmt.write_episode(tmp_path / "ep.npz", {}, a)
+
+
+def test_not_a_dataset(tmp_path):
+    with pytest.raises(fmt.DatasetFormatError, match="not a Mirror Touch dataset"):
+        fmt.read_manifest(tmp_path)

@@ -1,0 +1,128 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mtnet.data import format as fmt
+from mtnet.data.generate import GenerateConfig, generate, make_plan
+from mtnet.data.info import dataset_info
+from mtnet.sim.objects import UNSEEN_OBJECTS
+
+
+def all_arrays(root):
+    out = {}
+    for path in sorted(list((root / "vt").glob("*.npz")) + list((root / "human").glob("*.npz"))):
+        ep = fmt.read_episode(path)
+        for k, v in ep.arrays.items():
+            out[f"{path.name}/{k}"] = v
+    return out
+
+
+def test_default_plan_splits_by_episode_with_unseen_objects_in_test_only():
+    plan = make_plan(GenerateConfig())
+    eps = plan["episodes"]
+    assert len(eps) == 500 and len(plan["hand_sequences"]) == 100
+    by_split = {s: [e for e in eps if e["split"] == s] for s in fmt.SPLITS}
+    assert 350 <= len(by_split["train"]) <= 400 and len(by_split["val"]) >= 40 and len(by_split["test"]) >= 60
+    for split in ("train", "val"):
+        assert not any(e["object"] in UNSEEN_OBJECTS for e in by_split[split])
+    unseen = [e for e in by_split["test"] if e["unseen_object"]]
+    assert len(unseen) >= 30 and {e["object"] for e in unseen} == set(UNSEEN_OBJECTS)
+    # each human sequence reproduces a distinct episode and inherits its split
+    paired = [s["episode"] for s in plan["hand_sequences"]]
+    assert len(set(paired)) == 100
+    assert all(s["split"] == eps[s["episode"]]["split"] for s in plan["hand_sequences"])
+
+
+def test_small_dataset_manifest_and_info(small_dataset):
+    info = dataset_info(small_dataset)
+    assert info["complete"] and info["episodes"] == 6 and info["taxels"] == 1140
+    assert info["sensors"] == 11 and info["fingers"] == 4 and info["hand_sequences"] == 2
+    assert sum(info[f"{s}_episodes"] for s in fmt.SPLITS) == 6
+    assert info["frames"] == sum(fmt.read_episode(small_dataset / e["file"], frames=False).n_frames for e in fmt.read_manifest(small_dataset)["episodes"])
+    pairs = fmt.read_pairs(small_dataset)
+    assert len(pairs) == info["pairs"] > 0
+    hand = fmt.load_hand(small_dataset)
+    for e in fmt.read_manifest(small_dataset)["episodes"]:
+        ep = fmt.read_episode(small_dataset / e["file"], fmt.hand_sizes(hand))
+        assert ep.frames.shape[1:] == (120, 160, 3)
+        assert ep.forces.shape[1:] == (1140, 3) and ep.contact.shape[1] == 11
+        # contact flags follow the documented threshold on the stored forces
+        from mtnet.sim.contact import sensor_max_force
+
+        assert np.array_equal(ep.contact, sensor_max_force(hand, ep.forces) > ep.meta["contact_threshold_n"])
+    truth = json.loads((small_dataset / "human/truth/seq_00000.json").read_text())
+    assert truth["episode"] == fmt.read_manifest(small_dataset)["hand_sequences"][0]["episode"]
+
+
+def test_deterministic_for_a_seed_whatever_the_worker_count(tmp_path):
+    cfg = GenerateConfig(episodes=2, hand_sequences=1, seed=11, width=64, height=48)
+    generate(tmp_path / "a", cfg, workers=1, progress=False)
+    generate(tmp_path / "b", cfg, workers=2, progress=False)
+    a, b = all_arrays(tmp_path / "a"), all_arrays(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) > 10
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert (tmp_path / "a/human/pairs.csv").read_text() == (tmp_path / "b/human/pairs.csv").read_text()
+    c = GenerateConfig(episodes=2, hand_sequences=1, seed=12, width=64, height=48)
+    generate(tmp_path / "c", c, workers=2, progress=False)
+    assert not np.array_equal(all_arrays(tmp_path / "c")["ep_00000.npz/frames"], a["ep_00000.npz/frames"])
+
+
+def test_resume_rewrites_only_what_is_missing_or_broken(tmp_path):
+    cfg = GenerateConfig(episodes=3, hand_sequences=1, seed=2, width=64, height=48)
+    root = tmp_path / "d"
+    generate(root, cfg, workers=2, progress=False)
+    before = all_arrays(root)
+    kept = root / "vt/ep_00001.npz"
+    mtime = kept.stat().st_mtime_ns
+    (root / "vt/ep_00000.npz").unlink()  # lost
+    broken = root / "vt/ep_00002.npz"
+    broken.write_bytes(broken.read_bytes()[:1000])  # truncated by a crash
+    (root / "vt/.ep_00002.npz.abc.tmp").write_bytes(b"partial")  # a dead writer's temp file
+    generate(root, cfg, workers=2, progress=False)
+    after = all_arrays(root)
+    for k in before:
+        np.testing.assert_array_equal(before[k], after[k])
+    assert kept.stat().st_mtime_ns == mtime
+    assert dataset_info(root)["complete"]
+
+
+def test_other_settings_in_the_same_directory_are_refused(tmp_path):
+    root = tmp_path / "e"
+    generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48), workers=1, progress=False)
+    with pytest.raises(FileExistsError, match="other settings"):
+        generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False)
+    generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False, force=True)
+    assert dataset_info(root)["episodes"] == 2
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError, match="hand-sequences"):
+        GenerateConfig(episodes=2, hand_sequences=5).validate()
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "mtnet.cli", *args], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+
+
+def test_cli_info_json(small_dataset):
+    res = run_cli("data", "info", str(small_dataset), "--json")
+    assert res.returncode == 0, res.stderr
+    info = json.loads(res.stdout)
+    for key in ("episodes", "frames", "taxels", "sensors", "fingers", "train_episodes", "val_episodes", "test_episodes"):
+        assert key in info
+    text = run_cli("data", "info", str(small_dataset))
+    assert "index_distal" in text.stdout
+
+
+def test_cli_reports_errors_in_words(tmp_path):
+    res = run_cli("data", "info", str(tmp_path))
+    assert res.returncode == 1 and "not a Mirror Touch dataset" in res.stderr and "Traceback" not in res.stderr
+    bad = tmp_path / "hand.json"
+    bad.write_text("[]")
+    res = run_cli("data", "generate", "--out", str(tmp_path / "x"), "--episodes", "1", "--hand", str(bad))
+    assert res.returncode == 1 and "hand.json: not a hand description" in res.stderr

@@ -1,0 +1,146 @@
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from mtnet.hand import HandDescription, HandFormatError, Kinematics
+from mtnet.hand.human import follow_robot_pose, human_hand
+
+
+def test_default_layout_counts(robot_hand):
+    assert robot_hand.n_taxels == 1140
+    assert robot_hand.n_sensors == 11
+    assert robot_hand.n_fingers == 4
+    assert robot_hand.fingers == ["index", "middle", "ring", "thumb"]
+    per_sensor = [len(robot_hand.sensor_taxels(s)) for s in range(11)]
+    assert per_sensor == [120, 100, 80] * 3 + [120, 120]
+    # sensors per finger: 3 x 3 + 2 on the thumb
+    fingers = [s.finger for s in robot_hand.sensors]
+    assert [fingers.count(f) for f in robot_hand.fingers] == [3, 3, 3, 2]
+
+
+def test_pitch_is_one_mm_and_no_overlaps(robot_hand):
+    tree = cKDTree(robot_hand.taxel_pos)
+    d, _ = tree.query(robot_hand.taxel_pos, k=2)
+    nn = d[:, 1]
+    assert np.all(np.abs(nn - 1e-3) <= 0.1e-3), (nn.min(), nn.max())
+    assert len(tree.query_pairs(0.5e-3)) == 0
+
+
+def test_taxel_frames_are_orthonormal(robot_hand):
+    n, u, v = robot_hand.taxel_normal, robot_hand.taxel_shear_u, robot_hand.taxel_shear_v
+    assert np.allclose(np.linalg.norm(n, axis=1), 1)
+    assert np.allclose(np.einsum("ij,ij->i", n, u), 0, atol=1e-9)
+    assert np.allclose(np.linalg.norm(v, axis=1), 1)
+    # pads face out of the palm at rest
+    assert (n[:, 2] > 0.5).all()
+
+
+def test_save_load_round_trip(tmp_path, robot_hand):
+    path = robot_hand.save(tmp_path / "hand.json")
+    loaded = HandDescription.load(path)
+    assert loaded.identity() == robot_hand.identity()
+    assert np.allclose(loaded.taxel_pos, robot_hand.taxel_pos, atol=1e-9)
+    assert loaded.joint_names == robot_hand.joint_names
+    assert json.loads(path.read_text())["format"] == "mtnet-hand"
+
+
+def test_forward_kinematics_moves_taxels_rigidly(robot_hand):
+    kin = Kinematics(robot_hand)
+    q = np.zeros(robot_hand.n_joints)
+    pos0, _, _ = kin.taxel_frames(q)
+    assert np.allclose(pos0, robot_hand.taxel_pos)
+    q[robot_hand.joint_names.index("index_middle")] = 0.8
+    pos1, normal1, _ = kin.taxel_frames(q)
+    moved = np.linalg.norm(pos1 - pos0, axis=1) > 1e-6
+    index_distal = robot_hand.taxel_sensor == robot_hand.sensor_names.index("index_distal")
+    index_prox = robot_hand.taxel_sensor == robot_hand.sensor_names.index("index_proximal")
+    assert moved[index_distal].all() and not moved[index_prox].any()
+    # rigid: distances within a sensor are kept
+    a = pos0[index_distal]
+    b = pos1[index_distal]
+    assert np.allclose(np.linalg.norm(a[1:] - a[0], axis=1), np.linalg.norm(b[1:] - b[0], axis=1))
+    # flexion curls the finger towards the palm side (+z)
+    assert pos1[index_distal, 2].mean() > pos0[index_distal, 2].mean() + 0.005
+    meshes = kin.link_meshes(q)
+    assert "index_distal" in meshes and meshes["index_distal"].is_watertight is not None
+
+
+def test_human_hand_follows_robot(robot_hand):
+    human = human_hand(np.random.default_rng(1))
+    assert human.n_fingers == 5 and human.domain == "human" and human.n_taxels == 0
+    q = np.zeros((3, robot_hand.n_joints))
+    q[:, robot_hand.joint_names.index("ring_proximal")] = 0.5
+    qh = follow_robot_pose(robot_hand, human, q)
+    assert qh.shape == (3, human.n_joints)
+    assert np.allclose(qh[:, human.joint_names.index("little_proximal")], 0.5)
+    assert np.allclose(qh[:, human.joint_names.index("ring_proximal")], 0.5)
+    other = human_hand(np.random.default_rng(2))
+    assert other.meta["skin_rgb"] != human.meta["skin_rgb"]
+
+
+def _broken(robot_hand, tmp_path, mutate):
+    d = robot_hand.to_dict()
+    mutate(d)
+    path = tmp_path / "broken.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
+def test_duplicate_taxels_rejected(robot_hand, tmp_path):
+    def dup(d):
+        d["taxels"]["pos"][5] = d["taxels"]["pos"][4]
+
+    path = _broken(robot_hand, tmp_path, dup)
+    with pytest.raises(HandFormatError, match=r"broken.json.*taxels 4 and 5 overlap"):
+        HandDescription.load(path)
+
+
+def test_nan_taxels_rejected(robot_hand, tmp_path):
+    def nan(d):
+        d["taxels"]["pos"][7][1] = float("nan")
+
+    path = _broken(robot_hand, tmp_path, nan)
+    with pytest.raises(HandFormatError, match=r"broken.json.*NaN.*taxel 7"):
+        HandDescription.load(path)
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.update(version=99), "version 99 is not supported"),
+        (lambda d: d.update(format="other"), "not a hand description"),
+        (lambda d: d["taxels"]["sensor"].__setitem__(0, 42), "taxel_sensor must lie"),
+        (lambda d: d["taxels"]["finger"].__setitem__(0, 3), "finger id disagrees"),
+        (lambda d: d["taxels"]["normal"].pop(), "taxel_normal has shape"),
+        (lambda d: d["links"].append(dict(d["links"][1])), "duplicate link names"),
+    ],
+)
+def test_malformed_hand_rejected(robot_hand, tmp_path, mutate, message):
+    path = _broken(robot_hand, tmp_path, mutate)
+    with pytest.raises(HandFormatError, match=message):
+        HandDescription.load(path)
+
+
+def test_not_json_rejected(tmp_path):
+    path = tmp_path / "hand.json"
+    path.write_text("{ not json")
+    with pytest.raises(HandFormatError, match="hand.json: not valid JSON"):
+        HandDescription.load(path)
+
+
+def test_custom_hand_with_other_counts(robot_hand, tmp_path):
+    """A user's hand with other counts loads, and nothing assumes 1,140."""
+    d = robot_hand.to_dict()
+    keep = [i for i, s in enumerate(d["taxels"]["sensor"]) if s in (0, 9)]
+    for key in d["taxels"]:
+        d["taxels"][key] = [d["taxels"][key][i] for i in keep]
+    d["taxels"]["sensor"] = [0 if s == 0 else 1 for s in d["taxels"]["sensor"]]
+    d["sensors"] = [d["sensors"][0], d["sensors"][9]]
+    d["taxels"]["finger"] = [0 if s == 0 else 3 for s in d["taxels"]["sensor"]]
+    path = tmp_path / "two_sensor.json"
+    path.write_text(json.dumps(d))
+    hand = HandDescription.load(path)
+    assert hand.n_taxels == 240 and hand.n_sensors == 2
+    assert hand.identity() != robot_hand.identity()
