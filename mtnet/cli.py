@@ -115,15 +115,21 @@ def data_preview(root, out, episodes, video_episode):
 @click.option("--name", default=None, help="Free-text name of the recording.")
 @friendly_errors
 def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, split, fps, name):
-    """Add a recording (video or frames + tactile array) to a dataset."""
-    from mtnet.data.importer import import_recording
+    """Add a recording (video or frames + tactile array) to a dataset.
+
+    Frames and tactile rows pair one to one at 30 Hz, unless --fps 30 asks to
+    resample a video of another rate. Every input is checked (decoded, shapes
+    against the hand, NaN) before anything is written; a refused import leaves
+    the dataset as it was.
+    """
+    from mtnet.data.importer import format_result, import_recording
     from mtnet.hand.description import HandDescription
 
     if (video is None) == (frames_dir is None):
         raise click.UsageError("give exactly one of --video or --frames")
     hand = HandDescription.load(hand_file) if hand_file else None
     result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand, contact=contact, joints=joints, split=split, fps=fps, name=name)
-    click.echo(json.dumps(result, indent=1, default=str))
+    click.echo(format_result(result))
 
 
 # --------------------------------------------------------------------- hand

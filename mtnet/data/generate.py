@@ -256,6 +256,8 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
     if (root / fmt.MANIFEST).exists():
         old = fmt.read_manifest(root)
+        if any(e.get("source") == "imported" for e in old.get("episodes", [])) and not force:
+            raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out")
         if {"generator": old.get("generator"), "hand_identity": old.get("hand", {}).get("identity")} != settings:
             if not force:
                 raise FileExistsError(

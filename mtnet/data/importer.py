@@ -1,0 +1,819 @@
+"""Import a user recording (video + tactile arrays) as a VT episode.
+
+:func:`import_recording` turns one real recording into one episode of the
+dataset format (``mtnet/data/format.py``) and adds it to a dataset directory,
+creating the dataset when the directory does not hold one yet.
+
+Accepted files
+--------------
+
+* **Video** (``video=``): any file PyAV (FFmpeg) can decode; MP4/H.264 is
+  the usual one. It is checked by decoding it, never by its name: a file that
+  is not a video, has no video stream, has no frames, or is truncated (fewer
+  frames decode than its header declares, or the decoder fails part-way) is
+  rejected.
+* **Frames** (``frames_dir=``) instead of a video: a directory of ``.png`` /
+  ``.jpg`` / ``.jpeg`` images, one per frame, taken in name order (runs of
+  digits compare as numbers, so ``f2.png`` comes before ``f10.png``; other
+  files are ignored). All must decode and have the same size.
+* **Tactile** (``tactile=``, required): the force on every taxel of the hand,
+  newtons, in each taxel's own frame (normal, shear-u, shear-v), one row per
+  frame:
+
+  - ``.npy``: an array (T, N, 3), or (T, N) for normal force only (the two
+    shear components are then stored as zero);
+  - ``.npz``: the same array under the name ``forces``;
+  - ``.csv``: one line per frame (an optional header line first), either
+    N*3 columns in taxel-major order ``n0,u0,v0,n1,u1,v1,...`` or N columns
+    (normal only).
+
+  N must be the hand's taxel count; values must be finite.
+* **Contact** (``contact=``, optional): (T, S) 0/1 per sensor, ``.npy``,
+  ``.npz`` (array ``contact``) or ``.csv``. Without it contact is computed
+  from the forces with the documented rule: a sensor is in contact when its
+  largest taxel force magnitude exceeds ``contact_threshold`` (0.05 N).
+* **Joints** (``joints=``, optional): (T, J) joint angles in radians, in the
+  hand's joint order, ``.npy``, ``.npz`` (array ``joints``) or ``.csv``.
+  Without it the joints are stored as zeros and listed under ``missing`` in
+  the episode meta (so are ``hand_pose``, stored as the identity pose, and
+  ``object_pose``, stored with no objects).
+
+Frame rate
+----------
+
+Every episode is at 30 Hz (``timestamps = arange(T) / 30``). ``fps`` is the
+rate of the tactile rows; when it is not given the tactile rows are taken to
+be one per video frame (one per image of a frames directory). The rule:
+
+* if the video's rate equals the tactile rate (or frames come from a
+  directory, which has no timing), the frame count must equal the tactile
+  row count, one to one, and that rate must be 30 Hz (within 0.2 %, so an
+  NTSC 29.97 fps video paired frame by frame counts as 30 Hz, with a note);
+* if they differ, the video is resampled to 30 Hz (the frame nearest in
+  time, the earlier on a tie), but only when ``fps=30`` says the tactile
+  array is at 30 Hz; the two durations must then agree within a frame.
+
+Any other combination is an error: resample the tactile rows to 30 Hz
+yourself and pass ``fps=30``.
+
+Image size
+----------
+
+A new dataset takes the recording's size, or ``width``/``height`` when given
+(frames are resized; one of them alone keeps the aspect ratio). When
+appending, frames whose size differs from the dataset's are resized to it and
+the episode meta notes it (``notes``, ``original_size``).
+
+Safety
+------
+
+Everything is read and checked before anything is written. A new dataset is
+built in a temporary directory beside ``out_root`` and renamed into place; an
+episode added to an existing dataset is written atomically first, then the
+manifest atomically, under an exclusive lock on the dataset directory, and the
+episode is removed again if the manifest cannot be written. On any error the
+dataset directory is left as it was. A bad input, or a dataset it cannot be
+added to, raises :class:`RecordingError` (a
+:class:`~mtnet.data.format.DatasetFormatError`, so a ``ValueError``) naming
+the file and the problem; a failure of the disk while writing raises the
+``OSError`` itself, after the clean-up.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import fcntl
+import math
+import os
+import re
+import shutil
+import tempfile
+from fractions import Fraction
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from mtnet.data import format as fmt
+
+DATASET_FPS = 30
+PAIRED_RATE_TOLERANCE = 0.002  # 29.97 fps paired frame by frame counts as 30 Hz
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+ARRAY_SUFFIXES = (".npy", ".npz", ".csv")
+IMPORTED_OBJECT = "unknown"  # the manifest's "object" of an imported episode
+IDENTITY_POSE = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # position, quaternion w, x, y, z
+
+
+# For the CLI's --help: the accepted files, in short.
+IMPORT_HELP = """\
+Add one recording to DIR as a VT episode (DIR is created if it holds no dataset).
+  --video FILE     a video FFmpeg decodes (checked by decoding it), or
+  --frames DIR     a directory of .png/.jpg frames, in name order, one size
+  --tactile FILE   forces per frame, newtons, (normal, shear-u, shear-v) per taxel:
+                   .npy (T,N,3) or (T,N) normal only; .npz array 'forces';
+                   .csv one line per frame, N*3 columns n0,u0,v0,n1,... (or N)
+  --contact FILE   optional (T,S) 0/1 per sensor (.npy/.npz/.csv); else force > 0.05 N
+  --joints FILE    optional (T,J) radians (.npy/.npz/.csv); else zeros
+  --fps HZ         the tactile rate; 30 resamples a video at another rate to 30 Hz
+Frames and tactile rows must pair one to one at 30 Hz unless --fps 30 resamples."""
+
+
+def format_result(result: dict) -> str:
+    """One line for the CLI about what :func:`import_recording` did."""
+    verb = "created dataset with" if result["created"] else "added"
+    line = f"{result['root']}: {verb} episode {result['id']} ({result['frames']} frames, {result['split']}) -> {result['file']}"
+    return "\n".join([line] + [f"  note: {n}" for n in result.get("notes", [])])
+
+
+class RecordingError(fmt.DatasetFormatError):
+    """A recording to import is unreadable or inconsistent; the message names the file."""
+
+
+# ----------------------------------------------------------------- public API
+def import_recording(
+    out_root,
+    *,
+    video=None,
+    frames_dir=None,
+    tactile,
+    hand=None,
+    contact=None,
+    joints=None,
+    split: str = "train",
+    fps: float | None = None,
+    name: str | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    contact_threshold: float = 0.05,
+) -> dict:
+    """Add one recording to the dataset in ``out_root`` as a new VT episode.
+
+    Give exactly one of ``video`` (a video file) or ``frames_dir`` (a
+    directory of PNG/JPEG frames), and ``tactile`` (``.npy`` (T, N, 3) or
+    (T, N) normal-only, ``.npz`` with array ``forces``, or ``.csv`` with N*3
+    columns per frame, taxel-major ``n,u,v``). Optional: ``contact`` (T, S)
+    0/1 and ``joints`` (T, J) as ``.npy``/``.npz``/``.csv``. ``hand`` is a
+    :class:`~mtnet.hand.description.HandDescription` or a hand JSON path
+    (default: the dataset's hand, or the default robot hand for a new
+    dataset). ``fps`` is the tactile rate (see the module docstring for the
+    30 Hz resampling rule); ``width``/``height`` set a new dataset's image
+    size. The dataset is created (``"source": "imported"``) when
+    ``out_root`` holds none.
+
+    Returns the new manifest entry (``id``, ``file``, ``split``, ``object``,
+    ``unseen_object``, ``frames``, ``stats``, ``source``, ``name``)
+    plus ``root``, ``path`` (the episode file), ``created`` (whether the
+    dataset was created) and ``notes``. Raises :class:`RecordingError`.
+    """
+    from mtnet.data.generate import _episode_stats
+    from mtnet.sim.contact import sensor_max_force
+
+    root = Path(out_root)
+    if (video is None) == (frames_dir is None):
+        raise RecordingError("give exactly one of a video file or a frames directory")
+    if split not in fmt.SPLITS:
+        raise RecordingError(f"split {split!r} is not one of {', '.join(fmt.SPLITS)}")
+    if fps is not None:
+        fps = _positive(fps, "fps")
+    contact_threshold = _positive(contact_threshold, "contact_threshold")
+    for key, value in (("width", width), ("height", height)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+            raise RecordingError(f"{key} must be a positive whole number of pixels, got {value!r}")
+
+    # ---- the dataset (if any) and the hand
+    existing = _read_existing(root)
+    hand = _resolve_hand(hand, root, existing)
+    notes: list[str] = []
+    if existing is not None:
+        size = existing["image"]
+        if (width is not None and width != size["width"]) or (height is not None and height != size["height"]):
+            raise RecordingError(
+                f"{root}: the dataset's images are {size['width']}x{size['height']}; "
+                f"width/height {width}x{height} cannot change that (leave them out to resize to the dataset's size)"
+            )
+
+    def target_size(native_w: int, native_h: int) -> tuple[int, int]:
+        if existing is not None:
+            return int(existing["image"]["width"]), int(existing["image"]["height"])
+        if width is not None and height is not None:
+            return int(width), int(height)
+        if width is not None:
+            return int(width), max(1, round(native_h * width / native_w))
+        if height is not None:
+            return max(1, round(native_w * height / native_h)), int(height)
+        return native_w, native_h
+
+    # ---- the arrays
+    tactile_label = _label(tactile)
+    forces = _load_forces(tactile, hand)
+    n_rows = forces.shape[0]
+
+    # ---- the images
+    if video is not None:
+        clip = _decode_video(Path(video), target_size)
+    else:
+        clip = _read_frames_dir(Path(frames_dir), target_size)
+    frames, source_label = clip["frames"], clip["label"]
+    if clip["native"] != clip["size"]:
+        (nw, nh), (w, h) = clip["native"], clip["size"]
+        why = "the dataset's size" if existing is not None else "the requested width/height"
+        notes.append(f"frames resized from {nw}x{nh} to {w}x{h} ({why})")
+
+    # ---- frame rate: match frames to tactile rows
+    src_fps = clip["fps"] if clip["fps"] is not None else (fps or DATASET_FPS)
+    tact_fps = fps if fps is not None else src_fps
+    resampled = False
+    if video is not None and not _same_rate(src_fps, tact_fps):
+        if not _same_rate(tact_fps, DATASET_FPS):
+            raise RecordingError(
+                f"{source_label} runs at {src_fps:g} fps but {tactile_label} at {tact_fps:g} Hz: the importer only "
+                f"resamples a video to {DATASET_FPS} Hz tactile data; resample one of them to the other's rate first"
+            )
+        frames = _resample(frames, clip["times"], src_fps, n_rows, source_label, tactile_label)
+        resampled = True
+        notes.append(f"video resampled from {src_fps:g} fps to {DATASET_FPS} Hz (nearest frame)")
+    elif frames.shape[0] != n_rows:
+        hint = "" if video is None else (
+            f"; if the tactile rows are at {DATASET_FPS} Hz and the video at another rate, pass fps={DATASET_FPS} to resample the video"
+        )
+        raise RecordingError(
+            f"{tactile_label} has {n_rows} rows (frames) but {source_label} has {frames.shape[0]} frames"
+            f"{'' if video is None else f' at {src_fps:g} fps'}: they must match one to one{hint}"
+        )
+    if not resampled:
+        if abs(tact_fps - DATASET_FPS) > PAIRED_RATE_TOLERANCE * DATASET_FPS:
+            what = f"{source_label} and {tactile_label} run" if video is not None else f"{tactile_label} runs"
+            raise RecordingError(
+                f"{what} at {tact_fps:g} Hz, but dataset episodes are {DATASET_FPS} Hz: resample the tactile rows "
+                f"to {DATASET_FPS} Hz and pass fps={DATASET_FPS} (a video at another rate is then resampled to match)"
+            )
+        if not _same_rate(tact_fps, DATASET_FPS):
+            notes.append(f"{tact_fps:g} Hz frames and rows paired one to one and stored as {DATASET_FPS} Hz")
+
+    # ---- contact and joints
+    if contact is not None:
+        contact_arr = _load_contact(contact, hand, n_rows)
+        contact_source = "file"
+    else:
+        contact_arr = sensor_max_force(hand, forces) > contact_threshold
+        contact_source = f"computed (largest taxel force magnitude > {contact_threshold:g} N)"
+    missing = ["hand_pose", "object_pose"]
+    if joints is not None:
+        joints_arr = _load_joints(joints, hand, n_rows)
+    else:
+        joints_arr = np.zeros((n_rows, hand.n_joints), dtype=np.float32)
+        missing.insert(0, "joints")
+
+    stats = _episode_stats(hand, forces, contact_arr)
+    rec_name = str(name) if name is not None else Path(video if video is not None else frames_dir).stem
+    arrays = {
+        "frames": frames,
+        "forces": forces,
+        "contact": contact_arr,
+        "joints": joints_arr,
+        "hand_pose": np.tile(np.asarray(IDENTITY_POSE, dtype=np.float32), (n_rows, 1)),
+        "object_pose": np.zeros((n_rows, 0, 7), dtype=np.float32),
+        "timestamps": np.arange(n_rows, dtype=np.float64) / DATASET_FPS,
+    }
+    meta = {
+        "domain": "robot",
+        "episode": None,  # filled in under the lock
+        "split": split,
+        "name": rec_name,
+        "object": IMPORTED_OBJECT,
+        "unseen_object": False,
+        "objects": [],
+        "events": [],
+        "fps": DATASET_FPS,
+        "hand_identity": hand.identity(),
+        "joint_names": hand.joint_names,
+        "contact_threshold_n": float(contact_threshold),
+        "contact_source": contact_source,
+        "camera": None,
+        "stats": stats,
+        "source": "imported",
+        "missing": missing,
+        "recording": {
+            "video": Path(video).name if video is not None else None,
+            "frames_dir": Path(frames_dir).name if frames_dir is not None else None,
+            "tactile": _name(tactile),
+            "contact": _name(contact) if contact is not None else None,
+            "joints": _name(joints) if joints is not None else None,
+            "source_fps": float(src_fps) if clip["fps"] is not None else None,
+            "tactile_fps": float(tact_fps),
+            "source_frames": int(clip["frames"].shape[0]),
+            "resampled": resampled,
+        },
+        "original_size": {"width": clip["native"][0], "height": clip["native"][1]},
+        "notes": notes,
+    }
+    entry = {
+        "split": split,
+        "object": IMPORTED_OBJECT,
+        "unseen_object": False,
+        "frames": int(n_rows),
+        "stats": stats,
+        "source": "imported",
+        "name": rec_name,
+    }
+    if existing is None:
+        path = _create_dataset(root, hand, meta, arrays, entry, clip["size"])
+        created = True
+    else:
+        path = _append(root, hand, existing, meta, arrays, entry)
+        created = False
+    return {**entry, "root": str(root), "path": str(path), "created": created, "notes": notes}
+
+
+# ----------------------------------------------------------------- writing
+def _manifest_hand(hand) -> dict:
+    return {
+        "file": fmt.HAND_FILE,
+        "identity": hand.identity(),
+        "taxels": hand.n_taxels,
+        "sensors": hand.n_sensors,
+        "fingers": hand.n_fingers,
+        "sensor_names": hand.sensor_names,
+        "joint_names": hand.joint_names,
+    }
+
+
+def _with_totals(manifest: dict) -> dict:
+    from mtnet.data.generate import totals
+
+    manifest["totals"] = totals({"hand_sequences": [], **manifest})
+    return manifest
+
+
+def _ordered_entry(eid: int, file: str, entry: dict) -> dict:
+    return {"id": eid, "file": file, **entry}
+
+
+def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, size: tuple[int, int]) -> Path:
+    """Build the whole dataset in a temporary directory and rename it into place."""
+    if root.exists() and not root.is_dir():
+        raise RecordingError(f"{root}: exists and is not a directory")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".import.tmp", dir=root.parent))
+    try:
+        eid, file = 0, fmt.episode_file(0)
+        meta = {**meta, "episode": eid}
+        hand.save(tmp / fmt.HAND_FILE)
+        fmt.write_episode(tmp / file, meta, arrays, kind="vt")
+        manifest = {
+            "name": root.name,
+            "source": "imported",
+            "hand": _manifest_hand(hand),
+            "fps": DATASET_FPS,
+            "image": {"width": int(size[0]), "height": int(size[1])},
+            "complete": True,
+            "episodes": [_ordered_entry(eid, file, entry)],
+            "hand_sequences": [],
+        }
+        fmt.write_manifest(tmp, _with_totals(manifest))
+        os.chmod(tmp, 0o777 & ~_umask())
+        try:
+            # rename(2) onto an empty directory replaces it; onto a non-empty one it fails
+            os.rename(tmp, root)
+        except OSError as exc:
+            raise RecordingError(
+                f"{root}: cannot create the dataset there ({exc.strerror}); "
+                "it must be a new or empty directory, or an existing Mirror Touch dataset"
+            ) from None
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    entry.update(id=eid, file=file)
+    return root / file
+
+
+def _append(root: Path, hand, seen: dict, meta: dict, arrays: dict, entry: dict) -> Path:
+    """Write the episode, then the manifest, under an exclusive lock on ``root``."""
+    with _locked(root):
+        manifest = fmt.read_manifest(root)  # again: it may have changed while we decoded
+        if manifest.get("hand", {}).get("identity") != seen["hand"]["identity"] or manifest.get("image") != seen["image"]:
+            raise RecordingError(f"{root / fmt.MANIFEST}: the dataset changed while the recording was read; import again")
+        episodes = list(manifest.get("episodes", []))
+        ids = [int(e["id"]) for e in episodes]
+        files = {e.get("file") for e in episodes}
+        eid = max(ids, default=-1) + 1
+        # never overwrite a file that exists but the manifest does not list
+        while fmt.episode_file(eid) in files or (root / fmt.episode_file(eid)).exists():
+            eid += 1
+        file = fmt.episode_file(eid)
+        path = root / file
+        vt_dir = root / fmt.VT_DIR
+        vt_created = not vt_dir.exists()
+        try:
+            fmt.write_episode(path, {**meta, "episode": eid}, arrays, kind="vt")
+            manifest["episodes"] = episodes + [_ordered_entry(eid, file, entry)]
+            fmt.write_manifest(root, _with_totals(manifest))
+        except BaseException:
+            with contextlib.suppress(OSError):
+                path.unlink()
+            if vt_created:
+                with contextlib.suppress(OSError):
+                    vt_dir.rmdir()
+            raise
+    entry.update(id=eid, file=file)
+    return path
+
+
+@contextlib.contextmanager
+def _locked(root: Path) -> Iterator[None]:
+    """An exclusive lock on the dataset directory itself (no lock file is created)."""
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _umask() -> int:
+    try:  # read it without changing it (os.umask would, for a moment, for every thread)
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# ----------------------------------------------------------------- the dataset and hand
+def _read_existing(root: Path) -> dict | None:
+    """The manifest of the dataset in ``root``; None when a new one may be made there."""
+    if not root.exists():
+        return None
+    if not root.is_dir():
+        raise RecordingError(f"{root}: exists and is not a directory")
+    if not (root / fmt.MANIFEST).exists():
+        if any(root.iterdir()):
+            raise RecordingError(
+                f"{root}: not a Mirror Touch dataset (no {fmt.MANIFEST}) and not empty; "
+                "import into a new or empty directory or into an existing dataset"
+            )
+        return None
+    manifest = fmt.read_manifest(root)
+    if not manifest.get("complete", False):
+        raise RecordingError(
+            f"{root / fmt.MANIFEST}: the dataset is not complete (its generation has not finished); "
+            "finish `mtnet data generate` first, or import into another directory"
+        )
+    image = manifest.get("image") or {}
+    if not isinstance(image.get("width"), int) or not isinstance(image.get("height"), int):
+        raise RecordingError(f"{root / fmt.MANIFEST}: no image size (image.width, image.height)")
+    return manifest
+
+
+def _resolve_hand(hand, root: Path, existing: dict | None):
+    """The hand to import with, checked against the dataset's when appending."""
+    from mtnet.hand.description import HandDescription, HandFormatError
+
+    source = "the given hand"
+    if hand is not None and not isinstance(hand, HandDescription):
+        source = str(hand)
+        try:
+            hand = HandDescription.load(hand)
+        except HandFormatError as exc:  # its message names the file
+            raise RecordingError(str(exc)) from None
+    if existing is None:
+        if hand is None:
+            from mtnet.hand.robot import default_robot_hand
+
+            hand = default_robot_hand()
+        return hand
+    hand_path = root / fmt.HAND_FILE
+    try:
+        stored = fmt.load_hand(root)
+    except HandFormatError as exc:
+        raise RecordingError(f"{exc} (the dataset's hand)") from None
+    recorded = existing.get("hand", {}).get("identity")
+    if stored.identity() != recorded:
+        raise RecordingError(
+            f"{hand_path}: identity {stored.identity()} disagrees with the manifest's {recorded}; the dataset is inconsistent"
+        )
+    if hand is None:
+        return stored
+    if hand.identity() != stored.identity():
+        raise RecordingError(
+            f"{source}: hand {hand.name!r} (identity {hand.identity()}, {hand.n_taxels} taxels) is not the hand of "
+            f"the dataset in {root} (hand {stored.name!r}, identity {stored.identity()}, {stored.n_taxels} taxels, "
+            f"in {hand_path}); import into a new dataset directory, or leave the hand out to use the dataset's"
+        )
+    return hand
+
+
+# ----------------------------------------------------------------- arrays
+def _label(src) -> str:
+    if isinstance(src, np.ndarray):
+        return "the given array"
+    return str(src)
+
+
+def _name(src) -> str:
+    """What the episode meta records of an input: its file name, never the local path."""
+    return "array" if isinstance(src, np.ndarray) else Path(src).name
+
+
+def _positive(value, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise RecordingError(f"{what} must be a positive number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise RecordingError(f"{what} must be a positive number, got {value!r}")
+    return v
+
+
+def _load_array(src, key: str) -> tuple[np.ndarray, bool]:
+    """Load ``src`` (.npy, .npz array ``key``, .csv) -> (array, came from CSV)."""
+    if isinstance(src, np.ndarray):
+        return src, False
+    path = Path(src)
+    if not path.is_file():
+        raise RecordingError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
+    suffix = path.suffix.lower()
+    if suffix not in ARRAY_SUFFIXES:
+        raise RecordingError(f"{path}: unsupported file type {path.suffix or '(none)'!r}; use .npy, .npz or .csv")
+    if suffix == ".csv":
+        return _read_csv(path), True
+    try:
+        with open(path, "rb") as fh:
+            loaded = np.load(fh, allow_pickle=False)
+            if isinstance(loaded, np.ndarray):
+                if suffix == ".npz":
+                    raise RecordingError(f"{path}: not an .npz archive (it holds a single .npy array)")
+                return loaded, False
+            with loaded as z:
+                if suffix == ".npy":
+                    raise RecordingError(f"{path}: not an .npy array (it is an .npz archive)")
+                if key not in z.files:
+                    found = ", ".join(z.files) or "none"
+                    raise RecordingError(f"{path}: no array named {key!r} (arrays found: {found})")
+                return z[key], False
+    except RecordingError:
+        raise
+    except ValueError as exc:
+        if "pickle" in str(exc).lower():
+            raise RecordingError(f"{path}: holds Python objects (pickled), not a numeric array") from None
+        raise RecordingError(f"{path}: not a readable {suffix} file ({exc})") from None
+    except Exception as exc:  # OSError, EOFError, zipfile.BadZipFile, truncated headers, ...
+        raise RecordingError(f"{path}: not a readable {suffix} file ({type(exc).__name__}: {exc})") from None
+
+
+def _read_csv(path: Path) -> np.ndarray:
+    """A CSV of numbers -> (rows, columns) float64; an optional header line is skipped."""
+    rows: list[np.ndarray] = []
+    width = None
+    try:
+        with open(path, newline="") as fh:
+            for lineno, row in enumerate(csv.reader(fh), start=1):
+                if not row or all(not c.strip() for c in row):
+                    continue
+                try:
+                    values = np.asarray(row, dtype=np.float64)
+                except ValueError:
+                    if not rows and width is None:  # a header line
+                        width = -1
+                        continue
+                    bad = next(c for c in row if not _is_number(c))
+                    raise RecordingError(f"{path} line {lineno}: {bad.strip()!r} is not a number") from None
+                if width in (None, -1):
+                    width = len(values)
+                elif len(values) != width:
+                    raise RecordingError(f"{path} line {lineno}: {len(values)} values, but the first data line has {width}")
+                rows.append(values)
+    except UnicodeDecodeError:
+        raise RecordingError(f"{path}: not a text (CSV) file") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
+    if not rows:
+        raise RecordingError(f"{path}: no data lines")
+    return np.stack(rows)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _numeric(a: np.ndarray, label: str, what: str) -> None:
+    if a.dtype.kind not in "fiu":
+        raise RecordingError(f"{label}: {what} has dtype {a.dtype}, expected numbers (float)")
+
+
+def _first_bad(a: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+
+
+def _load_forces(src, hand) -> np.ndarray:
+    label = _label(src)
+    a, from_csv = _load_array(src, "forces")
+    _numeric(a, label, "the tactile array")
+    n = hand.n_taxels
+    layout = "(T, N, 3) forces (normal, shear-u, shear-v) or (T, N) normal forces"
+    if from_csv:
+        cols = a.shape[1]
+        if cols == 3 * n:
+            a = a.reshape(a.shape[0], n, 3)
+        elif cols == n:
+            pass  # normal only
+        else:
+            per = f"{cols / 3:g} taxels x 3" if cols % 3 == 0 else "not a multiple of 3"
+            raise RecordingError(
+                f"{label}: {cols} columns per row ({per}), but hand {hand.name!r} has {n} taxels: expected "
+                f"{3 * n} columns (n,u,v per taxel, taxel-major: n0,u0,v0,n1,...) or {n} (normal only)"
+            )
+    if a.ndim == 3:
+        if a.shape[2] != 3:
+            raise RecordingError(f"{label}: shape {a.shape}: the last axis must hold 3 components (normal, shear-u, shear-v); expected {layout}")
+    elif a.ndim != 2:
+        raise RecordingError(f"{label}: shape {a.shape}, expected {layout}")
+    if a.shape[0] == 0:
+        raise RecordingError(f"{label}: no frames (0 rows)")
+    if a.shape[1] != n:
+        hint = " (a flattened (T, N*3) array? store it as (T, N, 3))" if a.ndim == 2 and a.shape[1] == 3 * n else ""
+        raise RecordingError(f"{label}: {a.shape[1]} taxels per frame, but hand {hand.name!r} has {n}{hint}")
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        t, k = _first_bad(a)[:2]
+        raise RecordingError(f"{label}: NaN or infinite force at frame {t}, taxel {k}")
+    forces = a.astype(np.float32)
+    if not np.isfinite(forces).all():
+        t, k = _first_bad(forces)[:2]
+        raise RecordingError(f"{label}: force at frame {t}, taxel {k} is too large for float32 newtons")
+    if forces.ndim == 2:
+        forces = np.concatenate([forces[..., None], np.zeros(forces.shape + (2,), np.float32)], axis=-1)
+    return np.ascontiguousarray(forces)
+
+
+def _load_contact(src, hand, n_rows: int) -> np.ndarray:
+    label = _label(src)
+    a, _ = _load_array(src, "contact")
+    if a.dtype.kind not in "biuf":
+        raise RecordingError(f"{label}: contact has dtype {a.dtype}, expected 0/1 values")
+    if a.ndim != 2:
+        raise RecordingError(f"{label}: contact has shape {a.shape}, expected (T, S) = (frames, sensors)")
+    if a.shape[1] != hand.n_sensors:
+        raise RecordingError(f"{label}: {a.shape[1]} sensors per frame, but hand {hand.name!r} has {hand.n_sensors}")
+    if a.shape[0] != n_rows:
+        raise RecordingError(f"{label}: {a.shape[0]} rows (frames), but the tactile array has {n_rows}")
+    if a.dtype.kind != "b":
+        ok = (a == 0) | (a == 1)
+        if not ok.all():
+            t, s = (int(i) for i in np.argwhere(~ok)[0])
+            raise RecordingError(f"{label}: contact must be 0 or 1, found {a[t, s].item():g} at frame {t}, sensor {s}")
+    return np.ascontiguousarray(a.astype(bool))
+
+
+def _load_joints(src, hand, n_rows: int) -> np.ndarray:
+    label = _label(src)
+    a, _ = _load_array(src, "joints")
+    _numeric(a, label, "the joint array")
+    if a.ndim != 2:
+        raise RecordingError(f"{label}: joints have shape {a.shape}, expected (T, J) = (frames, joints) in radians")
+    if a.shape[1] != hand.n_joints:
+        raise RecordingError(f"{label}: {a.shape[1]} joints per frame, but hand {hand.name!r} has {hand.n_joints}")
+    if a.shape[0] != n_rows:
+        raise RecordingError(f"{label}: {a.shape[0]} rows (frames), but the tactile array has {n_rows}")
+    out = a.astype(np.float32)
+    if not np.isfinite(out).all():
+        t, j = _first_bad(out)
+        raise RecordingError(f"{label}: NaN or infinite joint angle at frame {t}, joint {j}")
+    return np.ascontiguousarray(out)
+
+
+# ----------------------------------------------------------------- images
+def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    w, h = size
+    if img.shape[1] == w and img.shape[0] == h:
+        return img
+    shrink = w * h < img.shape[0] * img.shape[1]
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def _decode_video(path: Path, target_size: Callable[[int, int], tuple[int, int]]) -> dict:
+    """Decode every frame of ``path`` with PyAV -> frames (T, H, W, 3) RGB, times, fps."""
+    import av
+
+    if not path.is_file():
+        raise RecordingError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
+    if path.stat().st_size == 0:
+        raise RecordingError(f"{path}: empty file, not a video")
+    frames: list[np.ndarray] = []
+    times: list[float | None] = []
+    native = size = None
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{path}: not a video file FFmpeg can read, or truncated ({_av_reason(exc)})") from None
+    with container:
+        if not container.streams.video:
+            raise RecordingError(f"{path}: holds no video stream")
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        declared = int(stream.frames or 0)
+        rate = stream.average_rate or stream.guessed_rate
+        try:
+            for frame in container.decode(stream):
+                img = frame.to_ndarray(format="rgb24")
+                if native is None:
+                    native = (img.shape[1], img.shape[0])
+                    size = target_size(*native)
+                elif (img.shape[1], img.shape[0]) != native:
+                    raise RecordingError(
+                        f"{path}: frame {len(frames)} is {img.shape[1]}x{img.shape[0]}, but the video started at {native[0]}x{native[1]}"
+                    )
+                frames.append(_resize(img, size))
+                times.append(frame.time)
+        except RecordingError:
+            raise
+        except (av.error.FFmpegError, OSError, ValueError) as exc:
+            raise RecordingError(
+                f"{path}: decoding failed at frame {len(frames)} ({_av_reason(exc)}); the video is truncated or corrupt"
+            ) from None
+    if not frames:
+        raise RecordingError(f"{path}: the video has no frames")
+    if declared and len(frames) < declared:
+        raise RecordingError(f"{path}: only {len(frames)} of the {declared} frames its header declares decode; the video is truncated")
+    fps = float(Fraction(rate)) if rate else None
+    if fps is None or not math.isfinite(fps) or fps <= 0:
+        known = [t for t in times if t is not None]
+        if len(known) >= 2 and known[-1] > known[0]:
+            fps = (len(known) - 1) / (known[-1] - known[0])
+        else:
+            raise RecordingError(f"{path}: the video's frame rate is unknown; convert it to a constant-rate video")
+    if any(t is None for t in times):
+        t = np.arange(len(frames)) / fps
+    else:
+        t = np.asarray(times, dtype=np.float64)
+        t = t - t[0]
+    return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path)}
+
+
+def _av_reason(exc: Exception) -> str:
+    msg = getattr(exc, "strerror", None) or str(exc)
+    return f"{type(exc).__name__}: {msg}"
+
+
+def _natural_key(name: str) -> list:
+    return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", name)]
+
+
+def _read_frames_dir(path: Path, target_size: Callable[[int, int], tuple[int, int]]) -> dict:
+    """Read every PNG/JPEG in ``path`` (name order) with OpenCV -> RGB frames."""
+    import cv2
+
+    if not path.is_dir():
+        raise RecordingError(f"{path}: not a directory of frames" if path.exists() else f"{path}: directory not found")
+    files = sorted(
+        (p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")),
+        key=lambda p: _natural_key(p.name),
+    )
+    if not files:
+        raise RecordingError(f"{path}: no .png or .jpg frames in it")
+    frames = []
+    native = size = None
+    first = None
+    for p in files:
+        data = np.fromfile(p, dtype=np.uint8)
+        img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+        if img is None:
+            raise RecordingError(f"{p}: not a readable image (it does not decode)")
+        if native is None:
+            native, first = (img.shape[1], img.shape[0]), p
+            size = target_size(*native)
+        elif (img.shape[1], img.shape[0]) != native:
+            raise RecordingError(f"{p}: {img.shape[1]}x{img.shape[0]}, but the first frame {first.name} is {native[0]}x{native[1]}; all frames must have one size")
+        frames.append(_resize(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), size))
+    return {"frames": np.stack(frames), "times": None, "fps": None, "native": native, "size": size, "label": str(path)}
+
+
+# ----------------------------------------------------------------- timing
+def _same_rate(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-4 * max(a, b)
+
+
+def _resample(frames: np.ndarray, times: np.ndarray, src_fps: float, n_rows: int, video_label: str, tactile_label: str) -> np.ndarray:
+    """Pick, for each 30 Hz tactile row, the video frame nearest in time (the earlier on a tie)."""
+    video_s = frames.shape[0] / src_fps
+    tactile_s = n_rows / DATASET_FPS
+    if abs(video_s - tactile_s) > max(1 / src_fps, 1 / DATASET_FPS) + 1e-9:
+        raise RecordingError(
+            f"{video_label} lasts {video_s:.3f} s ({frames.shape[0]} frames at {src_fps:g} fps) but {tactile_label} "
+            f"{tactile_s:.3f} s ({n_rows} rows at {DATASET_FPS} Hz): they must cover the same time"
+        )
+    want = np.arange(n_rows) / DATASET_FPS
+    if len(times) == 1:
+        return np.ascontiguousarray(np.repeat(frames, n_rows, axis=0))
+    right = np.clip(np.searchsorted(times, want), 1, len(times) - 1)
+    idx = np.where(want - times[right - 1] <= times[right] - want + 1e-9, right - 1, right)  # a tie: the earlier
+    return np.ascontiguousarray(frames[idx])
