@@ -40,7 +40,7 @@ MM = 1e-3
 
 @dataclass(frozen=True)
 class ContactParams:
-    normal_stiffness: float = 0.25  # N at 1 mm indentation, per taxel
+    normal_stiffness: float = 0.6  # N at 1 mm indentation, per taxel (before spreading)
     normal_exponent: float = 1.5
     shear_stiffness: float = 0.35  # N per mm of bristle deflection
     spread_sigma: float = 0.7e-3  # m
