@@ -32,7 +32,7 @@ FINGERS = {
     "ring": (-0.011, 0.092, (0.044, 0.028, 0.021)),
     "little": (-0.031, 0.084, (0.035, 0.021, 0.018)),
 }
-THUMB = (0.046, 0.022, (0.040, 0.032, 0.026))  # base x, base y, (metacarpal, proximal, distal)
+THUMB = (0.038, 0.022, (0.040, 0.032, 0.026))  # base x, base y, (metacarpal, proximal, distal)
 THUMB_SPLAY = 0.8
 
 LIMITS = {

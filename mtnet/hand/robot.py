@@ -26,6 +26,7 @@ SHELL_RGBA = (0.18, 0.19, 0.21, 1.0)
 PAD_RGBA = (0.86, 0.86, 0.82, 1.0)
 
 FINGER_WIDTH = 0.019
+ALONG_Y = (0.7071068, -0.7071068, 0.0, 0.0)  # turns a geom's z axis along the finger (y)
 FINGER_THICKNESS = 0.018
 
 # finger -> (base x, base y, [(segment, length, pad rows), ...])
@@ -34,7 +35,7 @@ FINGERS = {
     "middle": (0.0, 0.098, [("proximal", 0.048, 12), ("middle", 0.034, 10), ("distal", 0.027, 8)]),
     "ring": (-0.026, 0.095, [("proximal", 0.044, 12), ("middle", 0.031, 10), ("distal", 0.025, 8)]),
 }
-THUMB_BASE = (0.047, 0.028)
+THUMB_BASE = (0.040, 0.028)
 THUMB_SPLAY = 0.75  # radians the thumb's axis points away from the fingers' at rest
 THUMB = [("proximal", 0.036, 12), ("distal", 0.031, 12)]
 THUMB_METACARPAL = 0.036
@@ -76,11 +77,15 @@ def segment_geoms(length: float, rows: int | None) -> tuple[Geom, ...]:
         Geom("box", (FINGER_WIDTH / 2, length / 2 - 0.001, half_t), (0.0, length / 2, 0.0), role="shell", rgba=SHELL_RGBA),
     ]
     if rows:
+        # The pad is the top of a cylinder along the segment whose radius is
+        # the taxels' arc, so the rendered skin and the taxels coincide.
+        surface_z = half_t + PAD_THICKNESS - 0.0004
         geoms.append(
             Geom(
-                "box",
-                (PAD_COLUMNS * PITCH / 2 + 0.0008, rows * PITCH / 2 + 0.0008, PAD_THICKNESS / 2),
-                (0.0, length / 2, half_t + PAD_THICKNESS / 2 - 0.0004),
+                "cylinder",
+                (PAD_CURVATURE_RADIUS, rows * PITCH / 2 + 0.0008),
+                (0.0, length / 2, surface_z - PAD_CURVATURE_RADIUS),
+                ALONG_Y,
                 role="pad",
                 rgba=PAD_RGBA,
             )
@@ -96,7 +101,7 @@ def default_robot_hand() -> HandDescription:
             None,
             geoms=(
                 Geom("box", (0.042, 0.049, 0.013), (0.0, 0.048, -0.013 + 0.002), role="shell", rgba=SHELL_RGBA),
-                Geom("cylinder", (0.022, 0.02), (0.0, -0.015, -0.011), (0.7071068, 0.7071068, 0.0, 0.0), role="shell", rgba=SHELL_RGBA),
+                Geom("cylinder", (0.022, 0.02), (0.0, -0.015, -0.024), (0.7071068, 0.7071068, 0.0, 0.0), role="shell", rgba=SHELL_RGBA),
             ),
         )
     ]
