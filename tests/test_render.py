@@ -128,7 +128,7 @@ def test_robot_hand_fills_the_image_and_frames_are_not_black(robot_scene, robot_
     mask = differs(img, empty)
     assert 0.2 < mask.mean() < 0.8
     rows, cols = np.nonzero(mask)
-    assert cols.max() - cols.min() > 0.75 * W and rows.max() - rows.min() > 0.65 * H
+    assert cols.max() - cols.min() > 0.75 * W and rows.max() - rows.min() > 0.6 * H
     # the whole hand is in view, the camera matrices agree with the render
     mesh_points = np.concatenate([m.vertices for m in Kinematics(robot_hand).link_meshes(q).values()])
     uv = robot_scene.project(mesh_points)
@@ -288,7 +288,7 @@ def test_camera_matrices(robot_scene):
     assert np.allclose(robot_scene.project(np.array(look.camera_target)[None]), [[(W - 1) / 2, (H - 1) / 2]])
     # image-down (+y in OpenCV) is the camera's -up
     up_cam = t[:3, :3] @ np.asarray(look.camera_up)
-    assert up_cam[1] < -0.9
+    assert up_cam[1] < -0.8  # the up vector (-x) leaves the image plane by the 31 degree tilt
 
 
 def test_render_speed(robot_scene, robot_hand):

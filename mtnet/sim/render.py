@@ -40,12 +40,15 @@ from mtnet.geometry import axis_angle, look_at, matrix_to_quat
 
 #: The centre of the default robot hand at rest (hand frame, metres): the
 #: nominal camera looks at it.
-HAND_CENTRE = (0.040, 0.080, -0.010)
+HAND_CENTRE = (0.040, 0.092, -0.005)
 #: Nominal camera: distance from the target, direction from the target to the
-#: eye (slightly oblique, from the wrist side), image-up vector (-x: the
-#: fingers point to the image's right, the thumb down) and vertical field of view.
-CAMERA_DISTANCE = 0.31
-CAMERA_DIRECTION = (-0.06, -0.17, 1.0)
+#: eye and image-up vector (-x: the fingers point to the image's right, the
+#: thumb down), vertical field of view. The eye is 31 degrees off the palm
+#: normal, on the ring-finger side: an object pressing a pad still hides the
+#: contact, but its motion towards the pad shows in the image, not only as a
+#: change of scale along the line of sight.
+CAMERA_DISTANCE = 0.32
+CAMERA_DIRECTION = (-0.6, -0.1, 1.0)
 CAMERA_UP = (-1.0, 0.0, 0.0)
 CAMERA_FOVY = 39.0  # degrees
 BACKDROP_Z = -0.06
