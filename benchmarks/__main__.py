@@ -1,0 +1,47 @@
+"""``python -m benchmarks [generate|loader|all] [options]``: run, print, write docs/benchmarks.md."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from benchmarks import DOC, write_doc
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "all"])
+    p.add_argument("--quick", action="store_true", help="generate: 50 episodes + 10 sequences instead of 500 + 100, and extrapolate the full time")
+    p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
+    p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
+    p.add_argument("--keep", metavar="DIR", default=None, help="generate: keep the (last) generated dataset in DIR, e.g. for `loader --data DIR`")
+    p.add_argument("--data", metavar="DIR", default=None, help="loader: use this dataset instead of generating one")
+    p.add_argument("--episodes", type=int, default=100, help="loader: episodes to generate when --data is not given (default 100)")
+    p.add_argument("--no-write", action="store_true", help=f"print only; do not update {DOC.relative_to(DOC.parent.parent)}")
+    args = p.parse_args(argv)
+
+    results = []
+    if args.which in ("generate", "all"):
+        from benchmarks import bench_generate
+
+        results.append(bench_generate.run(quick=args.quick, repeats=args.repeats, workers=args.workers, keep=args.keep))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("loader", "all"):
+        from benchmarks import bench_loader
+
+        data = args.data
+        if data is None and args.which == "all" and args.keep:
+            data = args.keep  # measure the loader on the dataset just generated
+        results.append(bench_loader.run(data=data, episodes=args.episodes, repeats=args.repeats or 5))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if not args.no_write:
+        print(f"written to {DOC}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
