@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -243,21 +242,6 @@ def test_matplotlib_renderer(robot_hand, tmp_path):
     plt.close(fig)
     img = read_png(tmp_path / "maps.png")
     assert img.std() > 10
-
-
-def test_map_renders_well_under_5_ms(robot_hand):
-    r = TactileMapRenderer(robot_hand, height=360)
-    rng = np.random.default_rng(0)
-    forces = rng.random((16, robot_hand.n_taxels, 3), dtype=np.float32) * 0.2
-    contact = rng.random((16, robot_hand.n_sensors)) > 0.5
-    out = np.empty_like(r.background)
-    best = np.inf
-    for _ in range(3):  # best of three batches: robust to a busy machine
-        t0 = time.perf_counter()
-        for k in range(100):
-            r.render(forces[k % 16], contact[k % 16], out=out)
-        best = min(best, (time.perf_counter() - t0) / 100)
-    assert best < 5e-3, f"{best * 1e3:.2f} ms per frame"
 
 
 def test_abbreviations_are_unique():

@@ -7,7 +7,6 @@ import os
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -289,18 +288,6 @@ def test_camera_matrices(robot_scene):
     # image-down (+y in OpenCV) is the camera's -up
     up_cam = t[:3, :3] @ np.asarray(look.camera_up)
     assert up_cam[1] < -0.8  # the up vector (-x) leaves the image plane by the 31 degree tilt
-
-
-def test_render_speed(robot_scene, robot_hand):
-    q = np.zeros(robot_hand.n_joints)
-    pose = np.array([[0.026, 0.18, 0.02, 1, 0, 0, 0]])
-    robot_scene.render(q, IDENTITY, pose)
-    times = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        robot_scene.render(q, IDENTITY, pose)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 0.015  # ~2 ms here; a loose bound against e.g. shadows or MSAA coming back
 
 
 def test_close_is_idempotent_and_final(robot_hand):

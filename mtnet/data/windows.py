@@ -452,6 +452,39 @@ class WindowDataset(Dataset):
         w = np.where(pos, contact_share / n_pos, (1.0 - contact_share) / (n - n_pos))
         return torch.from_numpy(w.astype(np.float64))
 
+    # ------------------------------------------------------------ runs of consecutive windows
+    def run_starts(self, length: int) -> np.ndarray:
+        """Indices ``i`` such that windows ``i .. i + length - 1`` end on
+        consecutive frames of one source: a *run*, whose ``length + K - 1``
+        frames training encodes once each (see :meth:`run`)."""
+        n = len(self)
+        if length < 1 or n < length:
+            return np.zeros(0, dtype=np.int64)
+        starts = np.arange(n - length + 1)
+        same = self._src[starts] == self._src[starts + length - 1]
+        contiguous = self._end[starts + length - 1] - self._end[starts] == length - 1
+        return starts[same & contiguous]
+
+    def window_has_contact(self) -> np.ndarray:
+        """(len,) bool: the window's target frame has a sensor in contact."""
+        return self._has_contact
+
+    def run(self, start: int, length: int) -> dict:
+        """A run from :meth:`run_starts`: ``frames`` uint8 (length + K - 1, 3, H, W),
+        ``forces`` (length, N, 3) and ``contact`` (length, S) of its windows' targets."""
+        if not self.cache:
+            raise ValueError("runs need cache=True")
+        first_end, last = int(self._end[start]), start + length - 1
+        if self._src[start] != self._src[last] or self._end[last] - first_end != length - 1:
+            raise ValueError(f"windows {start}..{last} are not one run")
+        frames = self._frames.numpy()[first_end - self.k + 1 : first_end + length].copy()
+        targets = self._target[start : start + length]
+        return {
+            "frames": torch.from_numpy(frames),
+            "forces": torch.from_numpy(self._forces.numpy()[targets].copy()),
+            "contact": torch.from_numpy(self._contact.numpy()[targets].copy()),
+        }
+
     @property
     def nbytes(self) -> int:
         """Bytes held in memory by the cached arrays (0 with cache=False)."""
