@@ -115,3 +115,36 @@ def test_every_object_class_is_a_valid_solid(name):
     assert spec.sdf(inside[None])[0] < 0
     assert spec.sdf(np.array([[1.0, 1.0, 1.0]]))[0] > 0.5
     assert np.allclose(rot @ rot.T, np.eye(3))
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    name=st.sampled_from(ALL_OBJECTS),
+    seed=st.integers(0, 10_000),
+    depth=st.floats(0.0, 2.0),
+    slide=st.lists(st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6)), min_size=1, max_size=6),
+)
+def test_forces_are_sane_for_any_object_and_path(robot_hand, pad, name, seed, depth, slide):
+    """Property: for any object, indentation and sliding path, normal forces are
+    non-negative, shear stays inside the friction cone and nothing is NaN."""
+    pos, normal, shear_u, sensor, c = pad
+    spec, rot = sample_object(name, np.random.default_rng(seed))
+    from mtnet.sim.episode import contact_height
+
+    frame = np.stack([shear_u[c], np.cross(normal[c], shear_u[c]), normal[c]], axis=1)
+    r = frame @ rot
+    h0 = contact_height(spec, r, pos[robot_hand.taxel_sensor == sensor], pos[c], normal[c])
+    model = ContactModel(robot_hand, [spec])
+    offset = np.zeros(3)
+    for du, dv in slide:
+        offset += (du * shear_u[c] + dv * frame[:, 1]) * MM
+        pose = transform(r, pos[c] + normal[c] * (h0 - depth * MM) + offset)
+        f = model.step(pos, normal, shear_u, [pose])
+        assert np.isfinite(f).all()
+        assert (f[:, 0] >= -1e-12).all()
+        shear = np.linalg.norm(f[:, 1:], axis=1)
+        assert np.all(shear <= spec.friction * f[:, 0] + 1e-9)

@@ -89,13 +89,13 @@ import os
 import re
 import shutil
 import tempfile
-from fractions import Fraction
 from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
 
 from mtnet.data import format as fmt
+from mtnet.video import resize_frame as _resize
 
 DATASET_FPS = 30
 PAIRED_RATE_TOLERANCE = 0.002  # 29.97 fps paired frame by frame counts as 30 Hz
@@ -690,78 +690,14 @@ def _load_joints(src, hand, n_rows: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------- images
-def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    w, h = size
-    if img.shape[1] == w and img.shape[0] == h:
-        return img
-    shrink = w * h < img.shape[0] * img.shape[1]
-    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
 def _decode_video(path: Path, target_size: Callable[[int, int], tuple[int, int]]) -> dict:
-    """Decode every frame of ``path`` with PyAV -> frames (T, H, W, 3) RGB, times, fps."""
-    import av
+    """Decode every frame of ``path`` (see :func:`mtnet.video.decode_video`)."""
+    from mtnet.video import VideoError, decode_video
 
-    if not path.is_file():
-        raise RecordingError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
-    if path.stat().st_size == 0:
-        raise RecordingError(f"{path}: empty file, not a video")
-    frames: list[np.ndarray] = []
-    times: list[float | None] = []
-    native = size = None
     try:
-        container = av.open(str(path))
-    except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{path}: not a video file FFmpeg can read, or truncated ({_av_reason(exc)})") from None
-    with container:
-        if not container.streams.video:
-            raise RecordingError(f"{path}: holds no video stream")
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        declared = int(stream.frames or 0)
-        rate = stream.average_rate or stream.guessed_rate
-        try:
-            for frame in container.decode(stream):
-                img = frame.to_ndarray(format="rgb24")
-                if native is None:
-                    native = (img.shape[1], img.shape[0])
-                    size = target_size(*native)
-                elif (img.shape[1], img.shape[0]) != native:
-                    raise RecordingError(
-                        f"{path}: frame {len(frames)} is {img.shape[1]}x{img.shape[0]}, but the video started at {native[0]}x{native[1]}"
-                    )
-                frames.append(_resize(img, size))
-                times.append(frame.time)
-        except RecordingError:
-            raise
-        except (av.error.FFmpegError, OSError, ValueError) as exc:
-            raise RecordingError(
-                f"{path}: decoding failed at frame {len(frames)} ({_av_reason(exc)}); the video is truncated or corrupt"
-            ) from None
-    if not frames:
-        raise RecordingError(f"{path}: the video has no frames")
-    if declared and len(frames) < declared:
-        raise RecordingError(f"{path}: only {len(frames)} of the {declared} frames its header declares decode; the video is truncated")
-    fps = float(Fraction(rate)) if rate else None
-    if fps is None or not math.isfinite(fps) or fps <= 0:
-        known = [t for t in times if t is not None]
-        if len(known) >= 2 and known[-1] > known[0]:
-            fps = (len(known) - 1) / (known[-1] - known[0])
-        else:
-            raise RecordingError(f"{path}: the video's frame rate is unknown; convert it to a constant-rate video")
-    if any(t is None for t in times):
-        t = np.arange(len(frames)) / fps
-    else:
-        t = np.asarray(times, dtype=np.float64)
-        t = t - t[0]
-    return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path)}
-
-
-def _av_reason(exc: Exception) -> str:
-    msg = getattr(exc, "strerror", None) or str(exc)
-    return f"{type(exc).__name__}: {msg}"
+        return decode_video(path, target_size)
+    except VideoError as exc:
+        raise RecordingError(str(exc)) from None
 
 
 def _natural_key(name: str) -> list:

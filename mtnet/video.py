@@ -1,0 +1,98 @@
+"""Video files: decoding (PyAV, FFmpeg inside) with validation."""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+
+class VideoError(ValueError):
+    """A file that does not decode as a usable video; the message says why."""
+
+
+def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize an image to ``size`` (w, h): area interpolation to shrink, linear to grow."""
+    w, h = size
+    if img.shape[1] == w and img.shape[0] == h:
+        return img
+    shrink = w * h < img.shape[0] * img.shape[1]
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, int]] | None = None) -> dict:
+    """Decode every frame of ``path`` with PyAV -> dict with ``frames`` (T, H, W, 3)
+    RGB uint8, ``times`` (s, from 0), ``fps``, ``native`` and ``size`` (w, h).
+
+    The file is validated by decoding it, not by its name: a file that is not
+    a video, holds no video stream, has no frames, changes size or is
+    truncated raises :class:`VideoError`. ``target_size(w, h) -> (w, h)``
+    resizes the frames (area interpolation)."""
+    import av
+
+    path = Path(path)
+    if target_size is None:
+        target_size = lambda w, h: (w, h)  # noqa: E731
+
+    if not path.is_file():
+        raise VideoError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
+    if path.stat().st_size == 0:
+        raise VideoError(f"{path}: empty file, not a video")
+    frames: list[np.ndarray] = []
+    times: list[float | None] = []
+    native = size = None
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
+        raise VideoError(f"{path}: not a video file FFmpeg can read, or truncated ({_av_reason(exc)})") from None
+    with container:
+        if not container.streams.video:
+            raise VideoError(f"{path}: holds no video stream")
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        declared = int(stream.frames or 0)
+        rate = stream.average_rate or stream.guessed_rate
+        try:
+            for frame in container.decode(stream):
+                img = frame.to_ndarray(format="rgb24")
+                if native is None:
+                    native = (img.shape[1], img.shape[0])
+                    size = target_size(*native)
+                elif (img.shape[1], img.shape[0]) != native:
+                    raise VideoError(
+                        f"{path}: frame {len(frames)} is {img.shape[1]}x{img.shape[0]}, but the video started at {native[0]}x{native[1]}"
+                    )
+                frames.append(resize_frame(img, size))
+                times.append(frame.time)
+        except VideoError:
+            raise
+        except (av.error.FFmpegError, OSError, ValueError) as exc:
+            raise VideoError(
+                f"{path}: decoding failed at frame {len(frames)} ({_av_reason(exc)}); the video is truncated or corrupt"
+            ) from None
+    if not frames:
+        raise VideoError(f"{path}: the video has no frames")
+    if declared and len(frames) < declared:
+        raise VideoError(f"{path}: only {len(frames)} of the {declared} frames its header declares decode; the video is truncated")
+    fps = float(Fraction(rate)) if rate else None
+    if fps is None or not math.isfinite(fps) or fps <= 0:
+        known = [t for t in times if t is not None]
+        if len(known) >= 2 and known[-1] > known[0]:
+            fps = (len(known) - 1) / (known[-1] - known[0])
+        else:
+            raise VideoError(f"{path}: the video's frame rate is unknown; convert it to a constant-rate video")
+    if any(t is None for t in times):
+        t = np.arange(len(frames)) / fps
+    else:
+        t = np.asarray(times, dtype=np.float64)
+        t = t - t[0]
+    return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path)}
+
+
+def _av_reason(exc: Exception) -> str:
+    msg = getattr(exc, "strerror", None) or str(exc)
+    return f"{type(exc).__name__}: {msg}"
