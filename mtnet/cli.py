@@ -23,6 +23,7 @@ def friendly_errors(func):
         try:
             return func(*args, **kwargs)
         except (DatasetFormatError, HandFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
+            # CheckpointError and PredictionInputError are ValueErrors too
             raise click.ClickException(str(exc)) from None
         except RuntimeError as exc:
             from mtnet.sim.render import RenderError
@@ -130,6 +131,106 @@ def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, spl
     hand = HandDescription.load(hand_file) if hand_file else None
     result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand, contact=contact, joints=joints, split=split, fps=fps, name=name)
     click.echo(format_result(result))
+
+
+# --------------------------------------------------------------------- models
+def _train_config(preset_name: str, config_file: Path | None):
+    """A preset, with the fields of a JSON file (if given) laid over it."""
+    from mtnet.train import TrainConfig, preset
+
+    cfg = preset(preset_name)
+    if config_file:
+        merged = cfg.to_dict()
+        try:
+            overrides = json.loads(config_file.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{config_file}: not valid JSON ({exc})") from None
+        for key in ("model", "loss"):
+            merged[key].update(overrides.pop(key, {}))
+        merged.update(overrides)
+        try:
+            cfg = TrainConfig.from_dict(merged)
+        except TypeError as exc:
+            raise ValueError(f"{config_file}: {exc}") from None
+    return cfg
+
+
+@main.command("train")
+@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Dataset directory (its train split).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run directory for checkpoints and logs.")
+@click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
+@click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
+@click.option("--ablate", default=None, type=click.Choice(["none", "unaligned", "no_distribution", "no_representational", "no_relational"]), help="Table S1 variant.")
+@click.option("--seed", default=None, type=int)
+@click.option("--steps", default=None, type=int, help="Override the preset's step count.")
+@click.option("--resume", is_flag=True, help="Continue from the run directory's last checkpoint.")
+@click.option("--quiet", is_flag=True)
+@friendly_errors
+def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, quiet):
+    """Train MTNet (progress bar; losses to CSV, TensorBoard and a PNG)."""
+    from mtnet.train import train
+
+    cfg = _train_config(preset, config_file)
+    if ablate:
+        cfg.loss.ablate = ablate
+    if seed is not None:
+        cfg.seed = seed
+    if steps is not None:
+        cfg.steps = steps
+    run = train(data, out, cfg, resume=resume, progress=not quiet)
+    click.echo(f"checkpoint and logs in {run}")
+
+
+@main.command("eval")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="Run directory [default: the shipped demo model].")
+@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--split", default="test", type=click.Choice(["train", "val", "test"]), show_default=True)
+@click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the metrics as JSON.")
+@click.option("--markdown", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the metrics table as Markdown.")
+@click.option("--figures", default=None, type=click.Path(file_okay=False, path_type=Path), help="Directory for prediction-versus-truth figures.")
+@click.option("--quiet", is_flag=True)
+@friendly_errors
+def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
+    """The five metrics on a split: overall, per sensor, seen vs unseen objects."""
+    from mtnet.evaluate import evaluate, markdown_table, write_outputs
+
+    result = evaluate(checkpoint, data, split=split, figures=figures, progress=not quiet)
+    write_outputs(result, json_file, markdown)
+    click.echo(markdown_table(result))
+
+
+@main.command("ablate")
+@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--seeds", default=3, show_default=True, help="Runs per variant (seeds 0 .. N-1).")
+@click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
+@click.option("--steps", default=None, type=int, help="Override the preset's step count.")
+@click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
+@click.option("--variant", "variants", multiple=True, type=click.Choice(["unaligned", "no_distribution", "no_representational", "no_relational", "none"]), help="Only these variants [default: all five].")
+@click.option("--quiet", is_flag=True)
+@friendly_errors
+def ablate_cmd(data, out, seeds, preset, steps, config_file, variants, quiet):
+    """Table S1: train and evaluate the five variants over N seeds (resumable)."""
+    from mtnet.ablate import ablation_table, run_ablation
+
+    cfg = _train_config(preset, config_file)
+    if steps is not None:
+        cfg.steps = steps
+    summary = run_ablation(data, out, cfg, seeds=range(seeds), variants=variants or None, progress=not quiet)
+    click.echo(ablation_table(summary))
+
+
+@main.command("predict")
+@click.argument("video", type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="Run directory [default: the shipped demo model].")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Output .npz (or .json).")
+@friendly_errors
+def predict_cmd(video, checkpoint, out):
+    """Per-frame forces, contact states and per-finger maxima of a video."""
+    from mtnet.predict import Predictor, predict_video_file
+
+    result = predict_video_file(Predictor(checkpoint), video, out)
+    click.echo(f"{result['frames']} frames ({result['predicted']} predicted) -> {out}")
 
 
 # --------------------------------------------------------------------- hand

@@ -1,0 +1,122 @@
+"""Checkpoints: weights as safetensors, everything else as JSON.
+
+A run directory holds ``model.safetensors`` (the weights; never a pickle),
+``checkpoint.json`` (format, model and training configuration, the whole
+hand description and its identity, step, metrics) and, for resuming only,
+``state.pt`` (optimiser moments, read with ``weights_only=True``) and
+``state.json`` (the step and the batch sampler's random state).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from mtnet.io import atomic_path, atomic_write_text
+
+FORMAT_NAME = "mtnet-checkpoint"
+FORMAT_VERSION = 1
+WEIGHTS = "model.safetensors"
+INFO = "checkpoint.json"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt or made for something else; the message says what."""
+
+
+def save_checkpoint(out: str | Path, model, hand, train_config: dict, extra: dict | None = None) -> Path:
+    from safetensors.torch import save_file
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    with atomic_path(out / WEIGHTS) as tmp:
+        save_file(tensors, str(tmp), metadata={"format": FORMAT_NAME, "hand_identity": hand.identity()})
+    info = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "model": "mtnet",
+        "model_config": model.config.to_dict(),
+        "train_config": train_config,
+        "hand_identity": hand.identity(),
+        "hand": hand.to_dict(),
+        "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **(extra or {}),
+    }
+    old = read_info(out) if (out / INFO).exists() else {}
+    if "metrics" in old and "metrics" not in info:
+        info["metrics"] = old["metrics"]
+    atomic_write_text(out / INFO, json.dumps(info, indent=1))
+    return out
+
+
+def read_info(path: str | Path) -> dict:
+    path = Path(path)
+    info_path = path / INFO if path.is_dir() else path.with_name(INFO)
+    try:
+        info = json.loads(info_path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{info_path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}") from None
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{info_path}: not valid JSON ({exc})") from None
+    if info.get("format") != FORMAT_NAME:
+        raise CheckpointError(f"{info_path}: not a Mirror Touch checkpoint")
+    if info.get("version") != FORMAT_VERSION:
+        raise CheckpointError(f"{info_path}: checkpoint version {info.get('version')!r}, this mtnet reads {FORMAT_VERSION}")
+    return info
+
+
+def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
+    """Load a run directory (or its ``model.safetensors``) -> (model in eval mode, info).
+
+    With ``hand`` given, a checkpoint made for another hand is refused.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    from mtnet.hand.description import HandDescription
+    from mtnet.models.mtnet import MTNet, MTNetConfig
+
+    path = Path(path)
+    run = path if path.is_dir() else path.parent
+    info = read_info(run)
+    ckpt_hand = HandDescription.from_dict(info["hand"], source=str(run / INFO))
+    if hand is not None and hand.identity() != info["hand_identity"]:
+        raise CheckpointError(
+            f"{run}: this checkpoint was trained for hand {info['hand']['name']!r} "
+            f"({ckpt_hand.n_taxels} taxels, identity {info['hand_identity']}), not for hand {hand.name!r} "
+            f"({hand.n_taxels} taxels, identity {hand.identity()}); train one for this hand"
+        )
+    weights = run / WEIGHTS
+    try:
+        state = load_file(str(weights), device=map_location)
+    except FileNotFoundError:
+        raise CheckpointError(f"{weights}: not found") from None
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{weights}: not a readable safetensors file (truncated or another format: {exc})") from None
+    model = MTNet(ckpt_hand, MTNetConfig.from_dict(info["model_config"]))
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise CheckpointError(f"{weights}: weights do not fit the model its {INFO} describes ({str(exc)[:300]})") from None
+    model.eval()
+    return model, info
+
+
+def save_training_state(out: Path, model, optimiser, sampler, step: int) -> None:
+    with atomic_path(out / "state.pt") as tmp:
+        torch.save({"optimiser": optimiser.state_dict(), "model": model.state_dict()}, tmp)
+    atomic_write_text(out / "state.json", json.dumps({"step": step, "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}))
+
+
+def load_training_state(out: Path, model, optimiser, sampler) -> int:
+    state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
+    model.load_state_dict(state["model"])
+    optimiser.load_state_dict(state["optimiser"])
+    meta = json.loads((out / "state.json").read_text())
+    sampler.rng.bit_generator.state = meta["sampler_rng"]
+    torch.set_rng_state(torch.tensor(meta["torch_rng"], dtype=torch.uint8))
+    return int(meta["step"])

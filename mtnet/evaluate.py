@@ -1,0 +1,146 @@
+"""Evaluation: the five metrics on a split, overall, per sensor, seen vs unseen objects.
+
+Every episode of the split is predicted frame by frame (each frame encoded
+once, windows of K frames); frames 0 .. K-2 have no full window and are left
+out of both prediction and truth. Predicted contact states, for T-IoU and
+W-F1, come from the predicted forces with the same threshold as the truth
+(a sensor's largest taxel force above 0.05 N), as DESIGN.md section 7
+defines them; the contact head's own states are reported beside them
+(``*_head`` keys) for reference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.data import format as fmt
+
+METRICS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1")
+PAPER_ALIGNED = {"nrmse": 0.0102, "s_cossim": 0.6097, "s_ccc": 0.9664, "t_iou": 0.8814, "w_f1": 0.7920}
+LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-CCC", "t_iou": "T-IoU", "w_f1": "W-F1"}
+
+
+def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from mtnet.metrics import MetricAccumulator
+    from mtnet.predict import Predictor
+
+    data = Path(data)
+    manifest = fmt.read_manifest(data)
+    hand = fmt.load_hand(data)
+    predictor = Predictor(checkpoint, hand=hand)
+    k = predictor.k
+    episodes = [e for e in manifest["episodes"] if e["split"] == split]
+    if not episodes:
+        raise ValueError(f"{data}: no episodes in split {split!r}")
+    threshold = 0.05
+    acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
+    shown = []
+    for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
+        ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
+        if ep.n_frames < k:
+            continue
+        pred = predictor.predict_video(ep.frames)
+        true = ep.forces[k - 1 :]
+        acc["all"].add_episode(pred.forces, true)
+        acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
+        acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
+        if figures is not None and len(shown) < n_figures and ep.contact.any():
+            shown.append((e, ep, pred))
+    overall = acc["all"].result()
+    result = {
+        "split": split,
+        "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
+        "data": str(data),
+        "episodes": len(episodes),
+        **{m: overall[m] for m in METRICS},
+        "overall": overall,
+        "seen_objects": acc["seen"].result(),
+        "unseen_objects": acc["unseen"].result(),
+        "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
+        "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
+        "paper_aligned_mtnet": PAPER_ALIGNED,
+    }
+    if figures is not None:
+        result["figures"] = [str(p) for p in prediction_figures(shown, hand, Path(figures), k)]
+    return _clean(result)
+
+
+def _clean(value):
+    """JSON-safe: numpy scalars to floats, NaN to None."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def markdown_table(result: dict) -> str:
+    def fmt_v(v):
+        return "n/a" if v is None else f"{v:.4f}"
+
+    rows = [
+        "| set | episodes | " + " | ".join(LABELS[m] for m in METRICS) + " |",
+        "|---|---|" + "---|" * len(METRICS),
+    ]
+    for name, key in (("all", "overall"), ("seen objects", "seen_objects"), ("unseen objects", "unseen_objects")):
+        r = result[key]
+        rows.append(f"| {name} | {r.get('episodes', '')} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
+    rows.append("| paper, aligned MTNet (its real data) | | " + " | ".join(fmt_v(PAPER_ALIGNED[m]) for m in METRICS) + " |")
+    lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`.", "", *rows, ""]
+    lines += ["Per sensor:", "", "| sensor | " + " | ".join(LABELS[m] for m in METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    for name, r in result["per_sensor"].items():
+        lines.append(f"| {name} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def prediction_figures(shown, hand, out: Path, k: int) -> list[Path]:
+    """The paper's Fig. 2b: frames with the true and predicted taxel maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mtnet.viz import draw_tactile_map
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for e, ep, pred in shown:
+        contact_frames = np.flatnonzero(ep.contact[k - 1 :].any(1))
+        idx = np.unique(np.linspace(max(contact_frames[0] - 3, 0), min(contact_frames[-1] + 3, len(pred.forces) - 1), 5).astype(int))
+        fig, axes = plt.subplots(3, len(idx), figsize=(3.2 * len(idx), 8.6))
+        axes = np.atleast_2d(axes).reshape(3, -1)
+        peak = max(0.2, float(np.linalg.norm(ep.forces, axis=-1).max()))
+        for col, i in enumerate(idx):
+            t = i + k - 1
+            axes[0, col].imshow(ep.frames[t])
+            axes[0, col].set_title(f"frame {t}", fontsize=9)
+            axes[0, col].axis("off")
+            draw_tactile_map(axes[1, col], hand, ep.forces[t], ep.contact[t], max_force=peak)
+            draw_tactile_map(axes[2, col], hand, pred.forces[i], None, max_force=peak)
+        axes[1, 0].set_ylabel("true", fontsize=11)
+        axes[2, 0].set_ylabel("predicted", fontsize=11)
+        fig.suptitle(f"episode {e['id']} ({e['object']}{', unseen object' if e.get('unseen_object') else ''}): true (middle) and predicted (bottom) |F| per taxel, 0-{peak:.2f} N")
+        fig.tight_layout()
+        path = out / f"prediction_episode_{e['id']:05d}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def write_outputs(result: dict, json_path: str | Path | None, markdown_path: str | Path | None) -> None:
+    from mtnet.io import atomic_write_text
+
+    if json_path:
+        atomic_write_text(Path(json_path), json.dumps(result, indent=1))
+    if markdown_path:
+        atomic_write_text(Path(markdown_path), markdown_table(result))

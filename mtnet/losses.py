@@ -1,0 +1,207 @@
+"""The eleven MTNet losses (DESIGN.md section 5), each a small function.
+
+| # | name | group |
+|---|---|---|
+| 1 | ``wmse_visual`` | reconstruction |
+| 2 | ``wmae_visual`` | reconstruction |
+| 3 | ``wmse_tactile`` | reconstruction |
+| 4 | ``wmae_tactile`` | reconstruction |
+| 5 | ``bce_contact`` | reconstruction |
+| 6 | ``kl_visual`` KL(q_v || p_v) | distribution |
+| 7 | ``kl_tactile`` KL(q_t || N(0, I)) | distribution |
+| 8 | ``kl_momentum_prior`` KL(q̄_t || p_v) | distribution |
+| 9 | ``kl_momentum_posterior`` KL(q̄_t || q_v) | distribution |
+| 10 | ``infonce`` force-aware InfoNCE of Z_v and Z_t | representational |
+| 11 | ``relational`` pairwise-distance discrepancy of Z_v and Z_t | relational |
+
+Ablations (Table S1) switch groups off: ``no_distribution`` drops 8-9,
+``no_representational`` drops 10, ``no_relational`` drops 11, ``unaligned``
+keeps the five reconstruction losses only (and the model decodes the visual
+path from p_v directly).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn.functional as F
+
+LOSS_NAMES = (
+    "wmse_visual",
+    "wmae_visual",
+    "wmse_tactile",
+    "wmae_tactile",
+    "bce_contact",
+    "kl_visual",
+    "kl_tactile",
+    "kl_momentum_prior",
+    "kl_momentum_posterior",
+    "infonce",
+    "relational",
+)
+GROUPS = {
+    "reconstruction": LOSS_NAMES[:5],
+    "distribution": LOSS_NAMES[5:9],
+    "representational": ("infonce",),
+    "relational": ("relational",),
+}
+ABLATIONS = {
+    "none": (),
+    "unaligned": LOSS_NAMES[5:],
+    "no_distribution": ("kl_momentum_prior", "kl_momentum_posterior"),
+    "no_representational": ("infonce",),
+    "no_relational": ("relational",),
+}
+
+
+@dataclass
+class LossConfig:
+    weights: dict[str, float] = field(
+        default_factory=lambda: {
+            "wmse_visual": 1.0,
+            "wmae_visual": 1.0,
+            "wmse_tactile": 1.0,
+            "wmae_tactile": 1.0,
+            "bce_contact": 1.0,
+            "kl_visual": 0.01,
+            "kl_tactile": 0.001,
+            "kl_momentum_prior": 0.01,
+            "kl_momentum_posterior": 0.01,
+            "infonce": 0.1,
+            "relational": 0.1,
+        }
+    )
+    contact_weight: float = 10.0  # weight of taxels on sensors in contact, background 1
+    force_scale: float = 0.5  # newtons: reconstruction errors are taken on forces / force_scale
+    temperature: float = 0.1  # InfoNCE logits
+    force_temperature: float = 0.1  # softness of the force-aware targets
+    ablate: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.ablate not in ABLATIONS:
+            raise ValueError(f"unknown ablation {self.ablate!r}; choose one of {', '.join(ABLATIONS)}")
+        unknown = set(self.weights) - set(LOSS_NAMES)
+        if unknown:
+            raise ValueError(f"unknown loss weights: {', '.join(sorted(unknown))}")
+
+    def active(self) -> tuple[str, ...]:
+        """The losses this configuration trains with."""
+        off = set(ABLATIONS[self.ablate])
+        return tuple(n for n in LOSS_NAMES if n not in off and self.weights.get(n, 0.0) != 0.0)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# ----------------------------------------------------------------- reconstruction
+def taxel_weights(contact: torch.Tensor, taxel_sensor: torch.Tensor, contact_weight: float) -> torch.Tensor:
+    """(B, S) contact states -> (B, N) weights: ``contact_weight`` on taxels of
+    sensors in contact, 1 elsewhere."""
+    return 1.0 + (contact_weight - 1.0) * contact[:, taxel_sensor].float()
+
+
+def weighted_mse(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Contact-weighted MSE over (B, N, 3): sum_i w_i |e_i|^2 / (3 sum_i w_i)."""
+    return ((pred - target) ** 2 * weights[..., None]).sum() / (3 * weights.sum())
+
+
+def weighted_mae(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    return ((pred - target).abs() * weights[..., None]).sum() / (3 * weights.sum())
+
+
+def contact_bce(logits: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    return F.binary_cross_entropy_with_logits(logits, contact.float())
+
+
+# ----------------------------------------------------------------- distribution
+def kl_gaussians(mean_q: torch.Tensor, logvar_q: torch.Tensor, mean_p: torch.Tensor, logvar_p: torch.Tensor) -> torch.Tensor:
+    """KL(q || p) of diagonal Gaussians, summed over dimensions, mean over the batch."""
+    kl = 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mean_q - mean_p) ** 2) / logvar_p.exp() - 1.0)
+    return kl.sum(-1).mean()
+
+
+def kl_standard_normal(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    return kl_gaussians(mean, logvar, torch.zeros_like(mean), torch.zeros_like(logvar))
+
+
+# ----------------------------------------------------------------- representational
+def sensor_signature(forces: torch.Tensor, taxel_sensor: torch.Tensor, n_sensors: int) -> torch.Tensor:
+    """(B, N, 3) forces -> (B, S + 1) sensor-level force sums plus a
+    "no contact" component, so two touch-free samples count as alike."""
+    mag = forces.norm(dim=-1)
+    per_sensor = torch.zeros(forces.shape[0], n_sensors, device=forces.device, dtype=forces.dtype)
+    per_sensor.index_add_(1, taxel_sensor, mag)
+    idle = (per_sensor.sum(1, keepdim=True) < 1e-6).to(forces.dtype)
+    return torch.cat([per_sensor, idle], dim=1)
+
+
+def force_aware_targets(signature: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Soft InfoNCE targets: row-softmax of the cosine similarity of the
+    samples' sensor-level forces; a sample is always its own best match."""
+    sig = F.normalize(signature, dim=-1)
+    sim = sig @ sig.T
+    return torch.softmax(sim / temperature, dim=1)
+
+
+def force_aware_infonce(z_v: torch.Tensor, z_t: torch.Tensor, targets: torch.Tensor, temperature: float) -> torch.Tensor:
+    """In-batch contrast of unit-norm projections (B, P): cross-entropy of the
+    similarity logits against the soft targets, both directions."""
+    logits = z_v @ z_t.T / temperature
+    v2t = -(targets * F.log_softmax(logits, dim=1)).sum(1).mean()
+    t2v = -(targets.T * F.log_softmax(logits.T, dim=1)).sum(1).mean()
+    return 0.5 * (v2t + t2v)
+
+
+# ----------------------------------------------------------------- relational
+def normalized_distances(z: torch.Tensor) -> torch.Tensor:
+    """(B, D) -> (B, B) pairwise Euclidean distances divided by their mean."""
+    d = torch.cdist(z, z)
+    return d / d.mean().clamp_min(1e-8)
+
+
+def relational_loss(z_v: torch.Tensor, z_t: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference of the batch's normalised distance matrices."""
+    return ((normalized_distances(z_v) - normalized_distances(z_t)) ** 2).mean()
+
+
+# ----------------------------------------------------------------- all together
+def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor, taxel_sensor: torch.Tensor, cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """Every active loss of a training pass (an ``MTNetOutput``), unweighted,
+    plus ``total`` (the weighted sum). Inactive losses are absent."""
+    active = cfg.active()
+    n_sensors = target_contact.shape[1]
+    w = taxel_weights(target_contact, taxel_sensor, cfg.contact_weight)
+    s = cfg.force_scale
+    t = target_forces / s
+    terms: dict[str, torch.Tensor] = {}
+
+    def want(name: str) -> bool:
+        return name in active
+
+    if want("wmse_visual"):
+        terms["wmse_visual"] = weighted_mse(out.forces_visual / s, t, w)
+    if want("wmae_visual"):
+        terms["wmae_visual"] = weighted_mae(out.forces_visual / s, t, w)
+    if want("wmse_tactile"):
+        terms["wmse_tactile"] = weighted_mse(out.forces_tactile / s, t, w)
+    if want("wmae_tactile"):
+        terms["wmae_tactile"] = weighted_mae(out.forces_tactile / s, t, w)
+    if want("bce_contact"):
+        terms["bce_contact"] = 0.5 * (contact_bce(out.contact_visual, target_contact) + contact_bce(out.contact_tactile, target_contact))
+    qv, qt, qb, pv = out.posterior_visual, out.posterior_tactile, out.posterior_momentum, out.prior
+    if want("kl_visual") and qv is not None:
+        terms["kl_visual"] = kl_gaussians(qv.mean, qv.logvar, pv.mean, pv.logvar)
+    if want("kl_tactile"):
+        terms["kl_tactile"] = kl_standard_normal(qt.mean, qt.logvar)
+    if want("kl_momentum_prior"):
+        terms["kl_momentum_prior"] = kl_gaussians(qb.mean.detach(), qb.logvar.detach(), pv.mean, pv.logvar)
+    if want("kl_momentum_posterior") and qv is not None:
+        terms["kl_momentum_posterior"] = kl_gaussians(qb.mean.detach(), qb.logvar.detach(), qv.mean, qv.logvar)
+    if want("infonce"):
+        targets = force_aware_targets(sensor_signature(target_forces, taxel_sensor, n_sensors), cfg.force_temperature)
+        terms["infonce"] = force_aware_infonce(out.proj_visual, out.proj_tactile, targets, cfg.temperature)
+    if want("relational"):
+        terms["relational"] = relational_loss(out.z_visual, out.z_tactile)
+    terms["total"] = sum(cfg.weights[name] * value for name, value in terms.items())
+    return terms

@@ -1,0 +1,285 @@
+"""MTNet: visual and tactile pathways meeting in one latent space (DESIGN.md section 5).
+
+Shapes: B batch, K frames, N taxels, S sensors, D feature size, L latent size.
+
+* Visual pathway ``E_v``: a ResNet applied to every frame (shared weights),
+  then temporal fusion of the K per-frame features into ``Z_v`` (B, D).
+  Frames are encoded one by one so a stream can reuse the last K-1.
+* Tactile pathway ``E_t``: a PointNet over the taxels, per taxel
+  ``[x_i, f_i, |f_i|]``, shared MLP, max and mean pooling -> ``Z_t`` (B, D).
+* Latent heads, diagonal Gaussians: visual prior ``p_v(z | Z_v)``, visual
+  posterior ``q_v(z | Z_v, Z_t)``, tactile posterior ``q_t(z | Z_t)``; an EMA
+  copy of the tactile pathway and head gives ``q̄_t``.
+* Shared decoder ``D(z, x_i) -> f_i`` for every taxel, conditioned on its
+  canonical coordinates; a contact head ``C(z) -> S`` logits; the taxel
+  output is multiplied by its sensor's contact probability.
+* Inference uses the mean of ``p_v`` alone.
+
+Every size that depends on the hand (N, S, the taxel coordinates) comes from
+the :class:`~mtnet.hand.description.HandDescription` given at construction.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mtnet.models.resnet import ResNetEncoder
+
+
+@dataclass
+class MTNetConfig:
+    k: int = 5
+    image_height: int = 120
+    image_width: int = 160
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    blocks_per_stage: int = 1
+    feature_dim: int = 128
+    latent_dim: int = 32
+    tactile_hidden: tuple[int, ...] = (64, 128)
+    decoder_hidden: int = 128
+    decoder_layers: int = 2
+    taxel_frequencies: int = 6
+    contrast_dim: int = 64
+    force_scale: float = 0.5  # newtons: forces are divided by it inside the model
+    ema_momentum: float = 0.99
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["channels"] = list(self.channels)
+        d["tactile_hidden"] = list(self.tactile_hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MTNetConfig":
+        d = dict(d)
+        for key in ("channels", "tactile_hidden"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+
+@dataclass
+class Gaussian:
+    """A diagonal Gaussian: mean and log-variance, (B, L) each."""
+
+    mean: torch.Tensor
+    logvar: torch.Tensor
+
+    def sample(self) -> torch.Tensor:
+        return self.mean + torch.randn_like(self.mean) * torch.exp(0.5 * self.logvar)
+
+    def detach(self) -> "Gaussian":
+        return Gaussian(self.mean.detach(), self.logvar.detach())
+
+
+def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(nn.SiLU())
+    return nn.Sequential(*layers)
+
+
+class GaussianHead(nn.Module):
+    def __init__(self, din: int, latent: int, hidden: int):
+        super().__init__()
+        self.net = mlp([din, hidden, 2 * latent])
+
+    def forward(self, x: torch.Tensor) -> Gaussian:
+        mean, logvar = self.net(x).chunk(2, dim=-1)
+        return Gaussian(mean, logvar.clamp(-10.0, 6.0))
+
+
+def taxel_geometry(hand) -> tuple[np.ndarray, np.ndarray]:
+    """Canonical taxel coordinates normalised to about [-1, 1], and sensor ids."""
+    pos = hand.taxel_pos
+    centre = (pos.max(0) + pos.min(0)) / 2
+    scale = (pos.max(0) - pos.min(0)).max() / 2
+    return ((pos - centre) / scale).astype(np.float32), hand.taxel_sensor.astype(np.int64)
+
+
+class TactileEncoder(nn.Module):
+    """PointNet: per taxel [x, f, |f|] -> shared MLP -> max + mean pooling."""
+
+    def __init__(self, hidden: tuple[int, ...], out_dim: int):
+        super().__init__()
+        self.point = mlp([7, *hidden], last_activation=True)
+        self.out = mlp([2 * hidden[-1], out_dim, out_dim])
+
+    def forward(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
+        b, n, _ = forces.shape
+        x = torch.cat([coords.expand(b, n, 3), forces, forces.norm(dim=-1, keepdim=True)], dim=-1)
+        h = self.point(x)
+        return self.out(torch.cat([h.max(dim=1).values, h.mean(dim=1)], dim=-1))
+
+
+class TaxelDecoder(nn.Module):
+    """D(z, x_i): one MLP shared by every taxel, conditioned on its coordinates.
+
+    The first layer splits into a per-taxel part (of fixed Fourier features of
+    x_i, computed once) and a per-sample part (of z), added: the same as an
+    MLP on [z, x_i] at a fraction of the cost.
+    """
+
+    def __init__(self, latent: int, hidden: int, layers: int, frequencies: int):
+        super().__init__()
+        self.frequencies = frequencies
+        self.taxel_in = nn.Linear(3 + 6 * frequencies, hidden)
+        self.latent_in = nn.Linear(latent, hidden)
+        self.body = nn.Sequential(*[m for _ in range(layers - 1) for m in (nn.SiLU(), nn.Linear(hidden, hidden))], nn.SiLU(), nn.Linear(hidden, 3))
+
+    def embed(self, coords: torch.Tensor) -> torch.Tensor:
+        freqs = (2.0 ** torch.arange(self.frequencies, device=coords.device, dtype=coords.dtype)) * math.pi
+        angles = coords[..., None] * freqs  # (N, 3, F)
+        return torch.cat([coords, angles.sin().flatten(-2), angles.cos().flatten(-2)], dim=-1)
+
+    def forward(self, z: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+        h = self.taxel_in(self.embed(coords))[None] + self.latent_in(z)[:, None]  # (B, N, H)
+        return self.body(h)
+
+
+@dataclass
+class MTNetOutput:
+    """What a training forward pass returns (forces in newtons)."""
+
+    forces_visual: torch.Tensor  # (B, N, 3) decoded from q_v (or p_v when unaligned)
+    contact_visual: torch.Tensor  # (B, S) logits
+    forces_tactile: torch.Tensor | None  # (B, N, 3) decoded from q_t
+    contact_tactile: torch.Tensor | None
+    z_visual: torch.Tensor  # Z_v (B, D)
+    z_tactile: torch.Tensor | None  # Z_t (B, D)
+    prior: Gaussian  # p_v
+    posterior_visual: Gaussian | None  # q_v
+    posterior_tactile: Gaussian | None  # q_t
+    posterior_momentum: Gaussian | None  # q̄_t (no gradient)
+    proj_visual: torch.Tensor | None = None  # contrastive projections (B, P), unit norm
+    proj_tactile: torch.Tensor | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class MTNet(nn.Module):
+    def __init__(self, hand, config: MTNetConfig | None = None):
+        super().__init__()
+        cfg = config or MTNetConfig()
+        self.config = cfg
+        self.hand_identity = hand.identity()
+        self.n_taxels, self.n_sensors = hand.n_taxels, hand.n_sensors
+        coords, sensor = taxel_geometry(hand)
+        self.register_buffer("taxel_coords", torch.from_numpy(coords), persistent=True)
+        self.register_buffer("taxel_sensor", torch.from_numpy(sensor), persistent=True)
+        d, latent = cfg.feature_dim, cfg.latent_dim
+
+        self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage)
+        c = self.frame_encoder.out_dim
+        # temporal fusion: the K features in order plus the last frame's change
+        self.temporal = mlp([(cfg.k + 1) * c, 2 * d, d])
+        self.tactile_encoder = TactileEncoder(cfg.tactile_hidden, d)
+        self.prior_head = GaussianHead(d, latent, d)
+        self.visual_posterior_head = GaussianHead(2 * d, latent, d)
+        self.tactile_posterior_head = GaussianHead(d, latent, d)
+        self.decoder = TaxelDecoder(latent, cfg.decoder_hidden, cfg.decoder_layers, cfg.taxel_frequencies)
+        self.contact_head = mlp([latent, d, self.n_sensors])
+        self.proj_visual = mlp([d, d, cfg.contrast_dim])
+        self.proj_tactile = mlp([d, d, cfg.contrast_dim])
+        # The momentum (EMA) tactile pathway: never trained by gradients.
+        self.momentum_encoder = copy.deepcopy(self.tactile_encoder)
+        self.momentum_head = copy.deepcopy(self.tactile_posterior_head)
+        for p in list(self.momentum_encoder.parameters()) + list(self.momentum_head.parameters()):
+            p.requires_grad_(False)
+        self.register_buffer("pixel_mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 3, 1, 1))
+        self.register_buffer("pixel_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
+
+    # ------------------------------------------------------------ pathways
+    def encode_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) uint8 or float in [0, 1] -> per-frame features (B, C)."""
+        if frames.dtype == torch.uint8:
+            frames = frames.float() / 255.0
+        return self.frame_encoder((frames - self.pixel_mean) / self.pixel_std)
+
+    def fuse(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, K, C) per-frame features, oldest first -> Z_v (B, D)."""
+        delta = features[:, -1] - features[:, -2] if features.shape[1] > 1 else torch.zeros_like(features[:, -1])
+        return self.temporal(torch.cat([features.flatten(1), delta], dim=1))
+
+    def visual(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3, H, W) -> Z_v (B, D)."""
+        b, k = frames.shape[:2]
+        if k != self.config.k:
+            raise ValueError(f"expected windows of {self.config.k} frames, got {k}")
+        feats = self.encode_frames(frames.flatten(0, 1)).view(b, k, -1)
+        return self.fuse(feats)
+
+    def tactile(self, forces: torch.Tensor, momentum: bool = False) -> torch.Tensor:
+        encoder = self.momentum_encoder if momentum else self.tactile_encoder
+        return encoder(self.taxel_coords, forces / self.config.force_scale)
+
+    def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z (B, L) -> forces (B, N, 3) newtons, contact logits (B, S).
+
+        The taxel output is scaled by its sensor's contact probability."""
+        logits = self.contact_head(z)
+        prob = torch.sigmoid(logits)[:, self.taxel_sensor]  # (B, N)
+        forces = self.decoder(z, self.taxel_coords) * prob[..., None]
+        return forces * self.config.force_scale, logits
+
+    # ------------------------------------------------------------ passes
+    def forward(self, frames: torch.Tensor, forces: torch.Tensor | None = None, unaligned: bool = False) -> MTNetOutput:
+        """Training pass when ``forces`` (the tactile target) is given;
+        otherwise the inference pass (mean of the visual prior)."""
+        return self.forward_features(self.visual(frames), forces, unaligned)
+
+    def forward_features(self, z_v: torch.Tensor, forces: torch.Tensor | None = None, unaligned: bool = False) -> MTNetOutput:
+        """:meth:`forward` from visual features Z_v (B, D) already computed."""
+        prior = self.prior_head(z_v)
+        if forces is None:
+            f, c = self.decode(prior.mean)
+            return MTNetOutput(f, c, None, None, z_v, None, prior, None, None, None)
+        z_t = self.tactile(forces)
+        q_t = self.tactile_posterior_head(z_t)
+        with torch.no_grad():
+            q_bar = self.momentum_head(self.tactile(forces, momentum=True))
+        if unaligned:  # the visual path decodes from the prior itself
+            q_v = None
+            f_v, c_v = self.decode(prior.sample() if self.training else prior.mean)
+        else:
+            q_v = self.visual_posterior_head(torch.cat([z_v, z_t], dim=1))
+            f_v, c_v = self.decode(q_v.sample() if self.training else q_v.mean)
+        f_t, c_t = self.decode(q_t.sample() if self.training else q_t.mean)
+        return MTNetOutput(
+            forces_visual=f_v,
+            contact_visual=c_v,
+            forces_tactile=f_t,
+            contact_tactile=c_t,
+            z_visual=z_v,
+            z_tactile=z_t,
+            prior=prior,
+            posterior_visual=q_v,
+            posterior_tactile=q_t,
+            posterior_momentum=q_bar.detach(),
+            proj_visual=F.normalize(self.proj_visual(z_v), dim=-1),
+            proj_tactile=F.normalize(self.proj_tactile(z_t), dim=-1),
+        )
+
+    @torch.no_grad()
+    def predict(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Inference: (B, K, 3, H, W) -> forces (B, N, 3) newtons, contact probabilities (B, S)."""
+        out = self.forward(frames)
+        return out.forces_visual, torch.sigmoid(out.contact_visual)
+
+    @torch.no_grad()
+    def update_momentum(self) -> None:
+        """EMA step of the momentum tactile pathway (after each optimiser step)."""
+        m = self.config.ema_momentum
+        for online, ema in ((self.tactile_encoder, self.momentum_encoder), (self.tactile_posterior_head, self.momentum_head)):
+            for p, q in zip(online.parameters(), ema.parameters()):
+                q.mul_(m).add_(p.detach(), alpha=1 - m)
+            for b, c in zip(online.buffers(), ema.buffers()):
+                c.copy_(b)

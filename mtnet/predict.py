@@ -1,0 +1,196 @@
+"""Prediction: from frames to per-taxel forces, for scripts and the server.
+
+* :func:`preprocess` turns frames of any size, RGB or BGR, uint8 or float,
+  into the model's input: RGB uint8, resized (area interpolation) to the
+  size the model was trained on, channels first.
+* :class:`Predictor` loads a checkpoint and predicts one window, or a whole
+  video in batches, encoding every frame once.
+* :class:`StreamingPredictor` takes one frame at a time and keeps the
+  per-frame features of the last K-1 frames, so each new frame costs one
+  frame encoding instead of K.
+
+Every prediction is the visual prior's mean (inference uses ``p_v`` alone).
+The first K-1 frames of a video have no full window: they get no prediction.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+class PredictionInputError(ValueError):
+    """Frames that cannot be predicted from; the message says why."""
+
+
+def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tensor:
+    """(T, H, W, 3) or (H, W, 3) frames -> uint8 tensor (T, 3, height, width), RGB.
+
+    Accepts uint8 in [0, 255] or float in [0, 1]; any size (resized with
+    area interpolation, aspect ratio not kept: the camera must frame the
+    hand as in training); ``bgr=True`` for OpenCV's channel order.
+    """
+    import cv2
+
+    a = np.asarray(frames)
+    if a.ndim == 3:
+        a = a[None]
+    if a.ndim != 4 or a.shape[-1] != 3:
+        raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3); got {a.shape}")
+    if a.shape[0] == 0:
+        raise PredictionInputError("no frames given")
+    if a.dtype != np.uint8:
+        if not np.issubdtype(a.dtype, np.floating):
+            raise PredictionInputError(f"frames must be uint8 or float in [0, 1]; got dtype {a.dtype}")
+        if not np.isfinite(a).all():
+            raise PredictionInputError("frames hold NaN or infinite values")
+        a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    if bgr:
+        a = a[..., ::-1]
+    if a.shape[1:3] != (height, width):
+        a = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in a])
+    return torch.from_numpy(np.ascontiguousarray(a.transpose(0, 3, 1, 2)))
+
+
+@dataclass
+class Prediction:
+    """Forces (T, N, 3) newtons in each taxel's frame, contact probabilities (T, S)."""
+
+    forces: np.ndarray
+    contact_prob: np.ndarray
+
+    @property
+    def magnitude(self) -> np.ndarray:
+        return np.linalg.norm(self.forces, axis=-1)
+
+
+class Predictor:
+    """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model)."""
+
+    def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None):
+        from mtnet.checkpoint import load_checkpoint
+
+        if checkpoint is None:
+            checkpoint = demo_checkpoint()
+        if threads:
+            torch.set_num_threads(threads)
+        self.model, self.info = load_checkpoint(checkpoint, hand=hand)
+        cfg = self.model.config
+        self.k, self.height, self.width = cfg.k, cfg.image_height, cfg.image_width
+        from mtnet.hand.description import HandDescription
+
+        self.hand = HandDescription.from_dict(self.info["hand"])
+
+    @torch.no_grad()
+    def features(self, frames: torch.Tensor, batch: int = 64) -> torch.Tensor:
+        """(T, 3, H, W) uint8 -> per-frame features (T, C)."""
+        return torch.cat([self.model.encode_frames(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+
+    @torch.no_grad()
+    def from_features(self, feats: torch.Tensor) -> Prediction:
+        """(T, C) features of consecutive frames -> predictions for frames K-1 .. T-1."""
+        if len(feats) < self.k:
+            raise PredictionInputError(f"need at least {self.k} frames for one window, got {len(feats)}")
+        windows = feats.unfold(0, self.k, 1).permute(0, 2, 1)  # (T-K+1, K, C)
+        out = self.model.forward_features(self.model.fuse(windows))
+        return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
+
+    def predict_window(self, frames, bgr: bool = False) -> Prediction:
+        """Exactly K frames -> the prediction for the last one (T = 1)."""
+        x = preprocess(frames, self.height, self.width, bgr)
+        if len(x) != self.k:
+            raise PredictionInputError(f"a window is {self.k} frames; got {len(x)}")
+        return self.from_features(self.features(x))
+
+    def predict_video(self, frames, bgr: bool = False) -> Prediction:
+        """T >= K consecutive frames -> predictions for frames K-1 .. T-1."""
+        x = preprocess(frames, self.height, self.width, bgr)
+        return self.from_features(self.features(x))
+
+    def stream(self) -> "StreamingPredictor":
+        return StreamingPredictor(self)
+
+
+class StreamingPredictor:
+    """One frame in, one prediction out (None until K frames have arrived)."""
+
+    def __init__(self, predictor: Predictor):
+        self.p = predictor
+        self._feats: deque[torch.Tensor] = deque(maxlen=predictor.k)
+
+    def reset(self) -> None:
+        self._feats.clear()
+
+    def push(self, frame, bgr: bool = False) -> Prediction | None:
+        x = preprocess(frame, self.p.height, self.p.width, bgr)
+        if len(x) != 1:
+            raise PredictionInputError(f"push one frame at a time; got {len(x)}")
+        self._feats.append(self.p.features(x)[0])
+        if len(self._feats) < self.p.k:
+            return None
+        pred = self.p.from_features(torch.stack(list(self._feats)))
+        return Prediction(pred.forces[0], pred.contact_prob[0])
+
+
+def demo_checkpoint() -> Path:
+    """The demo model shipped inside the package."""
+    path = Path(__file__).parent / "assets" / "demo_model"
+    if not (path / "model.safetensors").exists():
+        raise FileNotFoundError(f"the shipped demo model is missing ({path}); pass --checkpoint RUN")
+    return path
+
+
+def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path) -> dict:
+    """Decode ``video``, predict every frame, write ``out`` (.npz or .json).
+
+    Written arrays (T = the video's frames; the first K-1 frames have no
+    window and hold NaN): ``forces`` (T, N, 3) newtons, ``contact_prob``
+    (T, S), ``contact`` (T, S) bool (largest predicted taxel force above
+    0.05 N, as the metrics define it), ``finger_max`` (T, F) newtons,
+    ``timestamps`` (T,) seconds, and ``meta`` (JSON: fps, names, checkpoint).
+    """
+    import json
+
+    from mtnet.io import atomic_path, atomic_write_text
+    from mtnet.metrics import sensor_max
+    from mtnet.video import decode_video
+
+    decoded = decode_video(video)
+    frames = decoded["frames"]
+    pred = predictor.predict_video(frames)
+    hand, k = predictor.hand, predictor.k
+    t = len(frames)
+    forces = np.full((t, hand.n_taxels, 3), np.nan, dtype=np.float32)
+    forces[k - 1 :] = pred.forces
+    prob = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
+    prob[k - 1 :] = pred.contact_prob
+    mag = np.linalg.norm(forces, axis=-1)
+    sensor_peak = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
+    sensor_peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
+    contact = np.nan_to_num(sensor_peak, nan=0.0) > 0.05
+    finger_of = hand.sensor_finger_index()
+    finger_max = np.stack([np.nanmax(sensor_peak[:, finger_of == f], axis=1) if (finger_of == f).any() else np.zeros(t) for f in range(hand.n_fingers)], axis=1).astype(np.float32)
+    meta = {
+        "video": str(video),
+        "fps": decoded["fps"],
+        "frames": t,
+        "first_predicted_frame": k - 1,
+        "fingers": hand.fingers,
+        "sensors": hand.sensor_names,
+        "hand_identity": hand.identity(),
+        "checkpoint": predictor.info.get("saved"),
+        "units": "newtons, per taxel (normal, shear-u, shear-v)",
+    }
+    out = Path(out)
+    if out.suffix == ".json":
+        payload = {"meta": meta, "finger_max": np.where(np.isnan(finger_max), None, finger_max).tolist(), "contact": contact.tolist(), "contact_prob": np.where(np.isnan(prob), None, prob).tolist()}
+        atomic_write_text(out, json.dumps(payload))
+    else:
+        with atomic_path(out) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, forces=forces, contact_prob=prob, contact=contact, finger_max=finger_max, timestamps=decoded["times"], meta=np.array(json.dumps(meta)))
+    return {"frames": t, "predicted": len(pred.forces), "path": str(out)}

@@ -1,0 +1,212 @@
+"""Training MTNet: presets, the loop, logging, checkpoints, resume.
+
+Batches are *runs* of consecutive windows: a run of R windows of K frames
+covers R + K - 1 frames, and every frame is encoded once per run, not K
+times; the per-frame encoder is the costly part, so this trains several
+times faster on a CPU than independent windows would, and the loss is the
+same. A share of the runs is drawn around contacts (touch is sparse).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mtnet.checkpoint import save_checkpoint
+from mtnet.losses import LOSS_NAMES, LossConfig, mtnet_losses
+from mtnet.models.mtnet import MTNet, MTNetConfig
+
+
+@dataclass
+class TrainConfig:
+    preset: str = "demo"
+    steps: int = 3000
+    runs_per_batch: int = 4  # runs of consecutive windows per batch
+    run_length: int = 12  # windows per run
+    contact_run_fraction: float = 0.6  # share of runs drawn around a contact
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 100
+    grad_clip: float = 5.0
+    seed: int = 0
+    val_every: int = 500
+    checkpoint_every: int = 500
+    log_every: int = 10
+    threads: int | None = None
+    model: MTNetConfig = field(default_factory=MTNetConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["model"] = self.model.to_dict()
+        d["loss"] = self.loss.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        d = dict(d)
+        model = MTNetConfig.from_dict(d.pop("model", {}))
+        loss = LossConfig(**d.pop("loss", {}))
+        return cls(model=model, loss=loss, **d)
+
+
+def preset(name: str) -> TrainConfig:
+    """``demo``: small enough to train on 2 CPU cores in well under an hour;
+    ``paper``: the full-size model, for a GPU."""
+    if name == "demo":
+        return TrainConfig(preset="demo")
+    if name == "paper":
+        return TrainConfig(
+            preset="paper",
+            steps=40000,
+            runs_per_batch=8,
+            run_length=16,
+            lr=1e-3,
+            val_every=2000,
+            checkpoint_every=2000,
+            model=MTNetConfig(channels=(32, 64, 128, 256), blocks_per_stage=2, feature_dim=256, latent_dim=64, tactile_hidden=(64, 128, 256), decoder_hidden=256, decoder_layers=3, contrast_dim=128),
+        )
+    raise ValueError(f"unknown preset {name!r}; choose demo or paper")
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+# ------------------------------------------------------------------ batches
+class RunSampler:
+    """Draws runs of consecutive windows from a :class:`WindowDataset`."""
+
+    def __init__(self, dataset, run_length: int, contact_fraction: float, seed: int):
+        self.ds = dataset
+        self.length = run_length
+        self.starts = dataset.run_starts(run_length)
+        if len(self.starts) == 0:
+            raise ValueError(f"no episode in the split is long enough for a run of {run_length} windows")
+        has = dataset.window_has_contact()
+        # a run is "around a contact" when any of its windows targets a contact frame
+        window_contact = np.array([has[s : s + run_length].any() for s in self.starts])
+        self.contact_starts = self.starts[window_contact]
+        self.contact_fraction = contact_fraction if len(self.contact_starts) else 0.0
+        self.rng = np.random.default_rng(seed)
+
+    def draw(self, n_runs: int) -> dict[str, torch.Tensor]:
+        runs = []
+        for _ in range(n_runs):
+            pool = self.contact_starts if self.rng.random() < self.contact_fraction else self.starts
+            runs.append(self.ds.run(int(pool[self.rng.integers(len(pool))]), self.length))
+        return {k: torch.stack([r[k] for r in runs]) for k in runs[0]}
+
+
+def run_windows(model: MTNet, frames: torch.Tensor) -> torch.Tensor:
+    """(R, L + K - 1, 3, H, W) runs -> Z_v of every window (R * L, D), each
+    frame encoded once."""
+    r, n = frames.shape[:2]
+    k = model.config.k
+    feats = model.encode_frames(frames.flatten(0, 1)).view(r, n, -1)
+    windows = feats.unfold(1, k, 1).permute(0, 1, 3, 2)  # (R, L, K, C)
+    return model.fuse(windows.flatten(0, 1))
+
+
+def forward_runs(model: MTNet, batch: dict, unaligned: bool):
+    """A training pass over a batch of runs (see :meth:`MTNet.forward`)."""
+    z_v = run_windows(model, batch["frames"])
+    forces = batch["forces"].flatten(0, 1)
+    return model.forward_features(z_v, forces, unaligned=unaligned), forces, batch["contact"].flatten(0, 1)
+
+
+# ------------------------------------------------------------------ the loop
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, progress))))
+
+
+def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+    """Train on ``data``'s train split into run directory ``out``; return it."""
+    from tqdm import tqdm
+
+    from mtnet.checkpoint import load_training_state, save_training_state
+    from mtnet.data.windows import WindowDataset
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
+    seed_everything(cfg.seed)
+    train_set = WindowDataset(data, split="train", k=cfg.model.k)
+    hand = train_set.hand
+    if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
+        cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
+    model = MTNet(hand, cfg.model)
+    optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed)
+    start = 0
+    if resume and (out / "state.pt").exists():
+        start = load_training_state(out, model, optimiser, sampler)
+    (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    unaligned = cfg.loss.ablate == "unaligned"
+    log_path = out / "losses.csv"
+    fields = ["step", "lr", "seconds", "total", *LOSS_NAMES]
+    if start == 0 or not log_path.exists():
+        with open(log_path, "w", newline="") as fh:
+            csv.writer(fh).writerow(fields)
+    writer = _tensorboard(out)
+    model.train()
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not progress)
+    t0 = time.perf_counter()
+    running: dict[str, float] = {}
+    log_rows = []
+    for step in range(start, cfg.steps):
+        for group in optimiser.param_groups:
+            group["lr"] = lr_at(step, cfg)
+        batch = sampler.draw(cfg.runs_per_batch)
+        output, forces, contact = forward_runs(model, batch, unaligned)
+        terms = mtnet_losses(output, forces, contact, model.taxel_sensor, cfg.loss)
+        optimiser.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimiser.step()
+        model.update_momentum()
+        values = {k: float(v.detach()) for k, v in terms.items()}
+        for k, v in values.items():
+            running[k] = 0.9 * running.get(k, v) + 0.1 * v
+        log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in LOSS_NAMES]])
+        if writer is not None:
+            for k, v in values.items():
+                writer.add_scalar(f"loss/{k}", v, step + 1)
+        if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps:
+            with open(log_path, "a", newline="") as fh:
+                csv.writer(fh).writerows(log_rows)
+            log_rows = []
+            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "infonce") if k in running})
+        bar.update(1)
+        if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+            save_checkpoint(out, model, hand, cfg.to_dict(), extra={"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1)})
+            save_training_state(out, model, optimiser, sampler, step + 1)
+    bar.close()
+    if writer is not None:
+        writer.close()
+    from mtnet.plots import plot_losses
+
+    plot_losses(log_path, out / "loss_curves.png", title=f"MTNet training losses ({cfg.preset}, ablate={cfg.loss.ablate})")
+    return out
+
+
+def _tensorboard(out: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional: the CSV log always exists
+        return None
+    return SummaryWriter(str(out / "tensorboard"))

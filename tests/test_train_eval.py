@@ -1,0 +1,127 @@
+"""Training, evaluation and the ablation end to end, on a tiny model and dataset."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from mtnet.checkpoint import load_checkpoint, read_info
+from mtnet.evaluate import METRICS, evaluate, markdown_table
+from mtnet.losses import LOSS_NAMES
+from mtnet.models.mtnet import MTNetConfig
+from mtnet.train import TrainConfig, train
+
+TINY = {"steps": 6, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 2, "log_every": 2, "checkpoint_every": 3, "threads": 1,
+        "model": {"channels": [4, 8], "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}
+
+
+def tiny_config(**over) -> TrainConfig:
+    d = json.loads(json.dumps(TINY))
+    d.update(over)
+    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **{k: v for k, v in d.items() if k != "model"}, "model": {**MTNetConfig().to_dict(), **d["model"]}})
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def tiny_run(small_dataset, tmp_path_factory):
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("runs") / "tiny"
+    train(small_dataset, run, tiny_config(), progress=False)
+    return run
+
+
+def test_training_writes_a_complete_run(tiny_run):
+    for name in ("model.safetensors", "checkpoint.json", "train_config.json", "losses.csv", "loss_curves.png", "state.pt", "state.json"):
+        assert (tiny_run / name).exists(), name
+    rows = (tiny_run / "losses.csv").read_text().strip().splitlines()
+    header = rows[0].split(",")
+    assert all(n in header for n in LOSS_NAMES) and len(rows) == 1 + 6
+    last = dict(zip(header, rows[-1].split(",")))
+    assert all(last[n] != "" for n in LOSS_NAMES)  # all eleven logged
+    assert list((tiny_run / "tensorboard").glob("events.*"))
+    info = read_info(tiny_run)
+    from mtnet.hand.description import HandDescription
+
+    assert info["step"] == 6 and info["hand_identity"] == HandDescription.from_dict(info["hand"]).identity()
+
+
+def test_resume_continues_from_the_last_checkpoint(small_dataset, tiny_run, tmp_path):
+    run = tmp_path / "resumed"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    rows = (run / "losses.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
+    assert read_info(run)["step"] == 6
+
+
+def test_same_seed_same_run(small_dataset, tiny_run, tmp_path):
+    train(small_dataset, tmp_path / "again", tiny_config(), progress=False)
+    a = (tiny_run / "losses.csv").read_text().splitlines()[1:]
+    b = (tmp_path / "again" / "losses.csv").read_text().splitlines()[1:]
+    strip = lambda rows: [",".join(r.split(",")[:2] + r.split(",")[3:]) for r in rows]  # noqa: E731 (drop wall time)
+    assert strip(a) == strip(b)
+
+
+def test_unaligned_logs_only_reconstruction(small_dataset, tmp_path):
+    cfg = tiny_config(steps=2)
+    cfg.loss.ablate = "unaligned"
+    train(small_dataset, tmp_path / "u", cfg, progress=False)
+    rows = (tmp_path / "u" / "losses.csv").read_text().strip().splitlines()
+    row = dict(zip(rows[0].split(","), rows[-1].split(",")))
+    assert all(row[n] != "" for n in LOSS_NAMES[:5]) and all(row[n] == "" for n in LOSS_NAMES[5:])
+
+
+def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
+    result = evaluate(tiny_run, small_dataset, split="train", figures=tmp_path / "fig", progress=False)
+    for m in METRICS:
+        assert m in result and m in result["overall"]
+    assert set(result["per_sensor"]) == set(json.loads((small_dataset / "dataset.json").read_text())["hand"]["sensor_names"])
+    assert result["figures"] and all(os.path.exists(p) for p in result["figures"])
+    table = markdown_table(result)
+    assert "T-IoU" in table and "paper" in table
+
+
+def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
+    model, info = load_checkpoint(tiny_run)
+    x = torch.randint(0, 255, (2, 5, 3, 120, 160), dtype=torch.uint8)
+    f1, c1 = model.predict(x)
+    model2, _ = load_checkpoint(tiny_run / "model.safetensors")
+    f2, c2 = model2.predict(x)
+    assert torch.equal(f1, f2) and torch.equal(c1, c2)
+    assert np.isfinite(f1.numpy()).all()
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "mtnet.cli", *args], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+
+
+def test_ablation_table_over_seeds(small_dataset, tmp_path):
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "steps": 2, "checkpoint_every": 2}))
+    res = run_cli("ablate", "--data", str(small_dataset), "--out", str(tmp_path / "abl"), "--seeds", "2", "--steps", "2",
+                  "--variant", "unaligned", "--variant", "none", "--config", str(config), "--quiet")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "abl" / "ablation.json").read_text())
+    assert set(summary) == {"unaligned", "none"} and summary["none"]["runs"] == 2
+    table = (tmp_path / "abl" / "ablation.md").read_text()
+    assert "Aligned MTNet (ours)" in table and "±" in table and "0.8814" in table  # ours beside the paper's
+    assert (tmp_path / "abl" / "none" / "seed_1" / "eval_test.json").exists()
+
+
+def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "steps": 2, "checkpoint_every": 2}))
+    run = tmp_path / "cli_run"
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet")
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "eval.json"
+    res = run_cli("eval", "--checkpoint", str(run), "--data", str(small_dataset), "--split", "train", "--json", str(out), "--quiet")
+    assert res.returncode == 0, res.stderr
+    result = json.loads(out.read_text())
+    assert all(m in result for m in METRICS)
+    res = run_cli("eval", "--checkpoint", str(tmp_path), "--data", str(small_dataset), "--quiet")
+    assert res.returncode == 1 and "checkpoint.json" in res.stderr and "Traceback" not in res.stderr
