@@ -62,7 +62,7 @@ def read_info(path: str | Path) -> dict:
         raise CheckpointError(f"{info_path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}") from None
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{info_path}: not valid JSON ({exc})") from None
-    if info.get("format") != FORMAT_NAME:
+    if not isinstance(info, dict) or info.get("format") != FORMAT_NAME:
         raise CheckpointError(f"{info_path}: not a Mirror Touch checkpoint")
     if info.get("version") != FORMAT_VERSION:
         raise CheckpointError(f"{info_path}: checkpoint version {info.get('version')!r}, this mtnet reads {FORMAT_VERSION}")
@@ -81,9 +81,16 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     from mtnet.models.mtnet import MTNet, MTNetConfig
 
     path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}")
     run = path if path.is_dir() else path.parent
     info = read_info(run)
-    ckpt_hand = HandDescription.from_dict(info["hand"], source=str(run / INFO))
+    try:
+        ckpt_hand = HandDescription.from_dict(info["hand"], source=str(run / INFO))
+        config = MTNetConfig.from_dict(info["model_config"])
+        info["hand_identity"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{run / INFO}: malformed checkpoint description ({type(exc).__name__}: {exc})") from None
     if hand is not None and hand.identity() != info["hand_identity"]:
         raise CheckpointError(
             f"{run}: this checkpoint was trained for hand {info['hand']['name']!r} "
@@ -97,7 +104,7 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
         raise CheckpointError(f"{weights}: not found") from None
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{weights}: not a readable safetensors file (truncated or another format: {exc})") from None
-    model = MTNet(ckpt_hand, MTNetConfig.from_dict(info["model_config"]))
+    model = MTNet(ckpt_hand, config)
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:

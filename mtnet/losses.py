@@ -111,7 +111,7 @@ def weighted_mae(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor
 
 
 def contact_bce(logits: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
-    return F.binary_cross_entropy_with_logits(logits, contact.float())
+    return F.binary_cross_entropy_with_logits(logits, contact.to(logits.dtype))
 
 
 # ----------------------------------------------------------------- distribution
@@ -149,7 +149,9 @@ def force_aware_infonce(z_v: torch.Tensor, z_t: torch.Tensor, targets: torch.Ten
     similarity logits against the soft targets, both directions."""
     logits = z_v @ z_t.T / temperature
     v2t = -(targets * F.log_softmax(logits, dim=1)).sum(1).mean()
-    t2v = -(targets.T * F.log_softmax(logits.T, dim=1)).sum(1).mean()
+    # the targets are symmetric (a similarity's row-softmax), so the same rows
+    # serve the tactile-to-visual direction
+    t2v = -(targets * F.log_softmax(logits.T, dim=1)).sum(1).mean()
     return 0.5 * (v2t + t2v)
 
 

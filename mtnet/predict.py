@@ -173,7 +173,10 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     sensor_peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
     contact = np.nan_to_num(sensor_peak, nan=0.0) > 0.05
     finger_of = hand.sensor_finger_index()
-    finger_max = np.stack([np.nanmax(sensor_peak[:, finger_of == f], axis=1) if (finger_of == f).any() else np.zeros(t) for f in range(hand.n_fingers)], axis=1).astype(np.float32)
+    finger_max = np.full((t, hand.n_fingers), np.nan, dtype=np.float32)
+    for f in range(hand.n_fingers):  # a finger without sensors feels nothing
+        on = finger_of == f
+        finger_max[k - 1 :, f] = sensor_peak[k - 1 :, on].max(axis=1) if on.any() else 0.0
     meta = {
         "video": str(video),
         "fps": decoded["fps"],
@@ -182,7 +185,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
         "fingers": hand.fingers,
         "sensors": hand.sensor_names,
         "hand_identity": hand.identity(),
-        "checkpoint": predictor.info.get("saved"),
+        "checkpoint_saved": predictor.info.get("saved"),
         "units": "newtons, per taxel (normal, shear-u, shear-v)",
     }
     out = Path(out)

@@ -73,7 +73,7 @@ def preset(name: str) -> TrainConfig:
             lr=1e-3,
             val_every=2000,
             checkpoint_every=2000,
-            model=MTNetConfig(channels=(32, 64, 128, 256), blocks_per_stage=2, feature_dim=256, latent_dim=64, tactile_hidden=(64, 128, 256), decoder_hidden=256, decoder_layers=3, contrast_dim=128),
+            model=MTNetConfig(channels=(32, 64, 128, 256), blocks_per_stage=2, feature_dim=256, latent_dim=64, tactile_hidden=(64, 128, 256), decoder_hidden=256, decoder_rank=128, contrast_dim=128),
         )
     raise ValueError(f"unknown preset {name!r}; choose demo or paper")
 

@@ -32,6 +32,8 @@ from torch import nn
 
 from mtnet.models.resnet import ResNetEncoder
 
+CONTACT_THRESHOLD = 0.05  # newtons; the tactile encoder's force unit
+
 
 @dataclass
 class MTNetConfig:
@@ -44,7 +46,7 @@ class MTNetConfig:
     latent_dim: int = 32
     tactile_hidden: tuple[int, ...] = (64, 128)
     decoder_hidden: int = 128
-    decoder_layers: int = 2
+    decoder_rank: int = 64
     taxel_frequencies: int = 6
     contrast_dim: int = 64
     force_scale: float = 0.5  # newtons: forces are divided by it inside the model
@@ -106,44 +108,61 @@ def taxel_geometry(hand) -> tuple[np.ndarray, np.ndarray]:
     return ((pos - centre) / scale).astype(np.float32), hand.taxel_sensor.astype(np.int64)
 
 
-class TactileEncoder(nn.Module):
-    """PointNet: per taxel [x, f, |f|] -> shared MLP -> max + mean pooling."""
+def fourier_features(coords: torch.Tensor, frequencies: int) -> torch.Tensor:
+    """[x, sin(2^k pi x), cos(2^k pi x)] for k < ``frequencies``, per coordinate."""
+    freqs = (2.0 ** torch.arange(frequencies, device=coords.device, dtype=coords.dtype)) * math.pi
+    angles = coords[..., None] * freqs  # (..., 3, F)
+    return torch.cat([coords, angles.sin().flatten(-2), angles.cos().flatten(-2)], dim=-1)
 
-    def __init__(self, hidden: tuple[int, ...], out_dim: int):
+
+class TactileEncoder(nn.Module):
+    """PointNet over the taxels: per taxel [x_i, f_i, |f_i|] -> shared MLP ->
+    pooling.
+
+    Touch is sparse (a few dozen of 1,140 taxels), so each taxel's feature is
+    gated by how much force it carries (tanh(|f| / 0.02 N)) before max and
+    mean pooling: otherwise the untouched taxels' coordinate features swamp
+    the pooled vector and the encoder learns very slowly. Coordinates enter
+    as Fourier features; forces scaled by the 0.05 N contact threshold.
+    """
+
+    def __init__(self, hidden: tuple[int, ...], out_dim: int, frequencies: int):
         super().__init__()
-        self.point = mlp([7, *hidden], last_activation=True)
+        self.frequencies = frequencies
+        self.point = mlp([3 + 6 * frequencies + 4, *hidden], last_activation=True)
         self.out = mlp([2 * hidden[-1], out_dim, out_dim])
 
     def forward(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
+        """coords (N, 3) normalised; forces (B, N, 3) in units of 0.05 N."""
         b, n, _ = forces.shape
-        x = torch.cat([coords.expand(b, n, 3), forces, forces.norm(dim=-1, keepdim=True)], dim=-1)
-        h = self.point(x)
-        return self.out(torch.cat([h.max(dim=1).values, h.mean(dim=1)], dim=-1))
+        mag = forces.norm(dim=-1, keepdim=True)
+        x = torch.cat([fourier_features(coords, self.frequencies).expand(b, n, -1), forces, mag], dim=-1)
+        gate = torch.tanh(mag / 0.4)  # 0.4 x 0.05 N = 0.02 N
+        h = self.point(x) * gate
+        pooled = torch.cat([h.max(dim=1).values, h.sum(dim=1) / (gate.sum(dim=1) + 1.0)], dim=-1)
+        return self.out(pooled)
 
 
 class TaxelDecoder(nn.Module):
-    """D(z, x_i): one MLP shared by every taxel, conditioned on its coordinates.
+    """D(z, x_i): one decoder shared by every taxel, conditioned on its coordinates.
 
-    The first layer splits into a per-taxel part (of fixed Fourier features of
-    x_i, computed once) and a per-sample part (of z), added: the same as an
-    MLP on [z, x_i] at a fraction of the cost.
+    A low-rank form: an MLP of the taxel's coordinates (Fourier features)
+    gives R basis values phi(x_i); an MLP of z gives an R x 3 coefficient
+    matrix; f_i = phi(x_i) @ W(z). The basis can learn localised bumps and z
+    weighs them, a multiplicative coupling that learns sparse, localised force
+    maps far faster than an MLP on [z, x_i]. phi is computed once per pass.
     """
 
-    def __init__(self, latent: int, hidden: int, layers: int, frequencies: int):
+    def __init__(self, latent: int, hidden: int, rank: int, frequencies: int):
         super().__init__()
-        self.frequencies = frequencies
-        self.taxel_in = nn.Linear(3 + 6 * frequencies, hidden)
-        self.latent_in = nn.Linear(latent, hidden)
-        self.body = nn.Sequential(*[m for _ in range(layers - 1) for m in (nn.SiLU(), nn.Linear(hidden, hidden))], nn.SiLU(), nn.Linear(hidden, 3))
-
-    def embed(self, coords: torch.Tensor) -> torch.Tensor:
-        freqs = (2.0 ** torch.arange(self.frequencies, device=coords.device, dtype=coords.dtype)) * math.pi
-        angles = coords[..., None] * freqs  # (N, 3, F)
-        return torch.cat([coords, angles.sin().flatten(-2), angles.cos().flatten(-2)], dim=-1)
+        self.frequencies, self.rank = frequencies, rank
+        self.basis = mlp([3 + 6 * frequencies, hidden, hidden, rank])
+        self.coefficients = mlp([latent, hidden, rank * 3])
 
     def forward(self, z: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
-        h = self.taxel_in(self.embed(coords))[None] + self.latent_in(z)[:, None]  # (B, N, H)
-        return self.body(h)
+        phi = self.basis(fourier_features(coords, self.frequencies))  # (N, R)
+        w = self.coefficients(z).view(-1, self.rank, 3)  # (B, R, 3)
+        return torch.einsum("nr,brc->bnc", phi, w)
 
 
 @dataclass
@@ -181,11 +200,11 @@ class MTNet(nn.Module):
         c = self.frame_encoder.out_dim
         # temporal fusion: the K features in order plus the last frame's change
         self.temporal = mlp([(cfg.k + 1) * c, 2 * d, d])
-        self.tactile_encoder = TactileEncoder(cfg.tactile_hidden, d)
+        self.tactile_encoder = TactileEncoder(cfg.tactile_hidden, d, cfg.taxel_frequencies)
         self.prior_head = GaussianHead(d, latent, d)
         self.visual_posterior_head = GaussianHead(2 * d, latent, d)
         self.tactile_posterior_head = GaussianHead(d, latent, d)
-        self.decoder = TaxelDecoder(latent, cfg.decoder_hidden, cfg.decoder_layers, cfg.taxel_frequencies)
+        self.decoder = TaxelDecoder(latent, cfg.decoder_hidden, cfg.decoder_rank, cfg.taxel_frequencies)
         self.contact_head = mlp([latent, d, self.n_sensors])
         self.proj_visual = mlp([d, d, cfg.contrast_dim])
         self.proj_tactile = mlp([d, d, cfg.contrast_dim])
@@ -219,7 +238,7 @@ class MTNet(nn.Module):
 
     def tactile(self, forces: torch.Tensor, momentum: bool = False) -> torch.Tensor:
         encoder = self.momentum_encoder if momentum else self.tactile_encoder
-        return encoder(self.taxel_coords, forces / self.config.force_scale)
+        return encoder(self.taxel_coords, forces / CONTACT_THRESHOLD)
 
     def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z (B, L) -> forces (B, N, 3) newtons, contact logits (B, S).

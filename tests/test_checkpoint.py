@@ -1,0 +1,283 @@
+"""Checkpoints: safetensors weights + checkpoint.json; every broken one is a CheckpointError."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+import torch
+
+from mtnet.checkpoint import INFO, WEIGHTS, CheckpointError, load_checkpoint, read_info, save_checkpoint
+from mtnet.hand.description import HandDescription
+from mtnet.models.mtnet import MTNet, MTNetConfig
+
+torch.set_num_threads(1)  # the CPU is shared: keep the tests light
+
+H, W = 24, 32
+
+
+def tiny_config(**kw) -> MTNetConfig:
+    base = {
+        "k": 3, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
+        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
+    }  # fmt: skip
+    base.update(kw)
+    return MTNetConfig(**base)
+
+
+def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8) -> HandDescription:
+    """A small hand cut out of the default one: two sensors, every ``stride``-th taxel."""
+    d = robot_hand.to_dict()
+    names = [s["name"] for s in d["sensors"]]
+    old = [names.index(k) for k in keep]
+    sensors = [d["sensors"][i] for i in old]
+    fingers = [f for f in d["fingers"] if any(s["finger"] == f for s in sensors)]
+    links = [link for link in d["links"] if link["finger"] is None or link["finger"] in fingers]
+    t = d["taxels"]
+    sensor = np.asarray(t["sensor"])
+    sel, new_sensor = [], []
+    for j, i in enumerate(old):
+        idx = np.flatnonzero(sensor == i)[::stride]
+        sel.extend(idx.tolist())
+        new_sensor.extend([j] * len(idx))
+    taxels = {k: [t[k][i] for i in sel] for k in ("pos", "normal", "shear_u")}
+    taxels["sensor"] = new_sensor
+    taxels["finger"] = [fingers.index(sensors[s]["finger"]) for s in new_sensor]
+    d.update(name="toy-two-sensor-hand", fingers=fingers, sensors=sensors, links=links, taxels=taxels)
+    return HandDescription.from_dict(d, source="two-sensor test hand")
+
+
+def _frames(b, k=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 256, (b, k, 3, H, W), dtype=torch.uint8, generator=g)
+
+
+def _trained_model(hand, seed=0):
+    """A tiny model whose weights, BatchNorm statistics and EMA copy all
+    differ from a freshly built one (so a round trip has something to keep)."""
+    torch.manual_seed(seed)
+    model = MTNet(hand, tiny_config())
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.1)
+    model.train()
+    g = torch.Generator().manual_seed(seed)
+    forces = torch.randn(4, hand.n_taxels, 3, generator=g) * 0.2
+    for i in range(2):
+        out = model(_frames(4, seed=i), forces)
+        loss = out.forces_visual.pow(2).mean() + out.forces_tactile.pow(2).mean() + out.contact_visual.pow(2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        model.update_momentum()
+    return model.eval()
+
+
+@pytest.fixture(scope="module")
+def saved(robot_hand, tmp_path_factory):
+    model = _trained_model(robot_hand)
+    run = tmp_path_factory.mktemp("ckpt") / "run"
+    save_checkpoint(run, model, robot_hand, {"note": "test", "steps": 2}, extra={"step": 2})
+    return model, run
+
+
+@pytest.fixture
+def copy_of(saved, tmp_path):
+    """A fresh copy of the saved run directory to damage."""
+    import shutil
+
+    _, run = saved
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst)
+    return dst
+
+
+# ----------------------------------------------------------------------------- round trip
+def test_round_trip_gives_identical_predictions(saved, robot_hand):
+    model, run = saved
+    assert (run / WEIGHTS).is_file() and (run / INFO).is_file()
+    loaded, info = load_checkpoint(run, hand=robot_hand)
+    assert not loaded.training
+    frames = _frames(3, seed=7)
+    f0, p0 = model.predict(frames)
+    f1, p1 = loaded.predict(frames)
+    assert torch.equal(f0, f1) and torch.equal(p0, p1)
+    # every tensor, buffers (BatchNorm statistics, EMA pathway) included
+    a, b = model.state_dict(), loaded.state_dict()
+    assert set(a) == set(b)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert loaded.config == model.config
+    assert info["step"] == 2 and info["train_config"] == {"note": "test", "steps": 2}
+    assert info["hand_identity"] == robot_hand.identity()
+    assert HandDescription.from_dict(info["hand"]).identity() == robot_hand.identity()
+
+
+def test_load_from_the_weights_file_path_and_without_a_hand(saved):
+    model, run = saved
+    loaded, _ = load_checkpoint(run / WEIGHTS)
+    assert torch.equal(loaded.predict(_frames(2))[0], model.predict(_frames(2))[0])
+
+
+def test_weights_file_is_safetensors_not_a_pickle(saved):
+    _, run = saved
+    raw = (run / WEIGHTS).read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    assert header["__metadata__"]["format"] == "mtnet-checkpoint"
+    assert "frame_encoder.stem.0.weight" in header
+    assert not raw.startswith(b"PK") and b"pickle" not in raw[: 8 + n]
+
+
+def test_saving_again_keeps_earlier_metrics(saved, copy_of, robot_hand):
+    model, _ = saved
+    info = json.loads((copy_of / INFO).read_text())
+    info["metrics"] = {"mae": 0.1}
+    (copy_of / INFO).write_text(json.dumps(info))
+    save_checkpoint(copy_of, model, robot_hand, {"note": "again"})
+    again = read_info(copy_of)
+    assert again["metrics"] == {"mae": 0.1} and again["train_config"] == {"note": "again"}
+
+
+def test_round_trip_for_a_small_custom_hand(robot_hand, tmp_path):
+    hand = two_sensor_hand(robot_hand)
+    model = _trained_model(hand, seed=1)
+    save_checkpoint(tmp_path / "small", model, hand, {})
+    loaded, _ = load_checkpoint(tmp_path / "small", hand=hand)
+    assert loaded.n_taxels == hand.n_taxels == 25 and loaded.n_sensors == 2
+    assert torch.equal(loaded.predict(_frames(2))[0], model.predict(_frames(2))[0])
+
+
+# ----------------------------------------------------------------------------- refusals
+def test_loading_for_another_hand_names_both_hands(saved, robot_hand):
+    _, run = saved
+    other = two_sensor_hand(robot_hand)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(run, hand=other)
+    msg = str(err.value)
+    assert robot_hand.name in msg and other.name in msg
+    assert robot_hand.identity() in msg and other.identity() in msg
+    assert str(robot_hand.n_taxels) in msg and str(other.n_taxels) in msg
+
+
+def test_truncated_weights(copy_of):
+    raw = (copy_of / WEIGHTS).read_bytes()
+    for cut in (len(raw) // 2, len(raw) - 7, 5):
+        (copy_of / WEIGHTS).write_bytes(raw[:cut])
+        with pytest.raises(CheckpointError, match="not a readable safetensors file") as err:
+            load_checkpoint(copy_of)
+        assert WEIGHTS in str(err.value)
+
+
+def test_torch_pickle_under_the_weights_name(copy_of, saved):
+    model, _ = saved
+    torch.save(model.state_dict(), copy_of / WEIGHTS)
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        load_checkpoint(copy_of)
+
+
+def test_random_bytes_under_the_weights_name(copy_of):
+    (copy_of / WEIGHTS).write_bytes(np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        load_checkpoint(copy_of)
+
+
+def test_empty_weights_file(copy_of):
+    (copy_of / WEIGHTS).write_bytes(b"")
+    with pytest.raises(CheckpointError, match=WEIGHTS):
+        load_checkpoint(copy_of)
+
+
+def test_missing_weights(copy_of):
+    (copy_of / WEIGHTS).unlink()
+    with pytest.raises(CheckpointError, match="not found") as err:
+        load_checkpoint(copy_of)
+    assert WEIGHTS in str(err.value)
+
+
+def test_missing_checkpoint_json(copy_of):
+    (copy_of / INFO).unlink()
+    with pytest.raises(CheckpointError, match="not found") as err:
+        load_checkpoint(copy_of)
+    assert INFO in str(err.value)
+
+
+def test_checkpoint_json_not_json(copy_of):
+    (copy_of / INFO).write_text("{ this is not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_checkpoint(copy_of)
+
+
+def test_checkpoint_json_of_another_format(copy_of):
+    info = json.loads((copy_of / INFO).read_text())
+    info["format"] = "some-other-tool"
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="not a Mirror Touch checkpoint"):
+        load_checkpoint(copy_of)
+    # a hand description is not a checkpoint either
+    (copy_of / INFO).write_text(json.dumps(info["hand"]))
+    with pytest.raises(CheckpointError, match="not a Mirror Touch checkpoint"):
+        load_checkpoint(copy_of)
+
+
+@pytest.mark.parametrize("version", [2, 0, "1", None])
+def test_checkpoint_json_of_another_version(copy_of, version):
+    info = json.loads((copy_of / INFO).read_text())
+    info["version"] = version
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="version") as err:
+        load_checkpoint(copy_of)
+    assert repr(version) in str(err.value)
+
+
+def test_weights_that_do_not_fit_the_config(copy_of):
+    info = json.loads((copy_of / INFO).read_text())
+    info["model_config"]["feature_dim"] = 32
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="do not fit"):
+        load_checkpoint(copy_of)
+
+
+def test_weights_of_another_model_under_the_name(copy_of, robot_hand):
+    from safetensors.torch import save_file
+
+    torch.manual_seed(3)
+    other = MTNet(robot_hand, tiny_config(channels=(4, 8, 16)))
+    save_file({k: v.contiguous() for k, v in other.state_dict().items()}, str(copy_of / WEIGHTS))
+    with pytest.raises(CheckpointError, match="do not fit") as err:
+        load_checkpoint(copy_of)
+    assert "frame_encoder" in str(err.value)
+
+
+def test_weights_with_a_missing_tensor(copy_of):
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(str(copy_of / WEIGHTS))
+    del state["decoder.coefficients.0.weight"]
+    save_file(state, str(copy_of / WEIGHTS))
+    with pytest.raises(CheckpointError, match="do not fit") as err:
+        load_checkpoint(copy_of)
+    assert "decoder.coefficients.0.weight" in str(err.value)
+
+
+def test_missing_run_directory_is_named(tmp_path):
+    missing = tmp_path / "no_such_run"
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(missing)
+    assert "no_such_run" in str(err.value)
+
+
+def test_unknown_model_config_key_is_a_checkpoint_error(copy_of):
+    info = json.loads((copy_of / INFO).read_text())
+    info["model_config"]["attention_heads"] = 4  # written by some other mtnet
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError):
+        load_checkpoint(copy_of)
+
+
+def test_checkpoint_json_without_hand_is_a_checkpoint_error(copy_of):
+    info = json.loads((copy_of / INFO).read_text())
+    del info["hand"]
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError):
+        load_checkpoint(copy_of)

@@ -1,0 +1,358 @@
+"""MTNet on tiny configurations: shapes for any hand, contact gating, the EMA
+pathway, runs of windows, inference, and an overfit-one-batch check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mtnet.hand.description import HandDescription
+from mtnet.losses import LossConfig, mtnet_losses
+from mtnet.models.mtnet import MTNet, MTNetConfig, MTNetOutput
+from mtnet.train import forward_runs, run_windows
+
+torch.set_num_threads(1)  # the CPU is shared: keep the tests light
+
+H, W = 24, 32
+
+
+def tiny_config(**kw) -> MTNetConfig:
+    base = {
+        "k": 3, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
+        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
+    }  # fmt: skip
+    base.update(kw)
+    return MTNetConfig(**base)
+
+
+def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8) -> HandDescription:
+    """A small hand cut out of the default one: two sensors, every ``stride``-th taxel."""
+    d = robot_hand.to_dict()
+    names = [s["name"] for s in d["sensors"]]
+    old = [names.index(k) for k in keep]
+    sensors = [d["sensors"][i] for i in old]
+    fingers = [f for f in d["fingers"] if any(s["finger"] == f for s in sensors)]
+    links = [link for link in d["links"] if link["finger"] is None or link["finger"] in fingers]
+    t = d["taxels"]
+    sensor = np.asarray(t["sensor"])
+    sel, new_sensor = [], []
+    for j, i in enumerate(old):
+        idx = np.flatnonzero(sensor == i)[::stride]
+        sel.extend(idx.tolist())
+        new_sensor.extend([j] * len(idx))
+    taxels = {k: [t[k][i] for i in sel] for k in ("pos", "normal", "shear_u")}
+    taxels["sensor"] = new_sensor
+    taxels["finger"] = [fingers.index(sensors[s]["finger"]) for s in new_sensor]
+    d.update(name="toy-two-sensor-hand", fingers=fingers, sensors=sensors, links=links, taxels=taxels)
+    return HandDescription.from_dict(d, source="two-sensor test hand")
+
+
+@pytest.fixture(scope="module")
+def small_hand(robot_hand):
+    hand = two_sensor_hand(robot_hand)
+    assert hand.n_sensors == 2 and hand.n_taxels == 10 + 15 and hand.n_fingers == 2
+    return hand
+
+
+def _frames(b, k=3, seed=0, h=H, w=W):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randint(0, 256, (b, k, 3, h, w), dtype=torch.uint8, generator=g)
+
+
+def _targets(hand, b, seed=0):
+    """Forces that a tiny decoder can fit: one force vector on each sample's touched sensor."""
+    g = torch.Generator().manual_seed(seed)
+    contact = torch.zeros(b, hand.n_sensors)
+    for i in range(b):
+        contact[i, i % hand.n_sensors] = 1.0
+    ts = torch.from_numpy(hand.taxel_sensor)
+    v = torch.randn(b, 3, generator=g) * 0.4 + torch.tensor([0.6, 0.0, 0.0])
+    return v[:, None, :] * contact[:, ts][..., None], contact
+
+
+# ----------------------------------------------------------------------------- shapes
+@pytest.mark.parametrize("which", ["default", "two_sensor"])
+def test_output_shapes_for_any_hand(which, robot_hand, small_hand):
+    hand = robot_hand if which == "default" else small_hand
+    torch.manual_seed(0)
+    cfg = tiny_config()
+    model = MTNet(hand, cfg)
+    n, s, b = hand.n_taxels, hand.n_sensors, 4
+    assert (model.n_taxels, model.n_sensors) == (n, s)
+    assert model.taxel_coords.shape == (n, 3) and model.taxel_sensor.shape == (n,)
+    assert model.contact_head[-1].out_features == s
+    frames = _frames(b)
+    forces, contact = _targets(hand, b)
+
+    model.train()
+    out = model(frames, forces)
+    assert isinstance(out, MTNetOutput)
+    assert out.forces_visual.shape == (b, n, 3) and out.forces_tactile.shape == (b, n, 3)
+    assert out.contact_visual.shape == (b, s) and out.contact_tactile.shape == (b, s)
+    assert out.z_visual.shape == (b, cfg.feature_dim) and out.z_tactile.shape == (b, cfg.feature_dim)
+    for g in (out.prior, out.posterior_visual, out.posterior_tactile, out.posterior_momentum):
+        assert g.mean.shape == (b, cfg.latent_dim) and g.logvar.shape == (b, cfg.latent_dim)
+    assert out.proj_visual.shape == (b, cfg.contrast_dim) and out.proj_tactile.shape == (b, cfg.contrast_dim)
+    assert torch.allclose(out.proj_visual.norm(dim=-1), torch.ones(b), atol=1e-5)
+    assert torch.allclose(out.proj_tactile.norm(dim=-1), torch.ones(b), atol=1e-5)
+
+    terms = mtnet_losses(out, forces, contact, model.taxel_sensor, LossConfig())
+    assert torch.isfinite(terms["total"])
+    terms["total"].backward()
+
+    model.eval()
+    f, p = model.predict(frames)
+    assert f.shape == (b, n, 3) and p.shape == (b, s)
+    assert ((p >= 0) & (p <= 1)).all()
+
+
+def test_visual_pathway_refuses_windows_of_another_length(robot_hand):
+    model = MTNet(robot_hand, tiny_config(k=3))
+    with pytest.raises(ValueError, match="3 frames"):
+        model.visual(_frames(2, k=4))
+
+
+def test_float_frames_in_unit_range_equal_uint8(robot_hand):
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).eval()
+    x = _frames(2)[:, 0]
+    with torch.no_grad():
+        assert torch.allclose(model.encode_frames(x), model.encode_frames(x.float() / 255.0), atol=1e-6)
+
+
+def test_taxel_coordinates_are_normalised(robot_hand, small_hand):
+    for hand in (robot_hand, small_hand):
+        model = MTNet(hand, tiny_config())
+        c = model.taxel_coords
+        assert c.abs().max().item() == pytest.approx(1.0, abs=1e-5)
+        # the widest axis spans exactly [-1, 1]
+        span = c.max(0).values - c.min(0).values
+        assert span.max().item() == pytest.approx(2.0, abs=1e-5)
+        assert torch.equal(model.taxel_sensor, torch.from_numpy(hand.taxel_sensor))
+
+
+# ----------------------------------------------------------------------------- contact gating
+def test_decoded_forces_vanish_where_the_contact_logit_is_very_negative(robot_hand):
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).eval()
+    off = 3  # this sensor is forced "not in contact"
+    with torch.no_grad():
+        last = model.contact_head[-1]
+        last.weight[off] = 0.0
+        last.bias[off] = -1e4
+        last.weight[:off] = 0.0
+        last.bias[:off] = 5.0  # and these "in contact"
+        z = torch.randn(4, model.config.latent_dim)
+        forces, logits = model.decode(z)
+        raw = model.decoder(z, model.taxel_coords) * model.config.force_scale
+    ts = robot_hand.taxel_sensor
+    assert (logits[:, off] == -1e4).all()
+    assert forces[:, ts == off].abs().max().item() == 0.0
+    on = np.isin(ts, np.arange(off))
+    assert forces[:, on].abs().max().item() > 0.0
+    # a sensor in contact passes the decoder's output through, scaled by sigmoid(5)
+    expected = raw[:, on] * torch.sigmoid(torch.tensor(5.0))
+    assert torch.allclose(forces[:, on], expected, atol=1e-6)
+
+
+def test_gating_follows_the_taxels_sensor_in_a_full_pass(small_hand):
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config()).eval()
+    with torch.no_grad():
+        model.contact_head[-1].weight[1] = 0.0
+        model.contact_head[-1].bias[1] = -1e4
+        out = model(_frames(3))
+    ts = small_hand.taxel_sensor
+    assert out.forces_visual[:, ts == 1].abs().max().item() == 0.0
+    assert out.forces_visual[:, ts == 0].abs().max().item() > 0.0
+
+
+# ----------------------------------------------------------------------------- momentum pathway
+def test_momentum_pathway_starts_as_a_copy_and_takes_no_gradient(small_hand):
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config())
+    online = list(model.tactile_encoder.parameters()) + list(model.tactile_posterior_head.parameters())
+    ema = list(model.momentum_encoder.parameters()) + list(model.momentum_head.parameters())
+    assert len(online) == len(ema) > 0
+    for p, q in zip(online, ema):
+        assert torch.equal(p, q) and p.data_ptr() != q.data_ptr()
+        assert not q.requires_grad
+    forces, contact = _targets(small_hand, 4)
+    model.train()
+    out = model(_frames(4), forces)
+    assert not out.posterior_momentum.mean.requires_grad
+    mtnet_losses(out, forces, contact, model.taxel_sensor, LossConfig())["total"].backward()
+    assert all(q.grad is None for q in ema)
+    assert all(p.grad is not None for p in online)
+
+
+def test_ema_update_moves_momentum_weights_towards_the_online_ones(small_hand):
+    torch.manual_seed(0)
+    m = 0.9
+    model = MTNet(small_hand, tiny_config(ema_momentum=m))
+    online = list(model.tactile_encoder.parameters()) + list(model.tactile_posterior_head.parameters())
+    ema = list(model.momentum_encoder.parameters()) + list(model.momentum_head.parameters())
+    # a few optimiser steps move the online weights away
+    opt = torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.5)
+    forces, contact = _targets(small_hand, 4)
+    model.train()
+    for _ in range(2):
+        out = model(_frames(4), forces)
+        opt.zero_grad()
+        mtnet_losses(out, forces, contact, model.taxel_sensor, LossConfig())["total"].backward()
+        opt.step()
+    assert all(q.grad is None for q in ema)  # and the optimiser left them alone
+    before = [q.detach().clone() for q in ema]
+    gap_before = sum(float((p.detach() - q).norm()) for p, q in zip(online, before))
+    assert gap_before > 0
+    model.update_momentum()
+    for p, q, q0 in zip(online, ema, before):
+        assert torch.allclose(q, m * q0 + (1 - m) * p, atol=1e-7)
+    gap_after = sum(float((p.detach() - q).norm()) for p, q in zip(online, ema))
+    assert gap_after == pytest.approx(m * gap_before, rel=1e-4)
+    # repeated updates converge on the online weights
+    for _ in range(300):
+        model.update_momentum()
+    assert sum(float((p.detach() - q).norm()) for p, q in zip(online, ema)) < 1e-3 * gap_before
+
+
+def test_momentum_posterior_comes_from_the_momentum_pathway(small_hand):
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config()).eval()
+    forces, _ = _targets(small_hand, 3)
+    frames = _frames(3)
+    with torch.no_grad():
+        out = model(frames, forces)
+        assert torch.allclose(out.posterior_momentum.mean, out.posterior_tactile.mean, atol=1e-6)  # still a copy
+        for q in model.momentum_head.parameters():
+            q.add_(0.1)
+        out2 = model(frames, forces)
+    assert torch.allclose(out2.posterior_tactile.mean, out.posterior_tactile.mean)
+    assert not torch.allclose(out2.posterior_momentum.mean, out.posterior_momentum.mean)
+
+
+# ----------------------------------------------------------------------------- runs of windows
+def test_run_windows_equals_visual_on_each_window(robot_hand):
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).eval()
+    k, length, runs = 3, 4, 2
+    frames = _frames(runs, k=length + k - 1, seed=5)
+    with torch.no_grad():
+        z = run_windows(model, frames)
+        assert z.shape == (runs * length, model.config.feature_dim)
+        expected = torch.cat([model.visual(frames[r, j : j + k][None]) for r in range(runs) for j in range(length)])
+    assert torch.allclose(z, expected, atol=1e-5)
+    # and the order matters: a shuffled run gives other features
+    with torch.no_grad():
+        shuffled = run_windows(model, frames[:, torch.tensor([1, 0, 2, 3, 4, 5])])
+    assert not torch.allclose(shuffled[:2], z[:2], atol=1e-4)
+
+
+def test_runs_from_a_real_dataset_match_its_windows(small_dataset):
+    from mtnet.data.windows import WindowDataset
+    from mtnet.train import RunSampler
+
+    k, length = 3, 4
+    ds = WindowDataset(small_dataset, split="train", k=k, threads=1)
+    torch.manual_seed(0)
+    model = MTNet(ds.hand, tiny_config(image_height=ds.height, image_width=ds.width)).eval()
+    starts = ds.run_starts(length)
+    assert len(starts) > 0
+    start = int(starts[len(starts) // 2])
+    run = ds.run(start, length)
+    assert run["frames"].shape[0] == length + k - 1
+    batch = {key: v[None] for key, v in run.items()}
+    with torch.no_grad():
+        out, forces, contact = forward_runs(model, batch, unaligned=False)
+        windows = [ds[start + j] for j in range(length)]
+        expected_z = model.visual(torch.stack([w["frames"] for w in windows]))
+    assert torch.allclose(out.z_visual, expected_z, atol=1e-5)
+    assert torch.equal(forces, torch.stack([w["forces"] for w in windows]))
+    assert torch.equal(contact, torch.stack([w["contact"] for w in windows]).to(contact.dtype))
+
+    sampler = RunSampler(ds, length, contact_fraction=0.5, seed=0)
+    b = sampler.draw(2)
+    assert b["frames"].shape == (2, length + k - 1, 3, ds.height, ds.width) and b["frames"].dtype == torch.uint8
+    assert b["forces"].shape == (2, length, ds.hand.n_taxels, 3)
+    assert b["contact"].shape == (2, length, ds.hand.n_sensors)
+
+
+# ----------------------------------------------------------------------------- inference
+def test_inference_uses_the_prior_mean_deterministically(small_hand):
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config())
+    frames = _frames(3)
+    for mode in ("eval", "train"):
+        getattr(model, mode)()
+        with torch.no_grad():
+            a = model(frames)
+            b = model(frames)
+            f, c = model.decode(a.prior.mean)
+        assert a.forces_tactile is None and a.posterior_visual is None and a.posterior_tactile is None
+        assert torch.equal(a.forces_visual, b.forces_visual) and torch.equal(a.contact_visual, b.contact_visual)
+        assert torch.allclose(a.forces_visual, f, atol=1e-6) and torch.allclose(a.contact_visual, c, atol=1e-6)
+    model.eval()
+    with torch.no_grad():
+        a = model(frames)
+        # a sample of the prior gives something else: the mean is really what is used
+        other, _ = model.decode(a.prior.sample())
+    assert not torch.allclose(other, a.forces_visual)
+    f, p = model.predict(frames)
+    assert torch.allclose(f, a.forces_visual) and torch.allclose(p, torch.sigmoid(a.contact_visual))
+
+
+def test_training_pass_samples_and_eval_pass_does_not(small_hand):
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config())
+    frames = _frames(3)
+    forces, _ = _targets(small_hand, 3)
+    model.eval()
+    with torch.no_grad():
+        a, b = model(frames, forces), model(frames, forces)
+    assert torch.equal(a.forces_visual, b.forces_visual) and torch.equal(a.forces_tactile, b.forces_tactile)
+    f, _ = model.decode(a.posterior_visual.mean)
+    assert torch.allclose(a.forces_visual, f, atol=1e-6)
+    model.train()
+    torch.manual_seed(1)
+    with torch.no_grad():
+        c = model(frames, forces)
+        d = model(frames, forces)
+    assert not torch.allclose(c.forces_tactile, d.forces_tactile)
+
+
+# ----------------------------------------------------------------------------- learning
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("ablate", ["none", "unaligned"])
+def test_overfit_one_batch(small_hand, ablate):
+    """~150 Adam steps on one fixed batch must drive the visual reconstruction
+    loss far down; with ``unaligned`` the visual path has only the frames, so
+    this also checks inference (the prior mean) learnt it."""
+    torch.manual_seed(0)
+    model = MTNet(small_hand, tiny_config())
+    b = 8
+    frames = _frames(b, seed=1)
+    forces, contact = _targets(small_hand, b, seed=1)
+    cfg = LossConfig(ablate=ablate)
+    unaligned = ablate == "unaligned"
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    history = []
+    model.train()
+    for _ in range(150):
+        out = model(frames, forces, unaligned=unaligned)
+        terms = mtnet_losses(out, forces, contact, model.taxel_sensor, cfg)
+        opt.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        opt.step()
+        model.update_momentum()
+        history.append(float(terms["wmse_visual"].detach()))
+    start, end = history[0], float(np.mean(history[-10:]))
+    assert end < 0.2 * start, f"wmse_visual {start:.4f} -> {end:.4f}"
+    if unaligned:
+        model.eval()
+        pred, _ = model.predict(frames)
+        inference = mtnet_losses(
+            MTNetOutput(pred, out.contact_visual, out.forces_tactile, out.contact_tactile, out.z_visual, out.z_tactile, out.prior, None, None, None),
+            forces, contact, model.taxel_sensor, LossConfig(ablate="unaligned"),
+        )["wmse_visual"]  # fmt: skip
+        assert float(inference) < 0.2 * start

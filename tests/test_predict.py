@@ -1,0 +1,343 @@
+"""Prediction: preprocessing, windows, whole videos, streaming, video files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mtnet.checkpoint import CheckpointError, save_checkpoint
+from mtnet.models.mtnet import MTNet, MTNetConfig
+from mtnet.predict import PredictionInputError, Predictor, StreamingPredictor, predict_video_file, preprocess
+
+torch.set_num_threads(1)  # the CPU is shared: keep the tests light
+
+H, W, K = 24, 32, 3
+
+
+def tiny_config(**kw) -> MTNetConfig:
+    base = {
+        "k": K, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
+        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
+    }  # fmt: skip
+    base.update(kw)
+    return MTNetConfig(**base)
+
+
+def _video_frames(t, h=48, w=64, seed=0):
+    """(T, h, w, 3) uint8 RGB frames: a bright bar moving over a noisy background."""
+    rng = np.random.default_rng(seed)
+    frames = rng.integers(0, 60, (t, h, w, 3), dtype=np.uint8)
+    for i in range(t):
+        x = (5 * i) % (w - 10)
+        frames[i, :, x : x + 10] = (220, 180, 40)
+    return frames
+
+
+@pytest.fixture(scope="module")
+def run_dir(robot_hand, tmp_path_factory):
+    """A saved tiny checkpoint whose BatchNorm statistics are not the defaults."""
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config())
+    model.train()
+    frames = torch.from_numpy(_video_frames(6 * K, h=H, w=W).transpose(0, 3, 1, 2).copy()).view(6, K, 3, H, W)
+    with torch.no_grad():
+        for _ in range(3):
+            model(frames)  # updates the running statistics
+    # make the contact head say "contact" so that decoded forces are not tiny
+    with torch.no_grad():
+        model.contact_head[-1].bias.add_(3.0)
+    model.eval()
+    run = tmp_path_factory.mktemp("predict") / "run"
+    save_checkpoint(run, model, robot_hand, {"note": "predict tests"})
+    return run
+
+
+@pytest.fixture(scope="module")
+def predictor(run_dir, robot_hand):
+    return Predictor(run_dir, hand=robot_hand)
+
+
+# ----------------------------------------------------------------------------- preprocess
+def test_preprocess_resizes_frames_of_another_size():
+    frames = _video_frames(2, h=48, w=64)
+    x = preprocess(frames, H, W)
+    assert x.dtype == torch.uint8 and x.shape == (2, 3, H, W)
+    # area interpolation at an exact 2x reduction is the mean of each 2x2 block
+    blocks = frames.reshape(2, H, 2, W, 2, 3).astype(np.float64).mean(axis=(2, 4))
+    got = x.numpy().transpose(0, 2, 3, 1).astype(np.float64)
+    assert np.abs(got - blocks).max() <= 1.0
+    # upscaling works too
+    assert preprocess(_video_frames(1, h=12, w=16), H, W).shape == (1, 3, H, W)
+
+
+def test_preprocess_keeps_the_right_size_untouched_and_goes_channels_first():
+    frames = _video_frames(3, h=H, w=W)
+    x = preprocess(frames, H, W)
+    assert np.array_equal(x.numpy(), frames.transpose(0, 3, 1, 2))
+
+
+def test_preprocess_single_frame():
+    frame = _video_frames(1, h=H, w=W)[0]
+    x = preprocess(frame, H, W)
+    assert x.shape == (1, 3, H, W)
+    assert np.array_equal(x[0].numpy(), frame.transpose(2, 0, 1))
+
+
+def test_preprocess_bgr_reverses_channels():
+    frames = _video_frames(2, h=H, w=W)
+    bgr = frames[..., ::-1].copy()
+    x = preprocess(bgr, H, W, bgr=True)
+    assert np.array_equal(x.numpy(), frames.transpose(0, 3, 1, 2))
+    assert np.array_equal(x[:, 0].numpy(), bgr[..., 2])
+    # and with resizing, the same as converting first
+    big = _video_frames(2, h=48, w=64)
+    assert torch.equal(preprocess(big[..., ::-1], H, W, bgr=True), preprocess(big, H, W))
+    # without bgr=True the channels are taken as they come
+    assert not torch.equal(preprocess(bgr, H, W), x)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_preprocess_float_frames_in_unit_range(dtype):
+    a = np.zeros((1, H, W, 3), dtype=dtype)
+    a[0, 0, 0] = (0.0, 1.0, 0.5)
+    a[0, 0, 1] = (0.2, 0.999, 1e-3)
+    x = preprocess(a, H, W)
+    assert x.dtype == torch.uint8
+    assert x[0, :, 0, 0].tolist() == [0, 255, 128]  # round(0.5 * 255) = 128 (127.5 rounds up)
+    assert x[0, :, 0, 1].tolist() == [51, 255, 0]
+    # the same image as uint8 gives the same input
+    u8 = np.round(np.asarray(a, np.float64) * 255).astype(np.uint8)
+    assert torch.equal(preprocess(u8, H, W), x)
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [(H, W), (2, H, W, 4), (2, H, W, 1), (2, 3, H, W), (0, H, W, 3), (1, 2, H, W, 3), (3,)],
+)
+def test_preprocess_refuses_wrong_shapes(shape):
+    with pytest.raises(PredictionInputError):
+        preprocess(np.zeros(shape, np.uint8), H, W)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_preprocess_refuses_nan_and_infinite_floats(bad):
+    a = np.full((2, H, W, 3), 0.5, np.float32)
+    a[1, 3, 4, 2] = bad
+    with pytest.raises(PredictionInputError, match="NaN or infinite"):
+        preprocess(a, H, W)
+
+
+@pytest.mark.parametrize("dtype", [np.int64, np.uint16, bool])
+def test_preprocess_refuses_other_dtypes(dtype):
+    with pytest.raises(PredictionInputError, match="uint8 or float"):
+        preprocess(np.zeros((1, H, W, 3), dtype), H, W)
+
+
+# ----------------------------------------------------------------------------- Predictor
+def test_predictor_reads_its_geometry_from_the_checkpoint(predictor, robot_hand):
+    assert (predictor.k, predictor.height, predictor.width) == (K, H, W)
+    assert predictor.hand.identity() == robot_hand.identity()
+    assert not predictor.model.training
+
+
+def test_predictor_refuses_another_hand(run_dir, robot_hand):
+    d = robot_hand.to_dict()
+    d["name"] = "renamed-hand"
+    from mtnet.hand.description import HandDescription
+
+    with pytest.raises(CheckpointError, match="renamed-hand"):
+        Predictor(run_dir, hand=HandDescription.from_dict(d))
+
+
+@pytest.mark.parametrize("t", [K - 1, K + 1, 1])
+def test_predict_window_refuses_the_wrong_frame_count(predictor, t):
+    with pytest.raises(PredictionInputError, match=f"a window is {K} frames"):
+        predictor.predict_window(_video_frames(t))
+
+
+def test_predict_window_matches_the_model(predictor, robot_hand):
+    frames = _video_frames(K)
+    pred = predictor.predict_window(frames)
+    n, s = robot_hand.n_taxels, robot_hand.n_sensors
+    assert pred.forces.shape == (1, n, 3) and pred.contact_prob.shape == (1, s)
+    assert pred.magnitude.shape == (1, n)
+    # the whole-window path of the model (every frame encoded inside forward)
+    x = preprocess(frames, H, W)[None]
+    f, p = predictor.model.predict(x)
+    assert np.allclose(pred.forces, f.numpy(), atol=1e-5)
+    assert np.allclose(pred.contact_prob, p.numpy(), atol=1e-6)
+    assert np.abs(pred.forces).max() > 0
+
+
+def test_predict_video_gives_t_minus_k_plus_1_predictions(predictor, robot_hand):
+    t = 9
+    frames = _video_frames(t)
+    pred = predictor.predict_video(frames)
+    assert pred.forces.shape == (t - K + 1, robot_hand.n_taxels, 3)
+    assert pred.contact_prob.shape == (t - K + 1, robot_hand.n_sensors)
+    for i in range(t - K + 1):
+        w = predictor.predict_window(frames[i : i + K])
+        assert np.allclose(pred.forces[i], w.forces[0], atol=1e-5)
+        assert np.allclose(pred.contact_prob[i], w.contact_prob[0], atol=1e-6)
+    # different windows, different predictions (the frames change)
+    assert not np.allclose(pred.forces[0], pred.forces[-1])
+    with pytest.raises(PredictionInputError, match=f"at least {K} frames"):
+        predictor.predict_video(frames[: K - 1])
+
+
+def test_predict_video_batching_does_not_change_results(predictor):
+    frames = torch.from_numpy(_video_frames(7, h=H, w=W).transpose(0, 3, 1, 2).copy())
+    a = predictor.features(frames, batch=64)
+    b = predictor.features(frames, batch=2)
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_streaming_equals_predict_video(predictor):
+    t = 8
+    frames = _video_frames(t, seed=3)
+    full = predictor.predict_video(frames)
+    stream = predictor.stream()
+    assert isinstance(stream, StreamingPredictor)
+    outs = [stream.push(f) for f in frames]
+    assert all(o is None for o in outs[: K - 1])
+    assert all(o is not None for o in outs[K - 1 :])
+    for i, o in enumerate(outs[K - 1 :]):
+        assert o.forces.shape == full.forces.shape[1:]
+        assert np.allclose(o.forces, full.forces[i], atol=1e-5)
+        assert np.allclose(o.contact_prob, full.contact_prob[i], atol=1e-5)
+    # reset starts over
+    stream.reset()
+    assert stream.push(frames[0]) is None
+    # BGR frames give the same as RGB ones
+    s2 = StreamingPredictor(predictor)
+    outs2 = [s2.push(np.ascontiguousarray(f[..., ::-1]), bgr=True) for f in frames]
+    assert np.allclose(outs2[-1].forces, full.forces[-1], atol=1e-5)
+
+
+def test_streaming_refuses_several_frames_at_once(predictor):
+    with pytest.raises(PredictionInputError, match="one frame at a time"):
+        predictor.stream().push(_video_frames(2))
+
+
+# ----------------------------------------------------------------------------- video files
+def _write_mp4(path, frames, fps=10):
+    av = pytest.importorskip("av")
+    _, h, w, _ = frames.shape
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.options = {"preset": "ultrafast", "threads": "1"}
+        for f in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
+    from mtnet.video import decode_video
+
+    t = 10
+    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
+    out = tmp_path / "pred.npz"
+    summary = predict_video_file(predictor, video, out)
+    assert summary == {"frames": t, "predicted": t - K + 1, "path": str(out)}
+    n, s, nf = robot_hand.n_taxels, robot_hand.n_sensors, robot_hand.n_fingers
+    with np.load(out, allow_pickle=False) as z:
+        forces, prob, contact = z["forces"], z["contact_prob"], z["contact"]
+        finger_max, times, meta = z["finger_max"], z["timestamps"], json.loads(str(z["meta"]))
+    assert forces.shape == (t, n, 3) and forces.dtype == np.float32
+    assert np.isnan(forces[: K - 1]).all() and np.isfinite(forces[K - 1 :]).all()
+    assert prob.shape == (t, s) and np.isnan(prob[: K - 1]).all()
+    assert contact.shape == (t, s) and contact.dtype == bool and not contact[: K - 1].any()
+    assert finger_max.shape == (t, nf)
+    assert np.isnan(finger_max[: K - 1]).all() and np.isfinite(finger_max[K - 1 :]).all()
+    assert times.shape == (t,) and np.allclose(times, np.arange(t) / 10.0, atol=1e-6)
+    assert meta["frames"] == t and meta["first_predicted_frame"] == K - 1 and meta["fps"] == pytest.approx(10.0)
+    assert meta["fingers"] == robot_hand.fingers and meta["hand_identity"] == robot_hand.identity()
+
+    # the values: the predictions on the decoded frames, and maxima recomputed here
+    expected = predictor.predict_video(decode_video(video)["frames"])
+    assert np.allclose(forces[K - 1 :], expected.forces, atol=1e-5)
+    assert np.allclose(prob[K - 1 :], expected.contact_prob, atol=1e-6)
+    mag = np.linalg.norm(forces[K - 1 :].astype(np.float64), axis=-1)
+    for f in range(nf):
+        assert np.allclose(finger_max[K - 1 :, f], mag[:, robot_hand.taxel_finger == f].max(axis=1), atol=1e-5)
+    for k in range(s):
+        peak = mag[:, robot_hand.taxel_sensor == k].max(axis=1)
+        assert np.array_equal(contact[K - 1 :, k], peak > 0.05)
+
+
+def test_predict_video_file_writes_json(predictor, robot_hand, tmp_path):
+    t = 6
+    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
+    out = tmp_path / "pred.json"
+    predict_video_file(predictor, video, out)
+    d = json.loads(out.read_text())
+    assert d["meta"]["frames"] == t
+    assert len(d["finger_max"]) == t and len(d["finger_max"][0]) == robot_hand.n_fingers
+    assert all(v is None for row in d["finger_max"][: K - 1] for v in row)
+    assert all(isinstance(v, float) for row in d["finger_max"][K - 1 :] for v in row)
+    assert len(d["contact"]) == t and len(d["contact"][0]) == robot_hand.n_sensors
+
+
+def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
+    from mtnet.video import VideoError
+
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    out = tmp_path / "pred.npz"
+    with pytest.raises(VideoError, match="bad.mp4"):
+        predict_video_file(predictor, bad, out)
+    assert not out.exists()
+
+    good = _write_mp4(tmp_path / "good.mp4", _video_frames(8, h=48, w=64)).read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(good[: len(good) // 2])
+    with pytest.raises(VideoError, match="cut.mp4"):
+        predict_video_file(predictor, cut, out)
+    empty = tmp_path / "empty.mp4"
+    empty.write_bytes(b"")
+    with pytest.raises(VideoError, match="empty"):
+        predict_video_file(predictor, empty, out)
+    with pytest.raises(VideoError, match="not found"):
+        predict_video_file(predictor, tmp_path / "missing.mp4", out)
+    assert not out.exists()
+
+
+def test_video_shorter_than_a_window(predictor, tmp_path):
+    video = _write_mp4(tmp_path / "short.mp4", _video_frames(K - 1, h=48, w=64))
+    with pytest.raises(PredictionInputError, match=f"at least {K} frames"):
+        predict_video_file(predictor, video, tmp_path / "pred.npz")
+
+
+def test_finger_without_sensors_has_no_value_before_the_first_window(robot_hand, tmp_path):
+    from mtnet.hand.description import HandDescription
+
+    # the default hand's four fingers, but taxels on two sensors only (middle and ring carry none)
+    d = robot_hand.to_dict()
+    names = [s["name"] for s in d["sensors"]]
+    keep = [names.index("index_distal"), names.index("thumb_distal")]
+    sensor = np.asarray(d["taxels"]["sensor"])
+    sel = np.flatnonzero(np.isin(sensor, keep))[::8]
+    d["sensors"] = [d["sensors"][i] for i in keep]
+    d["taxels"] = {k: [d["taxels"][k][i] for i in sel] for k in ("pos", "normal", "shear_u")}
+    d["taxels"]["sensor"] = [keep.index(int(sensor[i])) for i in sel]
+    d["taxels"]["finger"] = [d["fingers"].index(d["sensors"][s]["finger"]) for s in d["taxels"]["sensor"]]
+    d["name"] = "four-fingers-two-sensors"
+    hand = HandDescription.from_dict(d)
+    torch.manual_seed(0)
+    model = MTNet(hand, tiny_config()).eval()
+    save_checkpoint(tmp_path / "run", model, hand, {})
+    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(6, h=48, w=64))
+    predict_video_file(Predictor(tmp_path / "run", hand=hand), video, tmp_path / "pred.npz")
+    with np.load(tmp_path / "pred.npz") as z:
+        finger_max = z["finger_max"]
+    assert finger_max.shape == (6, 4)
+    assert np.isnan(finger_max[: K - 1]).all()  # no window yet: no value for any finger
+    middle = hand.fingers.index("middle")
+    assert (finger_max[K - 1 :, middle] == 0).all()  # no sensors: never any force
