@@ -7,11 +7,12 @@ Measured in one run, on the same cores:
   dataset is in memory (full epochs);
 * loader, first epoch: the time from constructing the dataset (reading and
   decompressing every file) to the end of the first epoch;
-* training: windows per second of a reference training step, a small
-  per-frame ResNet encoder (below) forward + backward + Adam at batch 32 on
-  real batches;
-* the ratio warm-loader / training (goal: >= 10x, so loading never limits
-  training).
+* the run sampler: windows per second of the batches ``mtnet train``
+  actually draws (runs of consecutive windows, ``mtnet/train.py``);
+* training: windows per second of the real demo-preset MTNet training step
+  on those batches;
+* the ratios loader / training and run sampler / training (goal: >= 10x, so
+  loading never limits training).
 
 Without ``--data`` the benchmark first generates a moderate dataset
 (``--episodes``, default 100) into a temporary directory (not timed).
@@ -25,7 +26,6 @@ import time
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from benchmarks import Result, cores, human_bytes, load, machine, median, now, spread
 
@@ -34,61 +34,47 @@ K = 5
 GOAL_RATIO = 10.0
 
 
-# ------------------------------------------------------------------ the reference model
-class BasicBlock(nn.Module):
-    def __init__(self, cin: int, cout: int, stride: int = 1):
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(cout)
-        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-        self.bn2 = nn.BatchNorm2d(cout)
-        self.skip = nn.Identity() if stride == 1 and cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+# ------------------------------------------------------------------ what training consumes
+def training_rate(ds, repeats: int, steps: int, warmup: int = 2) -> tuple[list[float], list[float], int]:
+    """The real demo-preset MTNet training step (runs of windows, all eleven
+    losses, backward, AdamW, EMA update) on the dataset's own batches.
 
-    def forward(self, x):
-        y = torch.relu(self.bn1(self.conv1(x)))
-        return torch.relu(self.bn2(self.conv2(y)) + self.skip(x))
+    Returns windows per second of training and of the run sampler that feeds
+    it, one figure per repeat, and the windows per step."""
+    from mtnet.losses import mtnet_losses
+    from mtnet.models.mtnet import MTNet
+    from mtnet.train import RunSampler, forward_runs, preset
 
-
-class ReferenceNet(nn.Module):
-    """Per-frame ResNet (stem 3x3/2 to 16 ch, BasicBlocks 16-32-64-128 with strides 1-2-2-2,
-    global average pool) -> mean over the K frames -> linear head to N*3 forces."""
-
-    def __init__(self, n_taxels: int):
-        super().__init__()
-        self.n_taxels = n_taxels
-        self.stem = nn.Sequential(nn.Conv2d(3, 16, 3, 2, 1, bias=False), nn.BatchNorm2d(16), nn.ReLU())
-        self.blocks = nn.Sequential(BasicBlock(16, 16), BasicBlock(16, 32, 2), BasicBlock(32, 64, 2), BasicBlock(64, 128, 2))
-        self.head = nn.Linear(128, n_taxels * 3)
-
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:  # (B, K, 3, H, W) uint8
-        b, k = frames.shape[:2]
-        x = frames.flatten(0, 1).float().div_(255.0)
-        feats = self.blocks(self.stem(x)).mean((2, 3)).view(b, k, -1).mean(1)
-        return self.head(feats).view(b, self.n_taxels, 3)
-
-
-def training_rate(batches: list[dict], n_taxels: int, repeats: int, steps: int, warmup: int = 2) -> list[float]:
-    """Windows per second of forward + backward + Adam, one figure per repeat."""
+    cfg = preset("demo")
     torch.manual_seed(0)
-    model = ReferenceNet(n_taxels)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model = MTNet(ds.hand, cfg.model)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    sampler = RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, seed=0)
+    per_step = cfg.runs_per_batch * cfg.run_length
     model.train()
 
     def step(batch):
+        out, forces, contact = forward_runs(model, batch, unaligned=False)
+        loss = mtnet_losses(out, forces, contact, model.taxel_sensor, cfg.loss)["total"]
         opt.zero_grad(set_to_none=True)
-        loss = nn.functional.mse_loss(model(batch["frames"]), batch["forces"])
         loss.backward()
         opt.step()
+        model.update_momentum()
 
+    batches = [sampler.draw(cfg.runs_per_batch) for _ in range(4)]
     for i in range(warmup):
         step(batches[i % len(batches)])
-    rates = []
+    rates, sampling = [], []
     for r in range(repeats):
         t0 = time.perf_counter()
         for i in range(steps):
             step(batches[(r * steps + i) % len(batches)])
-        rates.append(steps * BATCH / (time.perf_counter() - t0))
-    return rates
+        rates.append(steps * per_step / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        for _ in range(50):
+            sampler.draw(cfg.runs_per_batch)
+        sampling.append(50 * per_step / (time.perf_counter() - t0))
+    return rates, sampling, per_step
 
 
 # ------------------------------------------------------------------ the loader
@@ -159,15 +145,9 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
             ds[i]
         index_rates.append(len(idx) / (time.perf_counter() - t0))
 
-    # 3. the reference training step, on real batches
-    batches = []
-    for batch in _loader(ds, seed=7):
-        batches.append(batch)
-        if len(batches) == 4:
-            break
-    batches = [b for b in batches if b["frames"].shape[0] == BATCH] or batches
-    print("[loader] timing the reference training step ...", file=sys.stderr, flush=True)
-    train = training_rate(batches, ds.n_taxels, repeats, train_steps)
+    # 3. the demo training step, and the run sampler that feeds it
+    print("[loader] timing the demo training step ...", file=sys.stderr, flush=True)
+    train, sampling, per_step = training_rate(ds, repeats, train_steps)
     print(f"[loader] training: {median(train):.1f} windows/s", file=sys.stderr, flush=True)
     info["load_after"] = load()
 
@@ -183,11 +163,13 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
         ["first epoch incl. loading", spread(first) + " s"],
         ["loader, warm (DataLoader batch 32, shuffle, num_workers=0)", spread(warm, "{:.0f}") + " windows/s"],
         ["indexing only (`ds[i]`, random order, no collate)", spread(index_rates, "{:.0f}") + " windows/s"],
-        ["reference training step (forward+backward+Adam, batch 32)", spread(train, "{:.1f}") + f" windows/s ({BATCH / median(train):.2f} s per step)"],
+        ["run sampler (what `mtnet train` draws its batches with)", spread(sampling, "{:.0f}") + " windows/s"],
+        [f"demo training step (MTNet, eleven losses, AdamW; {per_step} windows per step)", spread(train, "{:.1f}") + f" windows/s ({per_step / median(train):.2f} s per step)"],
         ["ratio loader / training", f"{ratio:.0f}x (worst/best pairing of runs {lo:.0f}x-{hi:.0f}x): {verdict} the goal of >= {GOAL_RATIO:.0f}x"],
+        ["ratio run sampler / training", f"{median(sampling) / median(train):.0f}x"],
     ]
     notes = [
-        "Reference model (`benchmarks/bench_loader.py:ReferenceNet`): per frame, conv 3x3/2 to 16 channels + BatchNorm + ReLU, BasicBlocks 16-32-64-128 (strides 1-2-2-2), global average pool; mean over the 5 frames; linear head to N*3 forces; MSE loss; Adam; uint8 to float conversion inside the model.",
+        "Training is the real `--preset demo` step (`mtnet/train.py`): 4 runs of 12 consecutive windows, every frame encoded once, all eleven losses, backward, AdamW, EMA update.",
         f"Same process, torch threads = {info['torch_threads']} ({info['cores']} cores); the first-epoch runs after the first read the files from the page cache.",
         f"Training: {repeats} repeats of {train_steps} steps after 2 warm-up steps; loader: {repeats} full warm epochs.",
     ]

@@ -4,9 +4,9 @@ import os
 import subprocess
 import sys
 
-import av
 import numpy as np
 
+from helpers import write_mp4
 from mtnet.data import format as fmt
 
 
@@ -14,22 +14,11 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "mtnet.cli", *args], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
 
 
-def write_video(path, frames, rate=30):
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=rate)
-        stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], "yuv420p"
-        for f in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-
-
 def test_import_command_round_trip_and_refusal(tmp_path, robot_hand):
     T = 12
     frames = np.random.default_rng(0).integers(0, 255, (T, 48, 64, 3), dtype=np.uint8)
     video = tmp_path / "rec.mp4"
-    write_video(video, frames)
+    write_mp4(video, frames)
     forces = np.zeros((T, robot_hand.n_taxels, 3), np.float32)
     forces[5:8, :40, 0] = 0.3
     tactile = tmp_path / "rec.npy"

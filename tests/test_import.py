@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 import av
+from helpers import write_mp4 as _write_mp4
 import cv2
 import numpy as np
 import pytest
@@ -76,17 +77,7 @@ def make_frames(t: int, w: int = W, h: int = H, seed: int = 0) -> np.ndarray:
 
 
 def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = False) -> Path:
-    options = {"movflags": "faststart"} if faststart else {}
-    with av.open(str(path), "w", options=options) as c:
-        s = c.add_stream("libx264", rate=fps)
-        s.width, s.height, s.pix_fmt = frames.shape[2], frames.shape[1], "yuv420p"
-        s.options = {"crf": "0", "preset": "ultrafast"}
-        for img in frames:
-            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
-    return path
+    return _write_mp4(path, frames, fps, faststart=faststart, lossless=True)
 
 
 def decode_all(path: Path) -> np.ndarray:

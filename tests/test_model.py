@@ -7,45 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from mtnet.hand.description import HandDescription
 from mtnet.losses import LossConfig, mtnet_losses
-from mtnet.models.mtnet import MTNet, MTNetConfig, MTNetOutput
+from mtnet.models.mtnet import MTNet, MTNetOutput
 from mtnet.train import forward_runs, run_windows
 
 torch.set_num_threads(1)  # the CPU is shared: keep the tests light
 
-H, W = 24, 32
-
-
-def tiny_config(**kw) -> MTNetConfig:
-    base = {
-        "k": 3, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
-        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
-    }  # fmt: skip
-    base.update(kw)
-    return MTNetConfig(**base)
-
-
-def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8) -> HandDescription:
-    """A small hand cut out of the default one: two sensors, every ``stride``-th taxel."""
-    d = robot_hand.to_dict()
-    names = [s["name"] for s in d["sensors"]]
-    old = [names.index(k) for k in keep]
-    sensors = [d["sensors"][i] for i in old]
-    fingers = [f for f in d["fingers"] if any(s["finger"] == f for s in sensors)]
-    links = [link for link in d["links"] if link["finger"] is None or link["finger"] in fingers]
-    t = d["taxels"]
-    sensor = np.asarray(t["sensor"])
-    sel, new_sensor = [], []
-    for j, i in enumerate(old):
-        idx = np.flatnonzero(sensor == i)[::stride]
-        sel.extend(idx.tolist())
-        new_sensor.extend([j] * len(idx))
-    taxels = {k: [t[k][i] for i in sel] for k in ("pos", "normal", "shear_u")}
-    taxels["sensor"] = new_sensor
-    taxels["finger"] = [fingers.index(sensors[s]["finger"]) for s in new_sensor]
-    d.update(name="toy-two-sensor-hand", fingers=fingers, sensors=sensors, links=links, taxels=taxels)
-    return HandDescription.from_dict(d, source="two-sensor test hand")
+from helpers import H, W, tiny_config, two_sensor_hand  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -9,21 +9,17 @@ import pytest
 import torch
 
 from mtnet.checkpoint import CheckpointError, save_checkpoint
-from mtnet.models.mtnet import MTNet, MTNetConfig
+from mtnet.models.mtnet import MTNet
 from mtnet.predict import PredictionInputError, Predictor, StreamingPredictor, predict_video_file, preprocess
 
 torch.set_num_threads(1)  # the CPU is shared: keep the tests light
 
-H, W, K = 24, 32, 3
+from helpers import H, K, W, tiny_config  # noqa: E402
+from helpers import write_mp4 as _mp4  # noqa: E402
 
 
-def tiny_config(**kw) -> MTNetConfig:
-    base = {
-        "k": K, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
-        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
-    }  # fmt: skip
-    base.update(kw)
-    return MTNetConfig(**base)
+def _write_mp4_(path, frames, fps=10):
+    return _mp4(path, frames, fps)
 
 
 def _video_frames(t, h=48, w=64, seed=0):
@@ -223,26 +219,11 @@ def test_streaming_refuses_several_frames_at_once(predictor):
 
 
 # ----------------------------------------------------------------------------- video files
-def _write_mp4(path, frames, fps=10):
-    av = pytest.importorskip("av")
-    _, h, w, _ = frames.shape
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=fps)
-        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-        stream.options = {"preset": "ultrafast", "threads": "1"}
-        for f in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    return path
-
-
 def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
     from mtnet.video import decode_video
 
     t = 10
-    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
+    video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
     out = tmp_path / "pred.npz"
     summary = predict_video_file(predictor, video, out)
     assert summary == {"frames": t, "predicted": t - K + 1, "path": str(out)}
@@ -274,7 +255,7 @@ def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
 
 def test_predict_video_file_writes_json(predictor, robot_hand, tmp_path):
     t = 6
-    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
+    video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
     out = tmp_path / "pred.json"
     predict_video_file(predictor, video, out)
     d = json.loads(out.read_text())
@@ -295,7 +276,7 @@ def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
         predict_video_file(predictor, bad, out)
     assert not out.exists()
 
-    good = _write_mp4(tmp_path / "good.mp4", _video_frames(8, h=48, w=64)).read_bytes()
+    good = _write_mp4_(tmp_path / "good.mp4", _video_frames(8, h=48, w=64)).read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(good[: len(good) // 2])
     with pytest.raises(VideoError, match="cut.mp4"):
@@ -310,7 +291,7 @@ def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
 
 
 def test_video_shorter_than_a_window(predictor, tmp_path):
-    video = _write_mp4(tmp_path / "short.mp4", _video_frames(K - 1, h=48, w=64))
+    video = _write_mp4_(tmp_path / "short.mp4", _video_frames(K - 1, h=48, w=64))
     with pytest.raises(PredictionInputError, match=f"at least {K} frames"):
         predict_video_file(predictor, video, tmp_path / "pred.npz")
 
@@ -333,7 +314,7 @@ def test_finger_without_sensors_has_no_value_before_the_first_window(robot_hand,
     torch.manual_seed(0)
     model = MTNet(hand, tiny_config()).eval()
     save_checkpoint(tmp_path / "run", model, hand, {})
-    video = _write_mp4(tmp_path / "clip.mp4", _video_frames(6, h=48, w=64))
+    video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(6, h=48, w=64))
     predict_video_file(Predictor(tmp_path / "run", hand=hand), video, tmp_path / "pred.npz")
     with np.load(tmp_path / "pred.npz") as z:
         finger_max = z["finger_max"]

@@ -1,0 +1,62 @@
+"""Helpers several test files share: a tiny model configuration, a small hand
+cut out of the default one, and writing real MP4 files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.hand.description import HandDescription
+from mtnet.models.mtnet import MTNetConfig
+
+H, W, K = 24, 32, 3
+
+
+def tiny_config(**kw) -> MTNetConfig:
+    """A model small enough to train in a test: K=3 frames of 24x32."""
+    base = {
+        "k": K, "image_height": H, "image_width": W, "channels": (4, 8), "feature_dim": 16, "latent_dim": 8,
+        "tactile_hidden": (16, 16), "decoder_hidden": 16, "decoder_rank": 8, "taxel_frequencies": 2, "contrast_dim": 8,
+    }  # fmt: skip
+    base.update(kw)
+    return MTNetConfig(**base)
+
+
+def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8) -> HandDescription:
+    """A small hand cut out of the default one: two sensors, every ``stride``-th taxel."""
+    d = robot_hand.to_dict()
+    names = [s["name"] for s in d["sensors"]]
+    old = [names.index(k) for k in keep]
+    sensors = [d["sensors"][i] for i in old]
+    fingers = [f for f in d["fingers"] if any(s["finger"] == f for s in sensors)]
+    links = [link for link in d["links"] if link["finger"] is None or link["finger"] in fingers]
+    t = d["taxels"]
+    sensor = np.asarray(t["sensor"])
+    sel, new_sensor = [], []
+    for j, i in enumerate(old):
+        idx = np.flatnonzero(sensor == i)[::stride]
+        sel.extend(idx.tolist())
+        new_sensor.extend([j] * len(idx))
+    taxels = {k: [t[k][i] for i in sel] for k in ("pos", "normal", "shear_u")}
+    taxels["sensor"] = new_sensor
+    taxels["finger"] = [fingers.index(sensors[s]["finger"]) for s in new_sensor]
+    d.update(name="toy-two-sensor-hand", fingers=fingers, sensors=sensors, links=links, taxels=taxels)
+    return HandDescription.from_dict(d, source="two-sensor test hand")
+
+
+def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = False, lossless: bool = False) -> Path:
+    """Encode (T, H, W, 3) uint8 RGB frames as an H.264 MP4 with PyAV."""
+    import av
+
+    options = {"movflags": "faststart"} if faststart else {}
+    with av.open(str(path), "w", options=options) as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], "yuv420p"
+        stream.options = {"preset": "ultrafast", **({"crf": "0"} if lossless else {})}
+        for img in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return Path(path)
