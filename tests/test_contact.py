@@ -148,3 +148,12 @@ def test_forces_are_sane_for_any_object_and_path(robot_hand, pad, name, seed, de
         assert (f[:, 0] >= -1e-12).all()
         shear = np.linalg.norm(f[:, 1:], axis=1)
         assert np.all(shear <= spec.friction * f[:, 0] + 1e-9)
+
+
+def test_indentation_saturates_at_the_skin_thickness(robot_hand, pad):
+    sphere = ObjectSpec("sphere", "sphere", (5 * MM,))
+    _, deep = press(robot_hand, pad, sphere, 2.0 * MM)
+    _, deeper = press(robot_hand, pad, sphere, 3.5 * MM)
+    raw_cap = ContactParams().normal_stiffness * (ContactParams().max_indentation / MM) ** 1.5
+    assert np.linalg.norm(deeper, axis=1).max() <= raw_cap * 1.01  # no taxel above the saturated reading
+    assert deeper[:, 0].sum() > deep[:, 0].sum()  # a wider patch still feels more in total

@@ -4,7 +4,9 @@ The model (documented in docs/data-format.md, "How forces are made"):
 
 * **Normal force.** Each taxel is indented by ``d = max(0, -sdf(taxel))``, the
   depth of the taxel inside the object. Its raw normal force is Hertz-like,
-  ``k_n * (d / 1 mm) ** 1.5``.
+  ``k_n * (d / 1 mm) ** 1.5``, with ``d`` capped at the skin thickness
+  (2 mm): a finger that moves into an object saturates its taxels rather
+  than producing tens of newtons.
 * **Shear (stick-slip).** Each taxel carries an elastic "bristle" per object:
   while in contact, the tangential sliding of the object's surface past the
   taxel deflects it, and the shear force is ``k_t * deflection``. When that
@@ -46,6 +48,9 @@ class ContactParams:
     spread_sigma: float = 0.7e-3  # m
     spread_radius: float = 2.2e-3  # m
     contact_threshold: float = 0.05  # N
+    # The skin over the taxels is this thick: deeper, an object meets the
+    # rigid finger, which this model does not simulate; the reading saturates.
+    max_indentation: float = 2.0e-3  # m
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -100,7 +105,7 @@ class ContactModel:
                 continue
             rot, centre = pose[:3, :3], pose[:3, 3]
             local = (taxel_pos - centre) @ rot  # taxels in the object frame
-            depth = np.maximum(0.0, -spec.sdf(local))
+            depth = np.clip(-spec.sdf(local), 0.0, p.max_indentation)
             touching = depth > 0
             fn = p.normal_stiffness * (depth / MM) ** p.normal_exponent
             bristle = self._bristle[k]
