@@ -64,16 +64,16 @@ class LossConfig:
             "wmse_tactile": 1.0,
             "wmae_tactile": 1.0,
             "bce_contact": 1.0,
-            "kl_visual": 0.01,
+            "kl_visual": 0.1,
             "kl_tactile": 0.001,
-            "kl_momentum_prior": 0.01,
-            "kl_momentum_posterior": 0.01,
+            "kl_momentum_prior": 0.1,
+            "kl_momentum_posterior": 0.05,
             "infonce": 0.1,
             "relational": 0.1,
         }
     )
     contact_weight: float = 10.0  # weight of taxels on sensors in contact, background 1
-    force_scale: float = 0.5  # newtons: reconstruction errors are taken on forces / force_scale
+    force_scale: float = 0.05  # newtons (the contact threshold): reconstruction errors are taken on forces / force_scale
     temperature: float = 0.1  # InfoNCE logits
     force_temperature: float = 0.1  # softness of the force-aware targets
     ablate: str = "none"

@@ -91,9 +91,13 @@ def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
 
 
 class GaussianHead(nn.Module):
-    def __init__(self, din: int, latent: int, hidden: int):
+    def __init__(self, din: int, latent: int, hidden: int, init_logvar: float = -5.0):
         super().__init__()
         self.net = mlp([din, hidden, 2 * latent])
+        # Start with small variances: with unit variance the samples' noise
+        # drowns the signal and the decoder first learns to predict zeros.
+        with torch.no_grad():
+            self.net[-1].bias[latent:].fill_(init_logvar)
 
     def forward(self, x: torch.Tensor) -> Gaussian:
         mean, logvar = self.net(x).chunk(2, dim=-1)
