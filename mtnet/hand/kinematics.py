@@ -55,9 +55,13 @@ class Kinematics:
             out[i] = (out[parent] if parent >= 0 else (base if base is not None else np.eye(4))) @ local
         return out
 
-    def taxel_frames(self, q: np.ndarray, base: np.ndarray | None = None):
-        """Posed taxel positions, normals and shear-u axes, each (N, 3), world frame."""
-        rel = self.link_transforms(q, base) @ self._rest_inv  # rest pose -> posed, per link
+    def taxel_frames(self, q: np.ndarray, base: np.ndarray | None = None, links: np.ndarray | None = None):
+        """Posed taxel positions, normals and shear-u axes, each (N, 3), world frame.
+
+        ``links``: the :meth:`link_transforms` of this pose, when the caller has them."""
+        if links is None:
+            links = self.link_transforms(q, base)
+        rel = links @ self._rest_inv  # rest pose -> posed, per link
         t = rel[self._taxel_link]
         hand = self.hand
         pos = np.einsum("nij,nj->ni", t[:, :3, :3], hand.taxel_pos) + t[:, :3, 3]

@@ -145,8 +145,6 @@ class ContactModel:
 
 def sensor_max_force(hand: HandDescription, forces: np.ndarray) -> np.ndarray:
     """(..., N, 3) forces -> (..., S) largest taxel force magnitude on each sensor."""
-    mag = np.linalg.norm(forces, axis=-1)
-    out = np.zeros(mag.shape[:-1] + (hand.n_sensors,))
-    for s in range(hand.n_sensors):
-        out[..., s] = mag[..., hand.taxel_sensor == s].max(axis=-1)
-    return out
+    from mtnet.metrics import sensor_max
+
+    return sensor_max(np.linalg.norm(forces, axis=-1), hand.taxel_sensor, hand.n_sensors)

@@ -221,7 +221,7 @@ def script_episode(
         phases = _phase_lengths(rng, budget - int(rng.integers(0, 3)))
         end = min(start + sum(phases), T) - 1
         links = kin.link_transforms(q[start], base[start])
-        tpos, tnorm, tu = kin.taxel_frames(q[start], base[start])
+        tpos, tnorm, tu = kin.taxel_frames(q[start], base[start], links)
         if kind == "dual":
             sa, sb = pairs[int(rng.integers(len(pairs)))]
             ta, tb = sensor_centre_taxel(hand, sa), sensor_centre_taxel(hand, sb)
@@ -365,7 +365,7 @@ def simulate_forces(hand: HandDescription, script: EpisodeScript, contact) -> np
     out = np.empty((script.n_frames, hand.n_taxels, 3), dtype=np.float32)
     for t in range(script.n_frames):
         links = kin.link_transforms(script.q[t], script.base[t])
-        pos, normal, shear_u = kin.taxel_frames(script.q[t], script.base[t])
+        pos, normal, shear_u = kin.taxel_frames(script.q[t], script.base[t], links)
         out[t] = contact.step(pos, normal, shear_u, script.object_world(kin, t, links))
     return out
 
