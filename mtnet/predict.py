@@ -106,6 +106,18 @@ class Predictor:
             raise PredictionInputError(f"a window is {self.k} frames; got {len(x)}")
         return self.from_features(self.features(x))
 
+    @torch.no_grad()
+    def predict_windows(self, windows: torch.Tensor) -> Prediction:
+        """B independent windows (B, K, 3, H, W) uint8, already preprocessed ->
+        one prediction per window (T = B). The server batches requests with it;
+        in eval mode a window's prediction does not depend on its batch."""
+        if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
+            raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
+        b = windows.shape[0]
+        feats = self.features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
+        out = self.model.forward_features(self.model.fuse(feats))
+        return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
+
     def predict_video(self, frames, bgr: bool = False) -> Prediction:
         """T >= K consecutive frames -> predictions for frames K-1 .. T-1."""
         x = preprocess(frames, self.height, self.width, bgr)

@@ -93,6 +93,34 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
     return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path)}
 
 
+def resample_indices(times, target_fps: float = 30.0, tolerance: float = 0.01) -> np.ndarray | None:
+    """Source frame for each frame of a ``target_fps`` sequence (nearest in time), or
+    None when the frames already are at that rate (within ``tolerance`` Hz, evenly spaced).
+
+    ``times`` are the source frames' time stamps (s, increasing). The
+    resampled sequence covers the same duration: frames at 0, 1/fps, ... up to
+    the last source time stamp (a slower video repeats frames, a faster one
+    drops them).
+    """
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    if t.size == 0:
+        raise VideoError("no frames to resample")
+    t = t - t[0]
+    if t.size > 1:
+        step = np.diff(t)
+        if (step <= 0).any():
+            raise VideoError("frame time stamps must increase to resample the video")
+        mean_rate = (t.size - 1) / t[-1]
+        if abs(mean_rate - target_fps) <= tolerance and np.abs(step - 1.0 / target_fps).max() < 0.25 / target_fps:
+            return None
+    target = np.arange(int(np.floor(t[-1] * target_fps + 1e-6)) + 1) / target_fps
+    right = np.clip(np.searchsorted(t, target), 1, max(t.size - 1, 1)) if t.size > 1 else np.zeros(target.size, np.int64)
+    if t.size == 1:
+        return right
+    left = right - 1
+    return np.where(np.abs(t[left] - target) <= np.abs(t[right] - target), left, right).astype(np.int64)
+
+
 def _av_reason(exc: Exception) -> str:
     msg = getattr(exc, "strerror", None) or str(exc)
     return f"{type(exc).__name__}: {msg}"

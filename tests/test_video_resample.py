@@ -1,0 +1,66 @@
+"""Resampling a video's frames to 30 Hz (mtnet.video.resample_indices) and batched windows (Predictor.predict_windows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mtnet.video import VideoError, resample_indices
+
+
+def test_thirty_hz_needs_no_resampling():
+    assert resample_indices(np.arange(90) / 30.0) is None
+    assert resample_indices(np.arange(90) / 30.0 + 5.0) is None  # the first time stamp need not be 0
+    assert resample_indices(np.arange(90) / 30.005) is None  # within the tolerance
+
+
+def test_slower_video_repeats_frames():
+    idx = resample_indices(np.arange(11) / 10.0)  # 10 Hz, 1 s
+    assert idx.shape == (31,)  # 0, 1/30, ..., 1.0
+    assert idx.tolist()[:7] == [0, 0, 1, 1, 1, 2, 2]  # nearest in time (ties go to the earlier frame)
+    assert idx[-1] == 10 and (np.diff(idx) >= 0).all()
+
+
+def test_faster_video_drops_frames():
+    idx = resample_indices(np.arange(61) / 60.0)  # 60 Hz, 1 s
+    assert idx.tolist() == list(range(0, 61, 2))
+
+
+def test_29_97_hz_is_resampled():
+    t = np.arange(300) / (30000 / 1001)
+    idx = resample_indices(t)
+    assert idx is not None and idx.size == int(np.floor(t[-1] * 30 + 1e-6)) + 1
+    assert np.abs(t[idx] - np.arange(idx.size) / 30.0).max() <= 0.5 / 29.97
+
+
+def test_single_frame_and_bad_time_stamps():
+    assert resample_indices([0.0]).tolist() == [0]
+    with pytest.raises(VideoError, match="increase"):
+        resample_indices([0.0, 0.1, 0.1])
+    with pytest.raises(VideoError, match="no frames"):
+        resample_indices([])
+
+
+def test_predict_windows_equals_predict_window(robot_hand, tmp_path):
+    import torch
+    from helpers import H, K, W, tiny_config
+
+    from mtnet.checkpoint import save_checkpoint
+    from mtnet.models.mtnet import MTNet
+    from mtnet.predict import PredictionInputError, Predictor, preprocess
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "run", MTNet(robot_hand, tiny_config()).eval(), robot_hand, {})
+    p = Predictor(tmp_path / "run")
+    rng = np.random.default_rng(0)
+    wins = rng.integers(0, 256, (4, K, H, W, 3), dtype=np.uint8)
+    x = torch.stack([preprocess(w, H, W) for w in wins])
+    batch = p.predict_windows(x)
+    assert batch.forces.shape == (4, robot_hand.n_taxels, 3) and batch.contact_prob.shape == (4, robot_hand.n_sensors)
+    for i, w in enumerate(wins):
+        one = p.predict_window(w)
+        assert np.allclose(batch.forces[i], one.forces[0], atol=1e-5)
+        assert np.allclose(batch.contact_prob[i], one.contact_prob[0], atol=1e-6)
+    with pytest.raises(PredictionInputError, match="windows must be"):
+        p.predict_windows(x[:, :2])
