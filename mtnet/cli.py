@@ -233,6 +233,36 @@ def predict_cmd(video, checkpoint, out):
     click.echo(f"{result['frames']} frames ({result['predicted']} predicted) -> {out}")
 
 
+@main.command("serve")
+@click.option("--host", default=None, help="Interface to bind [default 127.0.0.1]; anything but loopback needs --token.")
+@click.option("--port", default=None, type=int, help="Port [default 8000].")
+@click.option("--token", default=None, help="Bearer token every route then requires [default: MTNET_TOKEN, or none].")
+@click.option("--data-dir", default=None, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database [default: ./server-data].")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="MTNet run directory [default: the shipped demo model].")
+@click.option("--workers", default=None, type=int, help="Video jobs at the same time [default 1].")
+@click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Settings file of MTNET_NAME=value lines.")
+@click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+@friendly_errors
+def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log_level):
+    """The inference server: REST API, video jobs, live stream (see docs at /docs)."""
+    # imported here: the library never imports the server at import time
+    try:
+        import uvicorn
+
+        from server.app import create_app
+        from server.settings import load_settings
+    except ImportError as exc:
+        raise click.ClickException(f"the server needs its dependencies ({exc.name} is missing): pip install -e .") from None
+    settings = load_settings(config_file, host=host, port=port, token=token, data_dir=data_dir, checkpoint=checkpoint, workers=workers)
+    if settings.checkpoint is None:
+        from mtnet.predict import demo_checkpoint
+
+        demo_checkpoint()  # a clear error now rather than at start-up
+    app = create_app(settings)  # refuses a non-loopback host without a token
+    click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets")
+
+
 # --------------------------------------------------------------------- hand
 @main.group()
 def hand() -> None:

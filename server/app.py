@@ -1,0 +1,123 @@
+"""The FastAPI application: routers under /v1, the token middleware, the model, the jobs."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from functools import partial
+from urllib.parse import quote
+
+import torch
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import HTMLResponse, JSONResponse
+
+from mtnet import __version__
+from server.batching import Batcher
+from server.deps import Context
+from server.jobs.sqlite import SQLiteJobQueue
+from server.jobs.video import run_video_job
+from server.jobs.worker import WorkerPool
+from server.routes import health, jobs, models, predict, reflex, stream, videos
+from server.security import TokenMiddleware
+from server.settings import Settings
+
+log = logging.getLogger("server")
+
+DESCRIPTION = """
+Predict the 3-axis force on each taxel of a robot hand from RGB video (MTNet).
+
+* `POST /v1/predict`: one window of K frames -> forces, contacts, per-finger maxima (dynamically batched).
+* `POST /v1/videos` -> a job; `GET /v1/jobs/{id}`, `/events` (server-sent events), `/result?format=json|npz|csv`.
+* `POST /v1/reflex`: the reflex simulator over a force sequence.
+* `WS /v1/stream`: frames in, predictions and reflex events out (protocol in `server/routes/stream.py`).
+
+When the server has a token, every route needs it: `Authorization: Bearer TOKEN`, or `?token=TOKEN`
+where headers cannot be set (browsers, WebSockets; open these docs as `/docs?token=TOKEN`).
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    settings.check_access()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from mtnet.predict import Predictor, demo_checkpoint
+
+        torch.set_num_threads(settings.torch_threads)
+        ckpt = settings.checkpoint if settings.checkpoint is not None else demo_checkpoint()
+        predictor = Predictor(ckpt)
+        data = settings.data_dir
+        data.mkdir(parents=True, exist_ok=True)
+        queue = SQLiteJobQueue(data / "jobs.sqlite3")
+        for job in queue.recover(settings.job_max_attempts):
+            log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
+        pool = WorkerPool(queue, {}, settings.workers)
+        pool.handlers["video"] = partial(_video_handler, predictor=predictor, queue=queue, settings=settings)
+        batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue)
+        app.state.ctx = Context(settings, predictor, queue, pool, batcher, checkpoint=str(ckpt))
+        batcher.start()
+        pool.start()
+        try:
+            yield
+        finally:
+            pool.stop()
+            batcher.stop()
+            queue.close()
+
+    app = FastAPI(
+        title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
+        docs_url=None, redoc_url=None, openapi_url="/openapi.json",
+    )  # fmt: skip
+    app.add_middleware(TokenMiddleware, token=settings.token)
+    for r in (health, models, predict, videos, jobs, reflex, stream):
+        app.include_router(r.router, prefix="/v1")
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        parts = []
+        for e in exc.errors()[:8]:
+            loc = ".".join(str(x) for x in e.get("loc", ()))
+            parts.append(f"{loc}: {e.get('msg')}")
+        return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": _jsonable(exc.errors()[:8])}, status_code=422)
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs(request: Request) -> HTMLResponse:
+        token = request.query_params.get("token")
+        url = app.openapi_url + (f"?token={quote(token)}" if token else "")
+        return get_swagger_ui_html(openapi_url=url, title="Mirror Touch API")
+
+    def openapi():
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        comps = schema.setdefault("components", {})
+        comps["securitySchemes"] = {
+            "bearer": {"type": "http", "scheme": "bearer", "description": "Required when the server has a token."},
+            "query": {"type": "apiKey", "in": "query", "name": "token"},
+        }
+        # the predict body's schema refers to the PredictRequest component
+        comps.setdefault("schemas", {}).setdefault("PredictRequest", predict.PredictRequest.model_json_schema())
+        if settings.token:
+            schema["security"] = [{"bearer": []}, {"query": []}]
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi
+    return app
+
+
+def _video_handler(job, pool, predictor, queue, settings):
+    return run_video_job(job, pool, predictor, queue, settings.data_dir, settings.job_chunk_frames, settings.job_throttle_s)
+
+
+def _jsonable(errors):
+    out = []
+    for e in errors:
+        # not "input": it may be huge, or hold the NaN that made it invalid (not JSON)
+        out.append({k: (v if isinstance(v, (str, int, bool, type(None))) else list(v) if k == "loc" else str(v))
+                    for k, v in e.items() if k not in ("ctx", "input", "url")})  # fmt: skip
+    return out

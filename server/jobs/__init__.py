@@ -1,0 +1,1 @@
+"""Video jobs: the queue interface, its SQLite implementation, the worker pool."""

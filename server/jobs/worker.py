@@ -1,0 +1,78 @@
+"""A bounded pool of worker threads inside the server process, taking jobs from a :class:`JobQueue`.
+
+Threads, not processes: the model is loaded once and shared (inference does not
+change it), and PyTorch releases the GIL while it computes. A graceful stop sets
+``stopping``; a handler checks it between chunks and the job goes back to the
+queue. A hard kill leaves the job ``running`` in the store, and the next start's
+``recover`` deals with it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import traceback
+from collections.abc import Callable
+
+from server.jobs.queue import Job, JobGone, JobQueue
+
+log = logging.getLogger("server.jobs")
+
+
+class Stopping(Exception):
+    """The server is shutting down; the job goes back to the queue."""
+
+
+class WorkerPool:
+    def __init__(self, queue: JobQueue, handlers: dict[str, Callable[[Job, WorkerPool], dict]], workers: int = 1):
+        self.queue, self.handlers, self.n = queue, handlers, workers
+        self.stopping = threading.Event()
+        self._wake = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> None:
+        for i in range(self.n):
+            t = threading.Thread(target=self._loop, name=f"job-worker-{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.stopping.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout)
+
+    def check(self) -> None:
+        """Handlers call this between steps."""
+        if self.stopping.is_set():
+            raise Stopping()
+
+    def _loop(self) -> None:
+        while not self.stopping.is_set():
+            job = self.queue.claim()
+            if job is None:
+                self._wake.wait(0.5)
+                self._wake.clear()
+                continue
+            self._run(job)
+
+    def _run(self, job: Job) -> None:
+        handler = self.handlers.get(job.kind)
+        try:
+            if handler is None:
+                raise ValueError(f"no handler for jobs of kind {job.kind!r}")
+            result = handler(job, self)
+        except Stopping:
+            self.queue.requeue(job.id, "the server was stopped while the job ran; it starts again from the beginning")
+        except JobGone:
+            log.info("job %s was deleted while it ran", job.id)
+        except Exception as exc:  # noqa: BLE001 - a job's failure must never take the worker down
+            reason = str(exc) if isinstance(exc, ValueError) else f"internal error: {type(exc).__name__}: {exc}"
+            if not isinstance(exc, ValueError):
+                log.error("job %s failed:\n%s", job.id, traceback.format_exc())
+            self.queue.fail(job.id, reason)
+        else:
+            self.queue.complete(job.id, result)

@@ -1,0 +1,124 @@
+"""Validating uploads by decoding them (never by file name) and decoding images."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+class MediaError(ValueError):
+    """An upload that is not what it should be; ``status`` is the HTTP status to answer."""
+
+    def __init__(self, message: str, status: int = 422):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass
+class VideoLimits:
+    max_duration_s: float
+    max_width: int
+    max_height: int
+
+    def check_size(self, w: int, h: int) -> None:
+        long_, short = max(w, h), min(w, h)
+        lim_long, lim_short = max(self.max_width, self.max_height), min(self.max_width, self.max_height)
+        if long_ > lim_long or short > lim_short:
+            raise MediaError(f"the video is {w}x{h}; the largest this server accepts is {lim_long}x{lim_short}", 413)
+
+
+def probe_video(path: str | Path, limits: VideoLimits) -> dict:
+    """Check ``path`` is a decodable video within ``limits``: the container's
+    header first (size, duration), then every frame is decoded (not converted),
+    stopping as soon as a limit is passed. -> fps, frames, width, height, duration_s."""
+    import av
+
+    path = Path(path)
+    if path.stat().st_size == 0:
+        raise MediaError("the upload is empty, not a video")
+    try:
+        container = av.open(str(path))
+    except EOFError:
+        raise MediaError("the file ends before any frame: a zero-frame or truncated video") from None
+    except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
+        raise MediaError(f"not a video file that FFmpeg can read, or truncated ({type(exc).__name__})") from None
+    with container:
+        if not container.streams.video:
+            raise MediaError("the file holds no video stream")
+        stream = container.streams.video[0]
+        w, h = stream.codec_context.width, stream.codec_context.height
+        if w and h:
+            limits.check_size(w, h)
+        rate = stream.average_rate or stream.guessed_rate
+        fps = float(rate) if rate else None
+        declared = int(stream.frames or 0)
+        duration = None
+        if stream.duration is not None and stream.time_base:
+            duration = float(stream.duration * stream.time_base)
+        elif container.duration:
+            duration = container.duration / 1e6
+        if duration is not None and duration > limits.max_duration_s + 1e-6:
+            raise MediaError(f"the video lasts {duration:.1f} s; the longest this server accepts is {limits.max_duration_s:g} s", 413)
+        if fps and declared and declared / fps > limits.max_duration_s + 1.0 / fps:
+            raise MediaError(f"the video lasts {declared / fps:.1f} s; the longest this server accepts is {limits.max_duration_s:g} s", 413)
+        n, first_t, last_t = 0, None, None
+        try:
+            for frame in container.decode(stream):
+                if (frame.width, frame.height) != (w, h):
+                    if n == 0:
+                        w, h = frame.width, frame.height
+                        limits.check_size(w, h)
+                    else:
+                        raise MediaError(f"frame {n} is {frame.width}x{frame.height}, but the video started at {w}x{h}")
+                t = frame.time
+                if t is not None:
+                    first_t = t if first_t is None else first_t
+                    last_t = t
+                    if last_t - first_t > limits.max_duration_s + 1e-6:
+                        raise MediaError(f"the video lasts more than {limits.max_duration_s:g} s, the longest this server accepts", 413)
+                n += 1
+                if fps and n > (limits.max_duration_s + 1) * fps:
+                    raise MediaError(f"the video has more than {n - 1} frames, over {limits.max_duration_s:g} s", 413)
+        except MediaError:
+            raise
+        except (av.error.FFmpegError, OSError, ValueError) as exc:
+            raise MediaError(f"decoding failed at frame {n} ({type(exc).__name__}); the video is truncated or corrupt") from None
+    if n == 0:
+        raise MediaError("the video has no frames")
+    if declared and n < declared:
+        raise MediaError(f"only {n} of the {declared} frames its header declares decode; the video is truncated")
+    if not fps or not math.isfinite(fps) or fps <= 0:
+        if first_t is not None and last_t is not None and last_t > first_t:
+            fps = (n - 1) / (last_t - first_t)
+        else:
+            raise MediaError("the video's frame rate is unknown; convert it to a constant-rate video")
+    return {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
+
+
+def decode_image(data: bytes, what: str = "image") -> np.ndarray:
+    """PNG/JPEG/... bytes -> (H, W, 3) RGB uint8 (validated by decoding)."""
+    import cv2
+
+    if not data:
+        raise MediaError(f"{what} is empty")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise MediaError(f"{what} does not decode as an image (PNG, JPEG, WebP, BMP ...)")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def decode_base64_image(text: str, what: str = "image") -> np.ndarray:
+    if not isinstance(text, str):
+        raise MediaError(f"{what} must be a base64 string")
+    if text.startswith("data:"):
+        text = text.partition(",")[2]
+    try:
+        data = base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError):
+        raise MediaError(f"{what} is not valid base64") from None
+    return decode_image(data, what)

@@ -1,0 +1,138 @@
+"""WS /v1/stream: a live stream. Frames in, a prediction, the motion value and reflex events out, per frame.
+
+Protocol (JSON text messages unless said otherwise):
+
+* server -> client on connect: ``{"type": "hello", "k", "fps", "fingers", "sensors", "threshold", "reset_s"}``;
+* client -> server, one frame: a **binary** message holding an encoded image (JPEG, PNG, ...), or
+  ``{"type": "frame", "image": "<base64>", "t": seconds}`` (``t`` optional: default frame index / 30);
+* server -> client per frame: ``{"type": "prediction", "frame", "t", "ready", "finger_max", "contact_prob",
+  "motion", "events", "forces"?}``; ``ready`` is false (and the values null) for the first K-1 frames;
+* client -> server: ``{"type": "config", "threshold"?, "reset_s"?, "forces"?: bool}`` (answered
+  ``{"type": "config", ...}``), ``{"type": "reset"}`` to start over;
+* a bad message is answered ``{"type": "error", "detail"}`` and the stream goes on.
+
+Each connection has its own :class:`StreamingPredictor`, so a frame costs one frame encoding.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.concurrency import run_in_threadpool
+
+from mtnet.predict import PredictionInputError
+from mtnet.reflex import (
+    MotionStream,
+    ReflexConfig,
+    ReflexInputError,
+    ReflexStream,
+    finger_max,
+)
+from server.deps import Ctx
+from server.media import MediaError, decode_base64_image, decode_image
+
+router = APIRouter(tags=["stream"])
+FPS = 30.0
+
+
+class Session:
+    def __init__(self, ctx):
+        self.p = ctx.predictor
+        self.stream = self.p.stream()
+        self.cfg = ReflexConfig(ctx.settings.reflex_threshold, ctx.settings.reflex_reset_s)
+        self.reflex = ReflexStream(self.p.hand.fingers, self.cfg)
+        self.motion = MotionStream()
+        self.frame = -1
+        self.last_t = -math.inf
+        self.forces = False
+
+    def reset(self) -> None:
+        self.stream.reset()
+        self.reflex = ReflexStream(self.p.hand.fingers, self.cfg)
+        self.motion.reset()
+        self.frame, self.last_t = -1, -math.inf
+
+    def push(self, img: np.ndarray, t: float | None) -> dict:
+        frame = self.frame + 1
+        t = frame / FPS if t is None else float(t)
+        if not math.isfinite(t) or t < self.last_t:
+            raise ReflexInputError(f"frame time {t} must be finite and not before the last one ({self.last_t})")
+        pred = self.stream.push(img)
+        motion = self.motion.push(img)
+        self.frame, self.last_t = frame, t
+        out = {"type": "prediction", "frame": frame, "t": t, "ready": pred is not None, "motion": round(motion, 6),
+               "finger_max": None, "contact_prob": None, "events": []}  # fmt: skip
+        if pred is not None:
+            h = self.p.hand
+            fm = finger_max(np.linalg.norm(pred.forces, axis=-1)[None], h.taxel_finger, h.n_fingers)[0]
+            events = self.reflex.push(t, fm, frame=frame)
+            out.update(
+                finger_max=dict(zip(h.fingers, np.round(fm, 6).tolist())),
+                contact_prob=dict(zip(h.sensor_names, np.round(pred.contact_prob.astype(float), 6).tolist())),
+                events=[e.to_dict() for e in events],
+            )
+            if self.forces:
+                out["forces"] = np.round(pred.forces.astype(float), 6).tolist()
+        return out
+
+
+@router.websocket("/stream")
+async def stream(ws: WebSocket, ctx: Ctx):
+    await ws.accept()
+    s = Session(ctx)
+    h = ctx.predictor.hand
+    await ws.send_json({"type": "hello", "k": ctx.predictor.k, "fps": FPS, "fingers": h.fingers, "sensors": h.sensor_names,
+                        "threshold": s.cfg.threshold, "reset_s": s.cfg.reset_s})  # fmt: skip
+    try:
+        while True:
+            msg = await ws.receive()
+            if msg["type"] == "websocket.disconnect":
+                return
+            try:
+                reply = await _handle(s, msg, ctx)
+            except (MediaError, PredictionInputError, ReflexInputError, ValueError) as exc:
+                reply = {"type": "error", "detail": str(exc)}
+            await ws.send_json(reply)
+    except WebSocketDisconnect:
+        return
+
+
+async def _handle(s: Session, msg: dict, ctx) -> dict:
+    if msg.get("bytes") is not None:
+        data = msg["bytes"]
+        if len(data) > ctx.settings.max_image_bytes:
+            raise MediaError(f"a frame is at most {ctx.settings.max_image_bytes} bytes")
+        img = await run_in_threadpool(decode_image, data, f"frame {s.frame + 1}")
+        return await run_in_threadpool(s.push, img, None)
+    text = msg.get("text") or ""
+    try:
+        m = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MediaError(f"malformed JSON message: {exc}") from None
+    if not isinstance(m, dict) or "type" not in m:
+        raise MediaError("a text message is a JSON object with a 'type': frame, config or reset")
+    kind = m["type"]
+    if kind == "frame":
+        t = m.get("t")
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))):
+            raise MediaError("'t' must be a number of seconds")
+        img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}")
+        return await run_in_threadpool(s.push, img, t)
+    if kind == "reset":
+        s.reset()
+        return {"type": "reset"}
+    if kind == "config":
+        th = m.get("threshold", s.cfg.threshold)
+        rs = m.get("reset_s", s.cfg.reset_s)
+        for name, v in (("threshold", th), ("reset_s", rs)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise MediaError(f"'{name}' must be a number")
+        s.cfg = ReflexConfig(float(th), float(rs))
+        s.reflex.config = s.cfg
+        if "forces" in m:
+            s.forces = bool(m["forces"])
+        return {"type": "config", "threshold": s.cfg.threshold, "reset_s": s.cfg.reset_s, "forces": s.forces}
+    raise MediaError(f"unknown message type {kind!r}: frame, config or reset")

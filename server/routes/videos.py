@@ -1,0 +1,122 @@
+"""POST /v1/videos: upload a video -> 202 and a job that predicts every frame."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import uuid
+
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+from starlette.datastructures import UploadFile
+from starlette.formparsers import MultiPartException, MultiPartParser
+
+from mtnet.io import atomic_path
+from server.deps import Ctx, retry_headers
+from server.jobs.queue import QueueFull
+from server.jobs.video import job_dir
+from server.media import MediaError, VideoLimits, probe_video
+from server.routes.jobs import public
+from server.schemas import JobPublic
+from server.uploads import TooLarge, limited_stream
+
+router = APIRouter(tags=["videos"])
+
+REQUEST_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["file"],
+                "properties": {
+                    "file": {"type": "string", "format": "binary", "description": "The video (any container and codec FFmpeg decodes)."},
+                    "reflex_threshold": {"type": "number", "minimum": 0, "description": "N [default: the server's, 0.2]"},
+                    "reflex_reset_s": {"type": "number", "minimum": 0, "description": "s [default: the server's, 0.5]"},
+                },
+            }
+        }
+    },
+}
+
+
+def _number(form, name: str, default: float) -> float:
+    v = form.get(name)
+    if v is None or v == "":
+        return default
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise HTTPException(422, f"{name} must be a number; got {str(v)[:40]!r}") from None
+    if not math.isfinite(x) or x < 0:
+        raise HTTPException(422, f"{name} must be a finite number >= 0; got {v}")
+    return x
+
+
+@router.post(
+    "/videos",
+    status_code=202,
+    response_model=JobPublic,
+    summary="Upload a video; a job predicts every frame",
+    description=(
+        "Multipart field `file`. The upload's size is checked while it streams in; the video is then validated by "
+        "decoding it (not by its name) against the duration and resolution limits, and a job is queued. Follow it at "
+        "`GET /v1/jobs/{id}` or its server-sent events at `/v1/jobs/{id}/events`. Frame rates other than 30 Hz are "
+        "resampled to 30 Hz, and the result says so."
+    ),
+    openapi_extra={"requestBody": REQUEST_BODY},
+    responses={
+        413: {"description": "Over the size, duration or resolution limit"}, 415: {"description": "Not multipart"},
+        422: {"description": "Not a video, truncated, no frames, bad field"},
+        503: {"description": "The job queue is full; see Retry-After"},
+    },
+)  # fmt: skip
+async def upload_video(request: Request, ctx: Ctx):
+    s = ctx.settings
+    ctype = request.headers.get("content-type", "")
+    if not ctype.lower().startswith("multipart/form-data"):
+        raise HTTPException(415, "upload the video as multipart/form-data with the field 'file'")
+    if ctx.queue.counts()["queued"] >= s.max_queued_jobs:
+        raise HTTPException(503, f"the job queue is full ({s.max_queued_jobs} waiting); try again later", headers=retry_headers(ctx))
+    parser = MultiPartParser(request.headers, limited_stream(request, s.max_upload_bytes, "upload"), max_files=1, max_fields=8)
+    try:
+        form = await parser.parse()
+    except TooLarge as exc:
+        raise HTTPException(413, str(exc)) from None
+    except MultiPartException as exc:
+        raise HTTPException(422, f"malformed multipart body: {exc.message}") from None
+    job_id = uuid.uuid4().hex
+    d = job_dir(s.data_dir, job_id)
+    try:
+        up = form.get("file")
+        if not isinstance(up, UploadFile):
+            raise HTTPException(422, "no file: send the video in the multipart field 'file'")
+        threshold = _number(form, "reflex_threshold", s.reflex_threshold)
+        reset_s = _number(form, "reflex_reset_s", s.reflex_reset_s)
+        name = "input.video"  # never the client's name: files are validated by decoding
+
+        def store_and_probe() -> dict:
+            d.mkdir(parents=True, exist_ok=True)
+            with atomic_path(d / name) as tmp, open(tmp, "wb") as out:
+                up.file.seek(0)
+                shutil.copyfileobj(up.file, out, 1 << 20)
+            return probe_video(d / name, VideoLimits(s.max_duration_s, s.max_width, s.max_height))
+
+        try:
+            info = await run_in_threadpool(store_and_probe)
+        except MediaError as exc:
+            raise HTTPException(exc.status, f"{up.filename or 'the upload'}: {exc}") from None
+        params = {"file": name, "filename": up.filename, "video": info, "reflex_threshold": threshold, "reflex_reset_s": reset_s}
+        try:
+            job = ctx.queue.submit("video", params, job_id=job_id, limit=s.max_queued_jobs)
+        except QueueFull as exc:
+            raise HTTPException(503, f"the job queue is full ({exc}); try again later", headers=retry_headers(ctx)) from None
+    except BaseException:
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    finally:
+        await form.close()
+    ctx.pool.wake()
+    body = public(job)
+    return JSONResponse(body.model_dump(), status_code=202, headers={"Location": body.links["self"]})

@@ -1,0 +1,150 @@
+"""Request and response bodies of the API (one place for each contract), with OpenAPI examples."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FINGERS_EXAMPLE = {"index": 0.03, "middle": 0.01, "ring": 0.0, "thumb": 0.27}
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(allow_inf_nan=False, extra="forbid")
+
+
+# ----------------------------------------------------------------------------- health, models
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+    uptime_s: float
+
+
+class Ready(BaseModel):
+    ready: bool
+    model: str
+    workers: int
+    jobs: dict[str, int]
+    predict_waiting: int
+
+
+class HandInfo(BaseModel):
+    name: str
+    identity: str
+    n_taxels: int
+    n_sensors: int
+    n_fingers: int
+    fingers: list[str]
+    sensors: list[str]
+    sensor_finger: list[str]
+
+
+class ModelInfo(BaseModel):
+    name: str = Field(examples=["mtnet"])
+    kind: Literal["mtnet"] = "mtnet"
+    checkpoint: str
+    saved: str | None = None
+    k: int = Field(description="Frames in one window.")
+    image_height: int
+    image_width: int
+    hand: HandInfo
+    metrics: dict | None = Field(None, description="The checkpoint's recorded evaluation metrics, when it has them.")
+
+
+class ModelList(BaseModel):
+    models: list[ModelInfo]
+
+
+class Metrics(BaseModel):
+    predict: dict = Field(description="Requests, batches and the histogram of batch sizes of /v1/predict.")
+    jobs: dict[str, int]
+    workers: int
+
+
+# ----------------------------------------------------------------------------- predict
+class PredictRequest(Strict):
+    frames: list[str] = Field(
+        description="K images (PNG, JPEG, ...) as base64 strings (a data: URL prefix is allowed), oldest first.",
+        examples=[["iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo..."]],
+    )
+    include_forces: bool = Field(True, description="Return the per-taxel forces (N x 3); false for the summaries only.")
+
+
+class BatchInfo(BaseModel):
+    id: int = Field(description="Batch number since the server started; requests with the same id ran together.")
+    size: int = Field(description="How many requests ran in that batch.")
+
+
+class PredictResponse(BaseModel):
+    model: str
+    finger_max: dict[str, float] = Field(description="Largest taxel force magnitude per finger, N.", examples=[FINGERS_EXAMPLE])
+    contact_prob: dict[str, float] = Field(description="Contact probability per sensor.")
+    contact: dict[str, bool] = Field(description="Per sensor: largest predicted taxel force > the contact threshold (0.05 N).")
+    forces: list[list[float]] | None = Field(None, description="(N, 3) per-taxel force, N, in each taxel's frame (normal, shear-u, shear-v).")
+    batch: BatchInfo
+
+
+# ----------------------------------------------------------------------------- jobs
+class JobPublic(BaseModel):
+    id: str = Field(examples=["4f0c7d9e2b1a4c3d8e7f6a5b4c3d2e1f"])
+    kind: str = "video"
+    state: Literal["queued", "running", "done", "failed"]
+    progress: float = Field(ge=0, le=1)
+    stage: str
+    attempts: int = Field(description="How many times a worker started it (a restart adds one).")
+    created: float
+    started: float | None = None
+    finished: float | None = None
+    error: str | None = Field(None, description="Why it failed.")
+    filename: str | None = None
+    video: dict | None = Field(None, description="What decoding the upload found: fps, frames, width, height, duration_s.")
+    reflex: dict | None = None
+    result: dict | None = Field(None, description="Summary once done: frames, fps, whether it was resampled to 30 Hz, events.")
+    links: dict[str, str]
+
+
+class JobList(BaseModel):
+    jobs: list[JobPublic]
+    counts: dict[str, int]
+
+
+# ----------------------------------------------------------------------------- reflex
+class ReflexRequest(Strict):
+    finger_max: list[list[float]] | None = Field(None, description="(T, F) per-finger force, N.", examples=[[[0.0, 0.0], [0.3, 0.0], [0.0, 0.25]]])
+    magnitudes: list[list[float]] | None = Field(None, description="(T, N) per-taxel force magnitudes of the model's hand, N.")
+    forces: list[list[list[float]]] | None = Field(None, description="(T, N, 3) per-taxel force vectors of the model's hand, N.")
+    fps: float | None = Field(None, gt=0, description="Frame rate [default 30] when times are not given.")
+    times: list[float] | None = Field(None, description="Time stamp of each frame, s.")
+    fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns [default: the model's hand, when F matches].")
+    threshold: float | None = Field(None, ge=0, description="N [default: the server's, 0.2].")
+    reset_s: float | None = Field(None, ge=0, description="s [default: the server's, 0.5].")
+
+    model_config = ConfigDict(
+        allow_inf_nan=False, extra="forbid",
+        json_schema_extra={"examples": [{"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.1, 0.25], [0.0, 0.0]], "fps": 30, "fingers": ["index", "thumb"]}]},
+    )  # fmt: skip
+
+    @model_validator(mode="after")
+    def _one_input(self):
+        given = [n for n in ("finger_max", "magnitudes", "forces") if getattr(self, n) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of finger_max, magnitudes, forces (got {', '.join(given) or 'none'})")
+        return self
+
+
+class FlickEventOut(BaseModel):
+    time: float
+    frame: int
+    finger: int
+    finger_name: str
+    force: float = Field(description="The finger's force when it fired, N.")
+    peak: float = Field(description="Largest force before it went back below the threshold, N.")
+
+
+class ReflexResponse(BaseModel):
+    events: list[FlickEventOut]
+    fingers: list[str]
+    frames: int
+    threshold: float
+    reset_s: float
+    finger_max: list[list[float | None]] | None = Field(None, description="The per-finger curve used, when computed from forces.")

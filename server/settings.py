@@ -1,0 +1,82 @@
+"""Server settings: defaults here, overridden by a settings file, then by the
+environment (``MTNET_`` + the field name in capitals, e.g. ``MTNET_PORT``),
+then by ``mtnet serve`` options.
+
+The settings file is a dotenv-style file of ``MTNET_NAME=value`` lines, given as
+``mtnet serve --config FILE`` or ``MTNET_CONFIG=FILE``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LOOPBACK_NAMES = {"localhost", "ip6-localhost", "ip6-loopback"}
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="MTNET_", extra="ignore")
+
+    # where and who
+    host: str = Field("127.0.0.1", description="Interface to bind. Anything but loopback requires a token.")
+    port: int = Field(8000, ge=0, le=65535)
+    token: str | None = Field(None, description="Bearer token; when set, every route requires it.")
+    data_dir: Path = Field(Path("server-data"), description="Uploads, results and the job database live here.")
+    checkpoint: Path | None = Field(None, description="MTNet run directory [default: the shipped demo model].")
+    torch_threads: int = Field(1, ge=1, description="Threads PyTorch uses for each prediction.")
+
+    # predictions
+    max_batch: int = Field(8, ge=1, description="Largest batch of /v1/predict requests run together (1: no batching).")
+    max_batch_wait_ms: float = Field(5.0, ge=0, description="How long the first request of a batch waits for others.")
+    predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
+    max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")
+
+    # video jobs
+    workers: int = Field(1, ge=1, description="Video jobs run at the same time.")
+    max_queued_jobs: int = Field(32, ge=1, description="Jobs waiting at most; more answer 503.")
+    max_upload_mb: float = Field(200.0, gt=0, description="Largest video upload, enforced while it streams in.")
+    max_duration_s: float = Field(600.0, gt=0, description="Longest video accepted.")
+    max_width: int = Field(1920, ge=16, description="Largest frame width (of the longer side).")
+    max_height: int = Field(1080, ge=16, description="Largest frame height (of the shorter side).")
+    job_chunk_frames: int = Field(64, ge=1, description="Frames encoded per progress step of a job.")
+    job_max_attempts: int = Field(2, ge=1, description="Starts of a job (restarts included) before it is failed.")
+    job_throttle_s: float = Field(0.0, ge=0, description="Pause after each chunk of a job (tests and demos only).")
+    retry_after_s: int = Field(5, ge=1, description="The Retry-After of a 429/503.")
+
+    # reflex defaults (a request may set its own)
+    reflex_threshold: float = Field(0.2, ge=0, description="Newtons.")
+    reflex_reset_s: float = Field(0.5, ge=0, description="Seconds below threshold before a finger is ready again.")
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 1024 * 1024)
+
+    def check_access(self) -> None:
+        """Refuse a server reachable from other machines without a token."""
+        if not is_loopback(self.host) and not self.token:
+            raise ValueError(
+                f"refusing to serve on {self.host!r} without a token: anything but loopback needs one "
+                "(mtnet serve --token T, or MTNET_TOKEN)"
+            )
+
+
+def is_loopback(host: str) -> bool:
+    if host.lower() in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def load_settings(config: str | Path | None = None, **overrides) -> Settings:
+    """Defaults < settings file < environment < ``overrides`` (None values ignored)."""
+    config = config or os.environ.get("MTNET_CONFIG")
+    if config is not None and not Path(config).is_file():
+        raise ValueError(f"{config}: settings file not found")
+    kw = {k: v for k, v in overrides.items() if v is not None}
+    return Settings(_env_file=config, **kw) if config else Settings(**kw)

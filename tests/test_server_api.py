@@ -1,0 +1,385 @@
+"""The server's synchronous routes against a real uvicorn on loopback (with a token):
+health, readiness, models, metrics, /v1/predict, /v1/reflex, the WebSocket stream,
+token enforcement, OpenAPI and /docs, and the README's REST examples."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import subprocess
+import sys
+
+import httpx
+import numpy as np
+import pytest
+from server_helpers import K5, ROOT, Server, frames, make_checkpoint, png
+
+TOKEN = "test-token-123"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(robot_hand, tmp_path_factory):
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "run", robot_hand)
+
+
+@pytest.fixture(scope="module")
+def server(checkpoint, tmp_path_factory):
+    s = Server(tmp_path_factory.mktemp("api") / "data", checkpoint, token=TOKEN, max_image_bytes=200_000).start()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def client(server):
+    with server.client() as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def predictor(checkpoint):
+    from mtnet.predict import Predictor
+
+    return Predictor(checkpoint)
+
+
+def _files(imgs):
+    return [("frames", (f"f{i}.png", png(im), "image/png")) for i, im in enumerate(imgs)]
+
+
+def _b64(imgs):
+    return [base64.b64encode(png(im)).decode() for im in imgs]
+
+
+# ----------------------------------------------------------------------------- health, models
+def test_health_ready_and_metrics(client):
+    h = client.get("/v1/health")
+    assert h.status_code == 200 and h.json()["status"] == "ok"
+    r = client.get("/v1/ready").json()
+    assert r["ready"] is True and r["model"] == "mtnet" and r["workers"] == 1
+    assert set(r["jobs"]) == {"queued", "running", "done", "failed"}
+    m = client.get("/v1/metrics").json()
+    assert {"requests", "batches", "batch_sizes", "max_batch"} <= set(m["predict"])
+
+
+def test_models_report_the_hand_and_geometry(client, robot_hand, checkpoint):
+    (m,) = client.get("/v1/models").json()["models"]
+    assert m["name"] == "mtnet" and m["k"] == K5 and (m["image_height"], m["image_width"]) == (24, 32)
+    assert m["checkpoint"] == str(checkpoint)
+    hand = m["hand"]
+    assert hand["n_taxels"] == robot_hand.n_taxels == 1140 and hand["fingers"] == robot_hand.fingers
+    assert hand["identity"] == robot_hand.identity() and hand["sensors"] == robot_hand.sensor_names
+    assert client.get("/v1/models/mtnet").json() == m
+    full = client.get("/v1/models/mtnet/hand").json()
+    assert len(full["taxels"]["pos"]) == 1140
+    r = client.get("/v1/models/amtnet")
+    assert r.status_code == 404 and "no model 'amtnet'" in r.json()["detail"]
+
+
+# ----------------------------------------------------------------------------- predict
+def test_predict_multipart_equals_the_library(client, predictor, robot_hand):
+    imgs = frames(K5, seed=1)
+    r = client.post("/v1/predict", files=_files(imgs))
+    assert r.status_code == 200, r.text
+    d = r.json()
+    expected = predictor.predict_window(imgs)
+    forces = np.asarray(d["forces"])
+    assert forces.shape == (1140, 3)
+    assert np.allclose(forces, expected.forces[0], atol=1e-4)
+    assert np.allclose([d["contact_prob"][s] for s in robot_hand.sensor_names], expected.contact_prob[0], atol=1e-5)
+    mag = np.linalg.norm(expected.forces[0], axis=-1)
+    for i, f in enumerate(robot_hand.fingers):
+        assert d["finger_max"][f] == pytest.approx(mag[robot_hand.taxel_finger == i].max(), abs=1e-5)
+    for i, s in enumerate(robot_hand.sensor_names):
+        assert d["contact"][s] == bool(mag[robot_hand.taxel_sensor == i].max() > 0.05)
+    assert d["batch"]["size"] >= 1 and d["batch"]["id"] >= 1
+
+
+def test_predict_json_base64_and_without_forces(client):
+    imgs = frames(K5, seed=2)
+    a = client.post("/v1/predict", json={"frames": _b64(imgs)}).json()
+    b = client.post("/v1/predict", json={"frames": ["data:image/png;base64," + x for x in _b64(imgs)], "include_forces": False}).json()
+    assert "forces" not in b and b["finger_max"] == pytest.approx(a["finger_max"])
+    c = client.post("/v1/predict", files=_files(imgs), data={"include_forces": "false"}).json()
+    assert "forces" not in c and c["contact_prob"] == pytest.approx(a["contact_prob"])
+
+
+def test_predict_resizes_frames_of_another_size_and_takes_jpeg(client):
+    import cv2
+
+    imgs = frames(K5, h=96, w=128)
+    jpgs = [cv2.imencode(".jpg", im[..., ::-1])[1].tobytes() for im in imgs]
+    r = client.post("/v1/predict", files=[("frames", (f"{i}.jpg", j, "image/jpeg")) for i, j in enumerate(jpgs)])
+    assert r.status_code == 200, r.text
+
+
+@pytest.mark.parametrize(
+    "kind, body, status, message",
+    [
+        ("json", {"frames": "x"}, 422, "frames"),
+        ("json", {"frames": []}, 422, f"a window is {K5} frames; got 0"),
+        ("json", {"frames": ["aGVsbG8="] * K5}, 422, "does not decode as an image"),
+        ("json", {"frames": ["%%%"] * K5}, 422, "not valid base64"),
+        ("json", {"frames": ["aGVsbG8="] * K5, "colour": 1}, 422, "colour"),
+        ("raw", b'{"frames": [', 422, "malformed JSON"),
+        ("raw", b"[1, 2]", 422, "invalid request"),
+        ("text", b"hello", 415, "application/json or multipart/form-data"),
+    ],
+)
+def test_predict_bad_json_input(client, kind, body, status, message):
+    if kind == "json":
+        r = client.post("/v1/predict", json=body)
+    elif kind == "raw":
+        r = client.post("/v1/predict", content=body, headers={"content-type": "application/json"})
+    else:
+        r = client.post("/v1/predict", content=body, headers={"content-type": "text/plain"})
+    assert r.status_code == status, r.text
+    assert message in r.json()["detail"]
+
+
+def test_predict_bad_multipart_input(client):
+    imgs = frames(K5)
+    r = client.post("/v1/predict", files=_files(imgs[:3]))
+    assert r.status_code == 422 and f"a window is {K5} frames; got 3" in r.json()["detail"]
+    r = client.post("/v1/predict", files=_files(imgs) + _files(imgs[:1]))
+    assert r.status_code == 422 and "got 6" in r.json()["detail"]
+    bad = _files(imgs)
+    bad[2] = ("frames", ("f2.png", b"not an image at all", "image/png"))
+    r = client.post("/v1/predict", files=bad)
+    assert r.status_code == 422 and "frame 2 does not decode" in r.json()["detail"]
+    mixed = _files(imgs[:4]) + _files(frames(1, h=20, w=20))
+    r = client.post("/v1/predict", files=mixed)
+    assert r.status_code == 422 and "differ in size" in r.json()["detail"]
+    r = client.post("/v1/predict", files={"other": ("a.png", png(imgs[0]), "image/png")})
+    assert r.status_code == 422 and "no 'frames' field" in r.json()["detail"]
+    r = client.post("/v1/predict", data={"frames": ["a"] * K5}, files={"x": ("a", b"1")})
+    assert r.status_code == 422 and "image file, not text" in r.json()["detail"]
+    # over the body limit (200 kB on this server): refused from the declared length
+    r = client.post("/v1/predict", content=b"0" * 300_000, headers={"content-type": "application/json"})
+    assert r.status_code == 413 and "most this server accepts" in r.json()["detail"]
+    # and the server keeps serving
+    assert client.post("/v1/predict", files=_files(imgs)).status_code == 200
+
+
+# ----------------------------------------------------------------------------- reflex
+def test_reflex_over_finger_curves(client):
+    body = {"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.5, 0.25], [0.0, 0.0]], "fps": 10, "fingers": ["index", "thumb"]}
+    d = client.post("/v1/reflex", json=body).json()
+    assert d["threshold"] == 0.2 and d["reset_s"] == 0.5 and d["frames"] == 4
+    assert [(e["finger_name"], e["frame"], e["time"], e["force"], e["peak"]) for e in d["events"]] == [
+        ("index", 1, 0.1, 0.3, 0.5),
+        ("thumb", 2, 0.2, 0.25, 0.25),
+    ]
+    d = client.post("/v1/reflex", json={**body, "threshold": 0.4}).json()
+    assert [e["frame"] for e in d["events"]] == [2]
+    d = client.post("/v1/reflex", json={"finger_max": [[0.3], [0.0], [0.3]], "times": [0, 0.1, 1.0], "reset_s": 0.5}).json()
+    assert [e["frame"] for e in d["events"]] == [0, 2] and d["fingers"] == ["finger0"]
+
+
+def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
+    forces = np.zeros((3, robot_hand.n_taxels, 3))
+    thumb = np.flatnonzero(robot_hand.taxel_finger == robot_hand.fingers.index("thumb"))[5]
+    forces[1, thumb] = (0.3, 0.4, 0.0)  # |f| = 0.5 N
+    d = client.post("/v1/reflex", json={"forces": forces.tolist(), "fps": 30}).json()
+    assert [(e["finger_name"], e["frame"]) for e in d["events"]] == [("thumb", 1)]
+    assert d["events"][0]["force"] == pytest.approx(0.5) and len(d["finger_max"]) == 3
+    mags = np.linalg.norm(forces, axis=-1)
+    d2 = client.post("/v1/reflex", json={"magnitudes": mags.tolist()}).json()
+    assert d2["events"] == d["events"]
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        (b'{"finger_max": [[NaN, 0.1]], "fps": 30}', "finite"),
+        (b'{"finger_max": [[Infinity]], "fps": 30}', "finite"),
+        (b'{"finger_max": [[0.1]], "fps": 30, "threshold": NaN}', "finite"),
+        (b'{"fps": 30}', "exactly one of"),
+        (b'{"finger_max": [[0.1]], "magnitudes": [[0.1]]}', "exactly one of"),
+        (b'{"finger_max": [[0.1, 0.2], [0.1]]}', "ragged"),
+        (b'{"finger_max": []}', "non-empty"),
+        (b'{"magnitudes": [[0.1, 0.2]]}', "1140 taxels"),
+        (b'{"finger_max": [[0.1], [0.2]], "times": [0]}', "time stamps for"),
+        (b'{"finger_max": [[0.1], [0.2]], "times": [1, 0]}', "must not decrease"),
+        (b'{"finger_max": [[0.1]], "fps": -1}', "greater than 0"),
+        (b'{"finger_max": [[0.1]], "fingers": ["a", "b"]}', "finger names"),
+        (b'{"finger_max": [[0.1]]', "JSON decode error"),
+    ],
+)
+def test_reflex_bad_input(client, body, message):
+    r = client.post("/v1/reflex", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert message in r.json()["detail"]
+
+
+# ----------------------------------------------------------------------------- WebSocket
+def _ws_connect(server, token=TOKEN):
+    from websockets.sync.client import connect
+
+    url = server.url.replace("http", "ws") + "/v1/stream" + (f"?token={token}" if token else "")
+    return connect(url, open_timeout=30)
+
+
+def test_websocket_stream_equals_the_streaming_predictor(server, predictor, robot_hand):
+    imgs = frames(8, seed=4)
+    expected = predictor.predict_video(imgs)
+    with _ws_connect(server) as ws:
+        hello = json.loads(ws.recv())
+        assert hello["type"] == "hello" and hello["k"] == K5 and hello["fingers"] == robot_hand.fingers
+        assert hello["threshold"] == 0.2 and hello["reset_s"] == 0.5
+        outs = []
+        for i, im in enumerate(imgs):
+            if i % 2:
+                ws.send(png(im))  # binary frame
+            else:
+                ws.send(json.dumps({"type": "frame", "image": _b64([im])[0], "t": i / 30}))
+            outs.append(json.loads(ws.recv()))
+        assert [o["type"] for o in outs] == ["prediction"] * 8
+        assert [o["frame"] for o in outs] == list(range(8))
+        assert [o["ready"] for o in outs] == [False] * (K5 - 1) + [True] * (8 - K5 + 1)
+        assert all(o["finger_max"] is None for o in outs[: K5 - 1])
+        assert outs[0]["motion"] == 0 and outs[1]["motion"] > 0
+        for o, f in zip(outs[K5 - 1 :], expected.forces):
+            mag = np.linalg.norm(f, axis=-1)
+            for j, name in enumerate(robot_hand.fingers):
+                assert o["finger_max"][name] == pytest.approx(mag[robot_hand.taxel_finger == j].max(), abs=1e-5)
+        # a threshold below every finger's force: each finger flicks once, on the first ready frame
+        ws.send(json.dumps({"type": "config", "threshold": 0.0, "forces": True}))
+        assert json.loads(ws.recv()) == {"type": "config", "threshold": 0.0, "reset_s": 0.5, "forces": True}
+        ws.send(png(imgs[0]))
+        o = json.loads(ws.recv())
+        assert {e["finger_name"] for e in o["events"]} == set(robot_hand.fingers)
+        assert all(e["frame"] == 8 for e in o["events"]) and np.asarray(o["forces"]).shape == (1140, 3)
+        ws.send(png(imgs[1]))
+        assert json.loads(ws.recv())["events"] == []  # above threshold: no second flick
+        # bad messages: an error each, and the stream goes on
+        for bad in (b"not an image", "not json", json.dumps({"type": "dance"}), json.dumps([1]),
+                    json.dumps({"type": "frame", "image": "%%"}), json.dumps({"type": "frame", "image": _b64(imgs[:1])[0], "t": "x"}),
+                    json.dumps({"type": "config", "threshold": "high"}), json.dumps({"type": "config", "threshold": -1})):  # fmt: skip
+            ws.send(bad)
+            err = json.loads(ws.recv())
+            assert err["type"] == "error" and err["detail"]
+        ws.send(json.dumps({"type": "reset"}))
+        assert json.loads(ws.recv()) == {"type": "reset"}
+        ws.send(png(imgs[0]))
+        o = json.loads(ws.recv())
+        assert o["frame"] == 0 and o["ready"] is False
+
+
+# ----------------------------------------------------------------------------- access
+@pytest.mark.parametrize("path", ["/v1/health", "/v1/ready", "/v1/models", "/v1/jobs", "/v1/metrics", "/openapi.json", "/docs"])
+def test_every_route_requires_the_token(server, path):
+    r = httpx.get(server.url + path)
+    assert r.status_code == 401 and "requires a token" in r.json()["detail"]
+    assert r.headers["www-authenticate"] == "Bearer"
+    r = httpx.get(server.url + path, headers={"Authorization": "Bearer wrong"})
+    assert r.status_code == 401 and r.json()["detail"] == "the token is wrong"
+    r = httpx.get(server.url + path, headers={"Authorization": "Basic " + TOKEN})
+    assert r.status_code == 401
+    assert httpx.get(server.url + path, headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+    assert httpx.get(server.url + path, params={"token": TOKEN}).status_code == 200
+
+
+def test_posts_require_the_token_too(server):
+    imgs = frames(K5)
+    assert httpx.post(server.url + "/v1/predict", files=_files(imgs)).status_code == 401
+    assert httpx.post(server.url + "/v1/reflex", json={"finger_max": [[0.3]]}).status_code == 401
+    assert httpx.post(server.url + "/v1/videos", files={"file": ("a.mp4", b"x")}).status_code == 401
+    assert httpx.delete(server.url + "/v1/jobs/abc").status_code == 401
+
+
+@pytest.mark.parametrize("token, detail", [(None, "requires a token"), ("nope", "the token is wrong")])
+def test_websocket_requires_the_token(server, token, detail):
+    from websockets.exceptions import ConnectionClosed
+
+    with _ws_connect(server, token) as ws:
+        msg = json.loads(ws.recv())
+        assert msg["type"] == "error" and msg["status"] == 401 and detail in msg["detail"]
+        with pytest.raises(ConnectionClosed) as exc:
+            ws.recv()
+        assert exc.value.rcvd.code == 1008
+
+
+def test_refuses_to_start_off_loopback_without_a_token(checkpoint, tmp_path):
+    res = subprocess.run(
+        [sys.executable, "-m", "mtnet.cli", "serve", "--host", "0.0.0.0", "--port", "1", "--checkpoint", str(checkpoint), "--data-dir", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert res.returncode != 0
+    assert "refusing to serve on '0.0.0.0' without a token" in res.stderr
+
+
+def test_settings_rules():
+    from server.settings import Settings, is_loopback, load_settings
+
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost") and is_loopback("127.5.5.5")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.2") and not is_loopback("example.org")
+    Settings(host="0.0.0.0", token="t").check_access()
+    with pytest.raises(ValueError, match="without a token"):
+        Settings(host="::").check_access()
+    with pytest.raises(ValueError, match="not found"):
+        load_settings("/nonexistent/settings.env")
+
+
+def test_settings_file_environment_and_options(tmp_path, monkeypatch):
+    from server.settings import load_settings
+
+    f = tmp_path / "server.env"
+    f.write_text("MTNET_PORT=9001\nMTNET_MAX_BATCH=3\nMTNET_WORKERS=2\n")
+    monkeypatch.setenv("MTNET_WORKERS", "4")
+    s = load_settings(f, port=9002)
+    assert (s.port, s.max_batch, s.workers) == (9002, 3, 4)  # option > environment > file > default
+    assert s.reflex_threshold == 0.2 and s.reflex_reset_s == 0.5
+
+
+# ----------------------------------------------------------------------------- OpenAPI, docs
+def test_openapi_is_complete_with_examples(client):
+    spec = client.get("/openapi.json").json()
+    paths = spec["paths"]
+    for p in ["/v1/health", "/v1/ready", "/v1/models", "/v1/predict", "/v1/videos", "/v1/jobs", "/v1/jobs/{job_id}",
+              "/v1/jobs/{job_id}/events", "/v1/jobs/{job_id}/result", "/v1/reflex", "/v1/metrics"]:  # fmt: skip
+        assert p in paths, p
+    body = paths["/v1/predict"]["post"]["requestBody"]["content"]
+    assert {"application/json", "multipart/form-data"} <= set(body) and "example" in body["application/json"]
+    assert "file" in paths["/v1/videos"]["post"]["requestBody"]["content"]["multipart/form-data"]["schema"]["properties"]
+    assert "examples" in spec["components"]["schemas"]["ReflexRequest"]
+    assert spec["security"] and "bearer" in spec["components"]["securitySchemes"]
+    html = client.get("/docs", params={"token": TOKEN}).text
+    assert "swagger" in html.lower() and f"/openapi.json?token={TOKEN}" in html
+
+
+# ----------------------------------------------------------------------------- README
+def _readme_section() -> str:
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"^## REST API\n(.*?)(?=^## )", text, re.DOTALL | re.MULTILINE)
+    assert m, "README has no '## REST API' section"
+    return m.group(1)
+
+
+def test_readme_curl_examples_run(server, tmp_path):
+    blocks = re.findall(r"```sh\n(.*?)```", _readme_section(), re.DOTALL)
+    assert blocks and any("curl" in b for b in blocks)
+    for i, im in enumerate(frames(K5, seed=5)):
+        (tmp_path / f"frame{i}.png").write_bytes(png(im))
+    from helpers import write_mp4
+
+    write_mp4(tmp_path / "clip.mp4", frames(12, seed=6))
+    script = "set -euo pipefail\n" + "\n".join(blocks)
+    env = {"PATH": "/usr/bin:/bin", "MTNET_URL": server.url, "MTNET_TOKEN": TOKEN}
+    res = subprocess.run(["bash", "-c", script], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert '"finger_max"' in res.stdout and '"events"' in res.stdout
+
+
+def test_readme_python_example_runs(server, tmp_path):
+    blocks = re.findall(r"```python\n(.*?)```", _readme_section(), re.DOTALL)
+    assert blocks
+    for i, im in enumerate(frames(K5, seed=7)):
+        (tmp_path / f"frame{i}.png").write_bytes(png(im))
+    from helpers import write_mp4
+
+    write_mp4(tmp_path / "clip.mp4", frames(12, seed=8))
+    env = {"PATH": "/usr/bin:/bin", "MTNET_URL": server.url, "MTNET_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
+    res = subprocess.run([sys.executable, "-c", "\n".join(blocks)], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "thumb" in res.stdout
