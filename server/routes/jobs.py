@@ -146,7 +146,7 @@ def job_result(job_id: str, ctx: Ctx, format: Literal["json", "npz", "csv"] = "j
     if format == "json":
         out = {
             "meta": meta,
-            "times": np.round(r["times"], 6).tolist(),
+            "times": r["times"].tolist(),
             "source_frame": r["source_frame"].tolist(),
             "motion": np.round(r["motion"].astype(np.float64), 6).tolist(),
             "finger_max": {f: _nan_to_none(r["finger_max"][:, i]) for i, f in enumerate(meta["fingers"])},

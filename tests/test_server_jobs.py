@@ -1,0 +1,390 @@
+"""Video jobs against a real uvicorn on loopback: upload, progress as server-sent events,
+results as JSON/NPZ/CSV, list and delete, bad videos and limits, a full queue, and a
+server killed in the middle of a job. Plus the SQLite job queue on its own."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import threading
+
+import numpy as np
+import pytest
+from helpers import write_mp4
+from server_helpers import K5, Server, frames, make_checkpoint, sse_events
+
+MAX_UPLOAD_MB = 1.0
+MAX_DURATION_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def checkpoint(robot_hand, tmp_path_factory):
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "run", robot_hand)
+
+
+@pytest.fixture(scope="module")
+def server(checkpoint, tmp_path_factory):
+    s = Server(tmp_path_factory.mktemp("jobs") / "data", checkpoint, job_chunk_frames=8,
+               max_upload_mb=MAX_UPLOAD_MB, max_duration_s=MAX_DURATION_S).start()  # fmt: skip
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def client(server):
+    with server.client() as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def predictor(checkpoint):
+    from mtnet.predict import Predictor
+
+    return Predictor(checkpoint)
+
+
+def _upload(client, path, **data):
+    with open(path, "rb") as fh:
+        return client.post("/v1/videos", files={"file": (path.name, fh, "video/mp4")}, data=data)
+
+
+def _done(client, job_id) -> dict:
+    events = sse_events(client, f"/v1/jobs/{job_id}/events")
+    assert events[-1]["event"] in ("done", "failed"), events
+    return client.get(f"/v1/jobs/{job_id}").json()
+
+
+# ----------------------------------------------------------------------------- a whole job
+def test_video_job_end_to_end_at_30_hz(client, tmp_path, predictor, robot_hand):
+    t = 30
+    imgs = frames(t, seed=1)
+    video = write_mp4(tmp_path / "clip.mp4", imgs, fps=30, lossless=True)
+    r = _upload(client, video, reflex_threshold="0.01", reflex_reset_s="0.2")
+    assert r.status_code == 202, r.text
+    job = r.json()
+    assert r.headers["location"] == f"/v1/jobs/{job['id']}"
+    assert job["state"] == "queued" and job["filename"] == "clip.mp4"
+    assert job["video"]["frames"] == t and job["video"]["fps"] == pytest.approx(30)
+    assert job["reflex"] == {"threshold": 0.01, "reset_s": 0.2}
+
+    # progress as server-sent events, in order, ending with done
+    events = sse_events(client, job["links"]["events"])
+    kinds = [e["event"] for e in events]
+    assert kinds[:2] == ["queued", "running"] and kinds[-1] == "done"
+    assert set(kinds[2:-1]) == {"progress"}
+    ids = [e["id"] for e in events]
+    assert ids == list(range(1, len(ids) + 1))
+    progress = [e["data"]["progress"] for e in events if e["event"] == "progress"]
+    assert progress == sorted(progress) and len(progress) >= t // 8
+    done_frames = [e["data"]["frames_done"] for e in events if e["data"].get("stage") == "predicting"]
+    assert done_frames == [8, 16, 24, 30]
+    # replay from the middle: Last-Event-ID (what a browser sends on reconnecting) and ?after=
+    tail = sse_events(client, job["links"]["events"], headers={"Last-Event-ID": str(ids[-3])})
+    assert [e["id"] for e in tail] == ids[-2:]
+    assert [e["id"] for e in sse_events(client, job["links"]["events"] + f"?after={ids[-2]}")] == ids[-1:]
+
+    info = client.get(f"/v1/jobs/{job['id']}").json()
+    assert info["state"] == "done" and info["progress"] == 1 and info["attempts"] == 1
+    assert info["result"]["frames"] == t and info["result"]["resampled"] is False
+
+    # JSON result: the library's predictions of the decoded frames
+    from mtnet.video import decode_video
+
+    d = client.get(f"/v1/jobs/{job['id']}/result").json()
+    meta = d["meta"]
+    assert meta["fps"] == 30 and meta["resampled"] is None and meta["frames"] == t
+    assert meta["fingers"] == robot_hand.fingers and meta["first_predicted_frame"] == K5 - 1
+    decoded = decode_video(video, target_size=lambda w, h: (predictor.width, predictor.height))["frames"]
+    expected = predictor.predict_video(decoded)
+    mag = np.linalg.norm(expected.forces, axis=-1)
+    for i, f in enumerate(robot_hand.fingers):
+        curve = d["finger_max"][f]
+        assert curve[: K5 - 1] == [None] * (K5 - 1)
+        assert np.allclose(curve[K5 - 1 :], mag[:, robot_hand.taxel_finger == i].max(axis=1), atol=1e-5)
+    assert len(d["times"]) == t and d["times"][1] == pytest.approx(1 / 30)
+    assert d["source_frame"] == list(range(t))
+    from mtnet.reflex import motion_curve, simulate_reflex
+
+    assert np.allclose(d["motion"], motion_curve(decoded), atol=1e-4)
+    assert "forces" not in d
+    # the reflex events of the job's own settings (0.01 N: the untrained model's forces cross it)
+    fm = np.array([d["finger_max"][f] for f in robot_hand.fingers], dtype=float).T
+    from mtnet.reflex import ReflexConfig
+
+    ref = simulate_reflex(fm, times=d["times"], fingers=robot_hand.fingers, config=ReflexConfig(0.01, 0.2))
+    assert [(e["finger_name"], e["frame"]) for e in d["events"]] == [(e.finger_name, e.frame) for e in ref]
+    assert d["events"] and meta["reflex"]["threshold"] == 0.01
+    with_forces = client.get(f"/v1/jobs/{job['id']}/result", params={"forces": "true"}).json()
+    assert np.allclose(np.array(with_forces["forces"][K5 - 1 :], dtype=float), expected.forces, atol=1e-5)
+
+    # NPZ: every array
+    z = np.load(io.BytesIO(client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content), allow_pickle=False)
+    assert z["forces"].shape == (t, 1140, 3) and np.isnan(z["forces"][: K5 - 1]).all()
+    assert np.allclose(z["forces"][K5 - 1 :], expected.forces, atol=1e-5)
+    assert z["contact"].shape == (t, robot_hand.n_sensors) and z["finger_max"].shape == (t, robot_hand.n_fingers)
+    assert json.loads(str(z["meta"]))["job"] == job["id"]
+
+    # CSV: one row per frame
+    r = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv"})
+    assert r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(r.text)))
+    assert len(rows) == t and rows[0]["index_max_N"] == "" and rows[K5 - 1]["index_max_N"] != ""
+    assert float(rows[K5]["thumb_max_N"]) == pytest.approx(d["finger_max"]["thumb"][K5], rel=1e-4)
+    assert rows[K5]["index_distal_contact"] in ("0", "1")
+
+
+def test_other_frame_rates_are_resampled_and_said_so(client, tmp_path):
+    video = write_mp4(tmp_path / "slow.mp4", frames(15, seed=2), fps=10)
+    job = _done(client, _upload(client, video).json()["id"])
+    assert job["state"] == "done" and job["result"]["resampled"] is True and job["result"]["source_fps"] == pytest.approx(10)
+    d = client.get(f"/v1/jobs/{job['id']}/result").json()
+    assert d["meta"]["resampled"] == {"from_fps": 10.0, "to_fps": 30.0, "source_frames": 15, "frames": 43}
+    assert len(d["times"]) == 43 and d["source_frame"][:6] == [0, 0, 1, 1, 1, 2]
+
+
+def test_list_and_delete_jobs(client, tmp_path, server):
+    video = write_mp4(tmp_path / "a.mp4", frames(8, seed=3))
+    a = _done(client, _upload(client, video).json()["id"])
+    b = _done(client, _upload(client, video).json()["id"])
+    listed = client.get("/v1/jobs").json()
+    ids = [j["id"] for j in listed["jobs"]]
+    assert ids.index(b["id"]) < ids.index(a["id"])  # newest first
+    assert listed["counts"]["done"] >= 2
+    assert all(j["state"] == "done" for j in client.get("/v1/jobs", params={"state": "done"}).json()["jobs"])
+    assert len(client.get("/v1/jobs", params={"limit": 1}).json()["jobs"]) == 1
+    assert client.get("/v1/jobs", params={"state": "bogus"}).status_code == 422
+    assert client.delete(f"/v1/jobs/{a['id']}").status_code == 204
+    assert not (server.data_dir / "jobs" / a["id"]).exists()
+    for path in (f"/v1/jobs/{a['id']}", f"/v1/jobs/{a['id']}/result", f"/v1/jobs/{a['id']}/events"):
+        r = client.get(path)
+        assert r.status_code == 404 and "no job" in r.json()["detail"]
+    assert client.delete(f"/v1/jobs/{a['id']}").status_code == 404
+    # the other job and its result are untouched
+    assert client.get(f"/v1/jobs/{b['id']}/result").status_code == 200
+
+
+@pytest.mark.parametrize("path", ["/v1/jobs/nope", "/v1/jobs/nope/events", "/v1/jobs/nope/result"])
+def test_unknown_job_id(client, path):
+    r = client.get(path)
+    assert r.status_code == 404 and "no job 'nope'" in r.json()["detail"]
+
+
+def test_result_format_must_be_known(client, tmp_path):
+    job = _done(client, _upload(client, write_mp4(tmp_path / "a.mp4", frames(6))).json()["id"])
+    r = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "xml"})
+    assert r.status_code == 422 and "format" in r.json()["detail"]
+
+
+# ----------------------------------------------------------------------------- bad videos
+def _mp4_bytes(tmp_path, t=10, **kw) -> bytes:
+    return write_mp4(tmp_path / "good.mp4", frames(t, **kw)).read_bytes()
+
+
+def _zero_frame_video(tmp_path) -> bytes:
+    import av
+
+    p = tmp_path / "zero.mkv"
+    c = av.open(str(p), "w", format="matroska")
+    s = c.add_stream("libx264", rate=30)
+    s.width, s.height, s.pix_fmt = 32, 24, "yuv420p"
+    c.start_encoding()  # writes the header: a container with a video stream and no frames
+    for pkt in s.encode():
+        c.mux(pkt)
+    c.close()
+    return p.read_bytes()
+
+
+@pytest.mark.parametrize(
+    "make, status, message",
+    [
+        (lambda tp: b"this is a text file, named like a video", 422, "not a video file"),
+        (lambda tp: np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes(), 422, "not a video file"),
+        (lambda tp: b"", 422, "empty"),
+        (lambda tp: _mp4_bytes(tp)[: len(_mp4_bytes(tp)) // 2], 422, "truncated"),
+        (_zero_frame_video, 422, "zero-frame"),
+        (lambda tp: write_mp4(tp / "4k.mp4", np.zeros((2, 2160, 3840, 3), np.uint8)).read_bytes(), 413, "3840x2160"),
+        (lambda tp: write_mp4(tp / "long.mp4", frames(50, h=16, w=16), fps=2).read_bytes(), 413, "lasts"),
+        (lambda tp: write_mp4(tp / "short.mp4", frames(K5 - 1)).read_bytes(), 202, None),
+    ],
+    ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window"],
+)
+def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, make, status, message):
+    before = client.get("/v1/jobs").json()["counts"]
+    r = client.post("/v1/videos", files={"file": ("clip.mp4", make(tmp_path), "video/mp4")})
+    assert r.status_code == status, r.text
+    if status == 202:  # decodes, but has too few frames for one window: the job fails and says why
+        job = _done(client, r.json()["id"])
+        assert job["state"] == "failed" and f"needs at least {K5}" in job["error"]
+        r = client.get(f"/v1/jobs/{job['id']}/result")
+        assert r.status_code == 409 and "failed" in r.json()["detail"]
+        return
+    assert message in r.json()["detail"] and "clip.mp4" in r.json()["detail"]
+    after = client.get("/v1/jobs").json()["counts"]
+    assert after == before  # no job made, nothing lost
+    leftovers = [p for p in (server.data_dir / "jobs").iterdir() if not any(p.glob("result.npz"))] if (server.data_dir / "jobs").exists() else []
+    states = {p.name: client.get(f"/v1/jobs/{p.name}").status_code for p in leftovers}
+    assert all(code == 200 for code in states.values()), states  # no orphaned upload directories
+
+
+def test_bad_upload_requests(client, tmp_path):
+    good = _mp4_bytes(tmp_path)
+    r = client.post("/v1/videos", content=good, headers={"content-type": "video/mp4"})
+    assert r.status_code == 415 and "multipart/form-data" in r.json()["detail"]
+    r = client.post("/v1/videos", files={"video": ("a.mp4", good)})
+    assert r.status_code == 422 and "field 'file'" in r.json()["detail"]
+    r = client.post("/v1/videos", files={"file": ("a.mp4", good)}, data={"reflex_threshold": "high"})
+    assert r.status_code == 422 and "reflex_threshold must be a number" in r.json()["detail"]
+    r = client.post("/v1/videos", files={"file": ("a.mp4", good)}, data={"reflex_reset_s": "nan"})
+    assert r.status_code == 422 and "finite" in r.json()["detail"]
+    r = client.post("/v1/videos", content=b"--xyz\r\ngarbage", headers={"content-type": "multipart/form-data; boundary=xyz"})
+    assert r.status_code in (400, 422) and r.json()["detail"]
+
+
+def test_upload_size_limit_from_the_declared_length(client):
+    big = b"\0" * int(MAX_UPLOAD_MB * 1024 * 1024 * 1.5)
+    r = client.post("/v1/videos", files={"file": ("big.mp4", big)})
+    assert r.status_code == 413 and "most this server accepts" in r.json()["detail"]
+
+
+def test_upload_size_limit_while_streaming(server, client):
+    """No Content-Length (chunked), and the body never ends: the server still answers 413 once the
+    limit has streamed in, so it judged the upload while reading it, not after."""
+    import socket
+
+    boundary = "b0undary"
+    head = f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.mp4"\r\nContent-Type: video/mp4\r\n\r\n'
+    with socket.create_connection(("127.0.0.1", server.port), timeout=60) as sock:
+        sock.sendall(
+            (f"POST /v1/videos HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; boundary={boundary}\r\n"
+             "Transfer-Encoding: chunked\r\n\r\n").encode()
+        )  # fmt: skip
+
+        def chunk(data: bytes) -> bytes:
+            return f"{len(data):x}\r\n".encode() + data + b"\r\n"
+
+        sock.sendall(chunk(head.encode()))
+        block = b"\0" * 65536
+        try:
+            for _ in range(int(MAX_UPLOAD_MB * 16 * 1.5)):  # 1.5x the limit, and then no end
+                sock.sendall(chunk(block))
+        except OSError:
+            pass  # the server answered and closed while we were still sending
+        reply = b""
+        while b"\r\n\r\n" not in reply or not reply.rstrip().endswith(b"}"):
+            data = sock.recv(65536)
+            if not data:
+                break
+            reply += data
+    status_line = reply.split(b"\r\n", 1)[0]
+    assert b" 413 " in status_line, reply[:500]
+    assert b"most this server accepts" in reply
+    assert client.get("/v1/health").status_code == 200  # and it keeps serving
+
+
+# ----------------------------------------------------------------------------- full queue, restart
+@pytest.fixture()
+def slow_server(checkpoint, tmp_path):
+    """Jobs of 2 frames per step, 1 s pause after each (so that a job is caught running), one waiting job at most."""
+    s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=1.0, max_queued_jobs=1, retry_after_s=7).start()
+    yield s
+    s.kill()
+
+
+def test_full_queue_then_restart_in_the_middle_of_a_job(slow_server, checkpoint, tmp_path):
+    s = slow_server
+    video = write_mp4(tmp_path / "clip.mp4", frames(20, seed=9))
+    with s.client() as c:
+        a = _upload(c, video).json()["id"]
+        # the server is open on loopback: no token needed
+        assert s.token is None
+        # wait until A runs and has made progress (read from its event stream, not from a clock)
+        seen = []
+
+        def read_events():
+            with c.stream("GET", f"/v1/jobs/{a}/events") as r:
+                for line in r.iter_lines():
+                    if line.startswith("event: "):
+                        seen.append(line[7:])
+                        if seen.count("progress") >= 2:
+                            return
+
+        reader = threading.Thread(target=read_events, daemon=True)
+        reader.start()
+        reader.join(120)
+        assert seen[:2] == ["queued", "running"] and seen.count("progress") >= 2
+        b = _upload(c, video).json()["id"]  # waits: the one queue place
+        r = _upload(c, video)
+        assert r.status_code == 503 and r.headers["retry-after"] == "7" and "queue is full" in r.json()["detail"]
+        assert c.get(f"/v1/jobs/{a}").json()["state"] == "running"
+        assert c.get(f"/v1/jobs/{b}").json()["state"] == "queued"
+        r = c.get(f"/v1/jobs/{a}/result")
+        assert r.status_code == 409 and "not ready" in r.json()["detail"]
+    s.kill()  # as in a crash: no shutdown handler runs
+
+    s2 = Server(s.data_dir, checkpoint).start()
+    try:
+        with s2.client() as c:
+            for job_id in (a, b):
+                job = _done(c, job_id)
+                assert job["state"] == "done", job
+                assert c.get(f"/v1/jobs/{job_id}/result").status_code == 200
+            ja = c.get(f"/v1/jobs/{a}").json()
+            assert ja["attempts"] == 2
+            events = sse_events(c, f"/v1/jobs/{a}/events")
+            kinds = [e["event"] for e in events]
+            assert kinds.index("requeued") > kinds.index("progress")
+            requeued = events[kinds.index("requeued")]["data"]
+            assert "server stopped while the job ran" in requeued["reason"]
+            assert [e["id"] for e in events] == list(range(1, len(events) + 1))
+            assert c.get(f"/v1/jobs/{b}").json()["attempts"] == 1
+    finally:
+        s2.stop()
+
+
+# ----------------------------------------------------------------------------- the queue itself
+def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
+    from server.jobs.queue import JobGone, QueueFull
+    from server.jobs.sqlite import SQLiteJobQueue
+
+    db = tmp_path / "jobs.sqlite3"
+    q = SQLiteJobQueue(db)
+    a = q.submit("video", {"n": 1})
+    b = q.submit("video", {"n": 2})
+    with pytest.raises(QueueFull):
+        q.submit("video", {}, limit=2)
+    assert q.claim().id == a.id  # oldest first
+    q.progress(a.id, 0.5, "predicting", {"frames_done": 4})
+    assert q.counts() == {"queued": 1, "running": 1, "done": 0, "failed": 0}
+    q.close()  # the process dies with A running
+
+    q = SQLiteJobQueue(db)
+    (rec,) = q.recover(max_attempts=2)
+    assert rec.id == a.id and rec.state == "queued" and rec.progress == 0
+    assert q.claim().id == a.id and q.get(a.id).attempts == 2
+    q.close()  # dies again
+
+    q = SQLiteJobQueue(db)
+    (rec,) = q.recover(max_attempts=2)
+    assert rec.state == "failed" and "2 time(s)" in rec.error and "job_max_attempts" in rec.error
+    assert [e.type for e in q.events(a.id)] == ["queued", "running", "progress", "requeued", "running", "failed"]
+    assert [e.seq for e in q.events(a.id)] == [1, 2, 3, 4, 5, 6]
+    assert [e.seq for e in q.events(a.id, after=4)] == [5, 6]
+    # B was never lost
+    job = q.claim()
+    assert job.id == b.id and job.params == {"n": 2}
+    q.complete(b.id, {"frames": 3})
+    assert q.get(b.id).state == "done" and q.get(b.id).result == {"frames": 3}
+    assert [j.id for j in q.list()] == [b.id, a.id] and [j.id for j in q.list("failed")] == [a.id]
+    # a job deleted while it runs: the worker finds out at its next step
+    c = q.submit("video", {})
+    q.claim()
+    assert q.delete(c.id) and not q.delete(c.id)
+    with pytest.raises(JobGone):
+        q.progress(c.id, 0.1, "predicting")
+    # a graceful stop puts a running job back
+    d = q.submit("video", {})
+    q.claim()
+    q.requeue(d.id, "stopping")
+    assert q.get(d.id).state == "queued" and q.events(d.id)[-1].data["reason"] == "stopping"
+    q.close()
