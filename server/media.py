@@ -32,7 +32,10 @@ class VideoLimits:
             raise MediaError(f"the video is {w}x{h}; the largest this server accepts is {lim_long}x{lim_short}", 413)
 
 
-def probe_video(path: str | Path, limits: VideoLimits) -> dict:
+STILL_IMAGE_FORMATS = {"image2", "png_pipe", "jpeg_pipe", "webp_pipe", "bmp_pipe", "tiff_pipe", "gif", "apng"}
+
+
+def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> dict:
     """Check ``path`` is a decodable video within ``limits``: the container's
     header first (size, duration), then every frame is decoded (not converted),
     stopping as soon as a limit is passed. -> fps, frames, width, height, duration_s."""
@@ -48,6 +51,9 @@ def probe_video(path: str | Path, limits: VideoLimits) -> dict:
     except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
         raise MediaError(f"not a video file that FFmpeg can read, or truncated ({type(exc).__name__})") from None
     with container:
+        fmt = container.format.name or ""
+        if fmt in STILL_IMAGE_FORMATS or fmt.endswith("_pipe"):
+            raise MediaError(f"this is an image ({fmt}), not a video; send a video, or the frames to /v1/predict")
         if not container.streams.video:
             raise MediaError("the file holds no video stream")
         stream = container.streams.video[0]
@@ -97,6 +103,9 @@ def probe_video(path: str | Path, limits: VideoLimits) -> dict:
             fps = (n - 1) / (last_t - first_t)
         else:
             raise MediaError("the video's frame rate is unknown; convert it to a constant-rate video")
+    at_30 = int(math.floor((n - 1) / fps * 30 + 1e-6)) + 1  # frames after resampling to 30 Hz
+    if at_30 < min_frames:
+        raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")
     return {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
 
 

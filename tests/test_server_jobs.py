@@ -12,7 +12,7 @@ import threading
 import numpy as np
 import pytest
 from helpers import write_mp4
-from server_helpers import K5, Server, frames, make_checkpoint, sse_events
+from server_helpers import K5, Server, frames, make_checkpoint, png, sse_events
 
 MAX_UPLOAD_MB = 1.0
 MAX_DURATION_S = 20.0
@@ -83,6 +83,7 @@ def test_video_job_end_to_end_at_30_hz(client, tmp_path, predictor, robot_hand):
     tail = sse_events(client, job["links"]["events"], headers={"Last-Event-ID": str(ids[-3])})
     assert [e["id"] for e in tail] == ids[-2:]
     assert [e["id"] for e in sse_events(client, job["links"]["events"] + f"?after={ids[-2]}")] == ids[-1:]
+    assert sse_events(client, job["links"]["events"] + "?after=99999") == []  # a finished job's stream ends
 
     info = client.get(f"/v1/jobs/{job['id']}").json()
     assert info["state"] == "done" and info["progress"] == 1 and info["attempts"] == 1
@@ -205,20 +206,15 @@ def _zero_frame_video(tmp_path) -> bytes:
         (_zero_frame_video, 422, "zero-frame"),
         (lambda tp: write_mp4(tp / "4k.mp4", np.zeros((2, 2160, 3840, 3), np.uint8)).read_bytes(), 413, "3840x2160"),
         (lambda tp: write_mp4(tp / "long.mp4", frames(50, h=16, w=16), fps=2).read_bytes(), 413, "lasts"),
-        (lambda tp: write_mp4(tp / "short.mp4", frames(K5 - 1)).read_bytes(), 202, None),
+        (lambda tp: write_mp4(tp / "short.mp4", frames(K5 - 1)).read_bytes(), 422, f"needs at least {K5}"),
+        (lambda tp: png(frames(1)[0]), 422, "an image (png_pipe), not a video"),
     ],
-    ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window"],
+    ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window", "png"],
 )
 def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, make, status, message):
     before = client.get("/v1/jobs").json()["counts"]
     r = client.post("/v1/videos", files={"file": ("clip.mp4", make(tmp_path), "video/mp4")})
     assert r.status_code == status, r.text
-    if status == 202:  # decodes, but has too few frames for one window: the job fails and says why
-        job = _done(client, r.json()["id"])
-        assert job["state"] == "failed" and f"needs at least {K5}" in job["error"]
-        r = client.get(f"/v1/jobs/{job['id']}/result")
-        assert r.status_code == 409 and "failed" in r.json()["detail"]
-        return
     assert message in r.json()["detail"] and "clip.mp4" in r.json()["detail"]
     after = client.get("/v1/jobs").json()["counts"]
     assert after == before  # no job made, nothing lost

@@ -46,7 +46,7 @@ def _job(ctx, job_id: str) -> Job:
 
 @router.get("", response_model=JobList, summary="List jobs, newest first")
 def list_jobs(ctx: Ctx, state: Literal["queued", "running", "done", "failed"] | None = None,
-              limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> JobList:  # fmt: skip
+              limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=2**62)) -> JobList:  # fmt: skip
     return JobList(jobs=[public(j) for j in ctx.queue.list(state, limit, offset)], counts=ctx.queue.counts())
 
 
@@ -73,12 +73,12 @@ def delete_job(job_id: str, ctx: Ctx) -> Response:
     ),
     responses={200: {"content": {"text/event-stream": {"example": 'id: 3\nevent: progress\ndata: {"progress": 0.5, "stage": "predicting"}\n\n'}}}, **NOT_FOUND},
 )  # fmt: skip
-async def job_events(job_id: str, request: Request, ctx: Ctx, after: int = Query(0, ge=0)):
+async def job_events(job_id: str, request: Request, ctx: Ctx, after: int = Query(0, ge=0, le=2**62)):
     _job(ctx, job_id)
     last = request.headers.get("last-event-id")
     if last is not None:
         try:
-            after = max(after, int(last))
+            after = min(max(after, int(last)), 2**62)
         except ValueError:
             raise HTTPException(422, "Last-Event-ID must be an event sequence number") from None
 
@@ -94,8 +94,11 @@ async def job_events(job_id: str, request: Request, ctx: Ctx, after: int = Query
                 if e.type in TERMINAL:
                     return
             if not events:
-                if ctx.queue.get(job_id) is None:
+                job = await run_in_threadpool(ctx.queue.get, job_id)
+                if job is None:
                     yield f"event: deleted\ndata: {json.dumps({'id': job_id})}\n\n"
+                    return
+                if job.state in TERMINAL:  # finished, and the client asked only for events after its last one
                     return
                 if await request.is_disconnected():
                     return

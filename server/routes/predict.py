@@ -66,9 +66,11 @@ async def predict(request: Request, ctx: Ctx):
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if ctype == "application/json":
         try:
-            req = PredictRequest.model_validate(json.loads(body))
-        except json.JSONDecodeError as exc:
+            data = json.loads(body)
+        except ValueError as exc:  # JSONDecodeError, or bytes that are not UTF-8
             raise HTTPException(422, f"malformed JSON: {exc}") from None
+        try:
+            req = PredictRequest.model_validate(data)
         except ValidationError as exc:
             raise HTTPException(422, _validation_message(exc)) from None
         raw, include = req.frames, req.include_forces

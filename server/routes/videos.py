@@ -101,7 +101,7 @@ async def upload_video(request: Request, ctx: Ctx):
             with atomic_path(d / name) as tmp, open(tmp, "wb") as out:
                 up.file.seek(0)
                 shutil.copyfileobj(up.file, out, 1 << 20)
-            return probe_video(d / name, VideoLimits(s.max_duration_s, s.max_width, s.max_height))
+            return probe_video(d / name, VideoLimits(s.max_duration_s, s.max_width, s.max_height), min_frames=ctx.predictor.k)
 
         try:
             info = await run_in_threadpool(store_and_probe)
