@@ -103,7 +103,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
             fps = (n - 1) / (last_t - first_t)
         else:
             raise MediaError("the video's frame rate is unknown; convert it to a constant-rate video")
-    at_30 = int(math.floor((n - 1) / fps * 30 + 1e-6)) + 1  # frames after resampling to 30 Hz
+    at_30 = math.floor((n - 1) / fps * 30 + 1e-6) + 1  # frames after resampling to 30 Hz
     if at_30 < min_frames:
         raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")
     return {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
