@@ -12,7 +12,7 @@ import threading
 import numpy as np
 import pytest
 from helpers import write_mp4
-from server_helpers import K5, Server, frames, make_checkpoint, png, sse_events
+from server_helpers import K5, Server, frames, make_checkpoint, png, sse_events, wait_for
 
 MAX_UPLOAD_MB = 1.0
 MAX_DURATION_S = 20.0
@@ -289,7 +289,7 @@ def slow_server(checkpoint, tmp_path):
 
 def test_full_queue_then_restart_in_the_middle_of_a_job(slow_server, checkpoint, tmp_path):
     s = slow_server
-    video = write_mp4(tmp_path / "clip.mp4", frames(20, seed=9))
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=9))
     with s.client() as c:
         a = _upload(c, video).json()["id"]
         # the server is open on loopback: no token needed
@@ -334,6 +334,31 @@ def test_full_queue_then_restart_in_the_middle_of_a_job(slow_server, checkpoint,
             assert "server stopped while the job ran" in requeued["reason"]
             assert [e["id"] for e in events] == list(range(1, len(events) + 1))
             assert c.get(f"/v1/jobs/{b}").json()["attempts"] == 1
+    finally:
+        s2.stop()
+
+
+def test_graceful_stop_requeues_and_delete_stops_a_running_job(slow_server, checkpoint, tmp_path):
+    s = slow_server
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=10))
+    with s.client() as c:
+        a = _upload(c, video).json()["id"]
+        wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["stage"] == "predicting", "job A predicting")
+        assert c.delete(f"/v1/jobs/{a}").status_code == 204  # while it runs
+        b = _upload(c, video).json()["id"]  # the worker drops A at its next step and takes B
+        wait_for(lambda: c.get(f"/v1/jobs/{b}").json()["stage"] == "predicting", "job B predicting")
+        assert c.get(f"/v1/jobs/{a}").status_code == 404 and not (s.data_dir / "jobs" / a).exists()
+    s.stop()  # SIGINT: a graceful stop puts the running job back in the queue
+    s2 = Server(s.data_dir, checkpoint).start()
+    try:
+        with s2.client() as c:
+            job = _done(c, b)
+            assert job["state"] == "done" and job["attempts"] == 2
+            kinds = [e["event"] for e in sse_events(c, f"/v1/jobs/{b}/events")]
+            assert kinds.count("requeued") == 1 and kinds.count("running") == 2
+            reason = next(e for e in sse_events(c, f"/v1/jobs/{b}/events") if e["event"] == "requeued")["data"]["reason"]
+            assert "server was stopped" in reason
+            assert c.get("/v1/jobs").json()["counts"] == {"queued": 0, "running": 0, "done": 1, "failed": 0}
     finally:
         s2.stop()
 

@@ -24,7 +24,7 @@ from mtnet.metrics import sensor_max
 from mtnet.predict import PredictionInputError, Predictor, preprocess
 from mtnet.reflex import ReflexConfig, finger_max, motion_curve, simulate_reflex
 from mtnet.video import decode_video, resample_indices
-from server.jobs.queue import Job
+from server.jobs.queue import Job, JobGone
 
 TARGET_FPS = 30.0
 RESULT = "result.npz"
@@ -101,6 +101,11 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
             fh, forces=forces, contact_prob=prob, contact=contact, finger_max=fmax, motion=motion.astype(np.float32),
             times=times.astype(np.float64), source_frame=np.asarray(source, np.int64), meta=np.array(json.dumps(meta)),
         )  # fmt: skip
+    if queue.get(job.id) is None:  # deleted while it ran: leave nothing behind
+        import shutil
+
+        shutil.rmtree(d, ignore_errors=True)
+        raise JobGone(job.id)
     return {
         "frames": t,
         "fps": TARGET_FPS,
