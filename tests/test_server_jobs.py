@@ -12,7 +12,15 @@ import threading
 import numpy as np
 import pytest
 from helpers import write_mp4
-from server_helpers import K5, Server, frames, make_checkpoint, png, sse_events, wait_for
+from server_helpers import (
+    K5,
+    Server,
+    frames,
+    make_checkpoint,
+    png,
+    sse_events,
+    wait_for,
+)
 
 MAX_UPLOAD_MB = 1.0
 MAX_DURATION_S = 20.0
