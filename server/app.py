@@ -23,6 +23,7 @@ from server.jobs.worker import WorkerPool
 from server.routes import health, jobs, models, predict, reflex, stream, videos
 from server.security import TokenMiddleware
 from server.settings import Settings
+from server.uploads import BodyLimitMiddleware
 
 log = logging.getLogger("server")
 
@@ -72,7 +73,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
         docs_url=None, redoc_url=None, openapi_url="/openapi.json",
     )  # fmt: skip
-    app.add_middleware(TokenMiddleware, token=settings.token)
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
+    app.add_middleware(TokenMiddleware, token=settings.token)  # added last: runs first
     for r in (health, models, predict, videos, jobs, reflex, stream):
         app.include_router(r.router, prefix="/v1")
 

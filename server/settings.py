@@ -34,6 +34,7 @@ class Settings(BaseSettings):
     max_batch_wait_ms: float = Field(5.0, ge=0, description="How long the first request of a batch waits for others.")
     predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
     max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")
+    max_body_bytes: int = Field(64 * 1024 * 1024, ge=1, description="Largest body of any other request but a video upload.")
 
     # video jobs
     workers: int = Field(1, ge=1, description="Video jobs run at the same time.")

@@ -43,3 +43,56 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
     body = b"".join(parts)
     request._body = body  # later request.form() / .json() read this instead of the consumed stream
     return body
+
+
+class BodyLimitMiddleware:
+    """413 for any request (but a video upload, which has its own limit) whose body is over
+    ``limit`` bytes: at once from Content-Length, or as soon as a chunked body passes it."""
+
+    def __init__(self, app, limit: int, exempt: tuple[str, ...] = ("/v1/videos",)):
+        self.app, self.limit, self.exempt = app, limit, exempt
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or scope["path"] in self.exempt:
+            return await self.app(scope, receive, send)
+        for name, value in scope.get("headers", []):
+            if name == b"content-length" and value.isdigit() and int(value) > self.limit:
+                return await _too_large(send, self.limit)
+        seen = 0
+        state = {"started": False, "rejected": False}
+
+        async def counting_receive():
+            nonlocal seen
+            if state["rejected"]:
+                return {"type": "http.disconnect"}
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.limit and not state["started"]:
+                    # answer now; the app sees the client gone, and whatever it answers is dropped
+                    state["rejected"] = True
+                    await _too_large(send, self.limit)
+                    return {"type": "http.disconnect"}
+            return msg
+
+        async def guarded_send(msg):
+            if state["rejected"]:
+                return
+            if msg["type"] == "http.response.start":
+                state["started"] = True
+            await send(msg)
+
+        try:
+            await self.app(scope, counting_receive, guarded_send)
+        except Exception:
+            if not state["rejected"]:
+                raise
+
+
+async def _too_large(send, limit: int) -> None:
+    import json
+
+    body = json.dumps({"detail": f"the request body is over {limit} bytes, the most this server accepts"}).encode()
+    await send({"type": "http.response.start", "status": 413,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})  # fmt: skip
+    await send({"type": "http.response.body", "body": body})

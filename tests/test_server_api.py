@@ -25,7 +25,7 @@ def checkpoint(robot_hand, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def server(checkpoint, tmp_path_factory):
-    s = Server(tmp_path_factory.mktemp("api") / "data", checkpoint, token=TOKEN, max_image_bytes=200_000).start()
+    s = Server(tmp_path_factory.mktemp("api") / "data", checkpoint, token=TOKEN, max_image_bytes=200_000, max_body_bytes=150_000).start()
     yield s
     s.stop()
 
@@ -210,6 +210,20 @@ def test_reflex_bad_input(client, body, message):
     r = client.post("/v1/reflex", content=body, headers={"content-type": "application/json"})
     assert r.status_code == 422, r.text
     assert message in r.json()["detail"]
+
+
+def test_other_request_bodies_are_limited_too(client):
+    big = json.dumps({"finger_max": [[0.1, 0.2, 0.3]] * 20_000}).encode()  # about 300 kB, over 150 kB
+    r = client.post("/v1/reflex", content=big, headers={"content-type": "application/json"})
+    assert r.status_code == 413 and "over 150000 bytes" in r.json()["detail"]
+
+    def chunks():  # no Content-Length: the limit holds while the body streams in
+        for i in range(0, len(big), 8192):
+            yield big[i : i + 8192]
+
+    r = client.post("/v1/reflex", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413 and "over 150000 bytes" in r.json()["detail"]
+    assert client.post("/v1/reflex", json={"finger_max": [[0.3]]}).status_code == 200
 
 
 # ----------------------------------------------------------------------------- WebSocket
