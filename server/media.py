@@ -109,6 +109,67 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     return {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
 
 
+def iter_frames(path: str | Path, size: tuple[int, int]):
+    """Decode ``path`` frame by frame -> (time s from the first frame, RGB uint8 frame resized to ``size`` (w, h)).
+
+    For an upload :func:`probe_video` already accepted; memory stays one frame."""
+    import av
+
+    from mtnet.video import VideoError, resize_frame
+
+    first = None
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        rate = stream.average_rate or stream.guessed_rate
+        fps = float(rate) if rate else 30.0
+        try:
+            for i, frame in enumerate(container.decode(stream)):
+                t = frame.time if frame.time is not None else i / fps
+                first = t if first is None else first
+                yield t - first, resize_frame(frame.to_ndarray(format="rgb24"), size)
+        except (av.error.FFmpegError, OSError, ValueError) as exc:
+            raise VideoError(f"decoding failed while predicting ({type(exc).__name__}); the video is truncated or corrupt") from None
+
+
+class Resampler:
+    """Frames at any rate in, frames at ``fps`` out: for each output time j/fps (up to the
+    last input time) the input frame nearest in time (ties: the earlier), as
+    :func:`mtnet.video.resample_indices` picks them, but one frame at a time."""
+
+    def __init__(self, fps: float = 30.0):
+        self.fps = fps
+        self.j = 0
+        self.prev: tuple[int, float, np.ndarray] | None = None
+        self.n_in = 0
+
+    def push(self, t: float, frame: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """-> the (source index, frame) pairs that are now decided."""
+        i = self.n_in
+        self.n_in += 1
+        out = []
+        if self.prev is not None:
+            pi, pt, pf = self.prev
+            if t <= pt:
+                raise MediaError(f"frame time stamps must increase (frame {i} at {t:.4f} s after {pt:.4f} s)")
+            while self.j / self.fps < t - 1e-9:
+                target = self.j / self.fps
+                out.append((pi, pf) if abs(pt - target) <= abs(t - target) else (i, frame))
+                self.j += 1
+        self.prev = (i, t, frame)
+        return out
+
+    def finish(self) -> list[tuple[int, np.ndarray]]:
+        if self.prev is None:
+            return []
+        pi, pt, pf = self.prev
+        out = []
+        while self.j <= math.floor(pt * self.fps + 1e-6):
+            out.append((pi, pf))
+            self.j += 1
+        return out
+
+
 def decode_image(data: bytes, what: str = "image") -> np.ndarray:
     """PNG/JPEG/... bytes -> (H, W, 3) RGB uint8 (validated by decoding)."""
     import cv2

@@ -417,3 +417,19 @@ def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
     q.requeue(d.id, "stopping")
     assert q.get(d.id).state == "queued" and q.events(d.id)[-1].data["reason"] == "stopping"
     q.close()
+
+
+@pytest.mark.parametrize("rate", [30.0, 10.0, 60.0, 30000 / 1001, 24.0, 7.3])
+def test_streaming_resampler_picks_what_resample_indices_picks(rate):
+    from mtnet.video import resample_indices
+    from server.media import Resampler
+
+    times = np.arange(97) / rate
+    r = Resampler(30.0)
+    got = []
+    for i, t in enumerate(times):
+        got += [j for j, _ in r.push(t, np.full((1, 1, 3), i, np.uint8))]
+    got += [j for j, _ in r.finish()]
+    idx = resample_indices(times)
+    assert got == (list(range(97)) if idx is None else idx.tolist())
+

@@ -12,6 +12,7 @@ hold NaN) and ``meta`` (JSON):
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -22,9 +23,9 @@ from mtnet.io import atomic_path
 from mtnet.metrics import DEFAULT_THRESHOLD as CONTACT_THRESHOLD
 from mtnet.metrics import sensor_max
 from mtnet.predict import PredictionInputError, Predictor, preprocess
-from mtnet.reflex import ReflexConfig, finger_max, motion_curve, simulate_reflex
-from mtnet.video import decode_video, resample_indices
+from mtnet.reflex import MotionStream, ReflexConfig, finger_max, simulate_reflex
 from server.jobs.queue import Job, JobGone
+from server.media import Resampler, iter_frames
 
 TARGET_FPS = 30.0
 RESULT = "result.npz"
@@ -35,41 +36,73 @@ def job_dir(data_dir: Path, job_id: str) -> Path:
 
 
 def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, chunk: int, throttle_s: float = 0.0) -> dict:
+    """Frames are decoded, resampled and encoded a chunk at a time: memory holds one chunk of
+    frames, the per-frame features and the predictions, never the whole decoded video."""
     t0 = time.time()
     d = job_dir(data_dir, job.id)
     video = d / job.params["file"]
-    queue.progress(job.id, 0.0, "decoding")
-    decoded = decode_video(video, target_size=lambda w, h: (predictor.width, predictor.height))
-    frames, times, fps = decoded["frames"], decoded["times"], float(decoded["fps"])
-    pool.check()
-    idx = resample_indices(times, TARGET_FPS)
-    resampled = None
-    if idx is None:
-        source = np.arange(len(frames))
-    else:
-        source = idx
-        resampled = {"from_fps": fps, "to_fps": TARGET_FPS, "source_frames": len(frames), "frames": len(idx)}
-        frames = frames[idx]
-        times = np.arange(len(idx)) / TARGET_FPS
-    t = len(frames)
+    probed = job.params.get("video") or {}
+    fps = float(probed.get("fps") or TARGET_FPS)
+    expected = max(1, math.floor((max(int(probed.get("frames") or 1), 1) - 1) / fps * TARGET_FPS + 1e-6) + 1)
     k = predictor.k
-    if t < k:
-        raise PredictionInputError(f"the video has {t} frame(s) at 30 Hz; a prediction needs at least {k}")
-    motion = motion_curve(frames)
-    feats = []
-    for i in range(0, t, chunk):
-        feats.append(predictor.features(preprocess(frames[i : i + chunk], predictor.height, predictor.width)))
-        done = min(i + chunk, t)
-        queue.progress(job.id, round(0.95 * done / t, 4), "predicting", {"frames_done": done, "frames": t})
+    queue.progress(job.id, 0.0, "decoding")
+    resampler = Resampler(TARGET_FPS)
+    source: list[int] = []
+    motion = MotionStream()
+    motion_values: list[float] = []
+    tail: torch.Tensor | None = None  # features of the last K-1 frames
+    forces: list[np.ndarray] = []
+    probs: list[np.ndarray] = []
+    pending: list[np.ndarray] = []
+
+    def flush() -> None:
+        nonlocal tail
+        if not pending:
+            return
+        x = preprocess(np.stack(pending), predictor.height, predictor.width)
+        pending.clear()
+        feats = predictor.features(x)
+        feats = feats if tail is None else torch.cat([tail, feats])
+        if len(feats) >= k:
+            pred = predictor.from_features(feats)
+            forces.append(pred.forces)
+            probs.append(pred.contact_prob)
+        tail = feats[-(k - 1) :] if k > 1 else feats[:0]
+        done = len(source)
+        queue.progress(job.id, round(min(0.95, 0.95 * done / expected), 4), "predicting", {"frames_done": done, "frames": expected})
         if throttle_s:
             time.sleep(throttle_s)
         pool.check()
-    pred = predictor.from_features(torch.cat(feats))
+
+    def take(pairs) -> None:
+        for i, frame in pairs:
+            source.append(i)
+            motion_values.append(motion.push(frame))
+            pending.append(frame)
+            if len(pending) >= chunk:
+                flush()
+
+    for t, frame in iter_frames(video, (predictor.width, predictor.height)):
+        take(resampler.push(t, frame))
+    take(resampler.finish())
+    flush()
+    t = len(source)
+    if t < k:
+        raise PredictionInputError(f"the video has {t} frame(s) at 30 Hz; a prediction needs at least {k}")
+    source_arr = np.asarray(source, np.int64)
+    n_in = resampler.n_in
+    resampled = None
+    if t != n_in or not np.array_equal(source_arr, np.arange(n_in)) or abs(fps - TARGET_FPS) > 0.01:
+        resampled = {"from_fps": fps, "to_fps": TARGET_FPS, "source_frames": n_in, "frames": t}
+    times = np.arange(t) / TARGET_FPS
+    motion_arr = np.asarray(motion_values)
     hand = predictor.hand
-    forces = np.full((t, hand.n_taxels, 3), np.nan, np.float32)
-    forces[k - 1 :] = pred.forces
+    forces_arr = np.full((t, hand.n_taxels, 3), np.nan, np.float32)
+    forces_arr[k - 1 :] = np.concatenate(forces)
+    del forces
     prob = np.full((t, hand.n_sensors), np.nan, np.float32)
-    prob[k - 1 :] = pred.contact_prob
+    prob[k - 1 :] = np.concatenate(probs)
+    forces = forces_arr
     mag = np.linalg.norm(forces, axis=-1)
     peak = np.zeros((t, hand.n_sensors))
     peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
@@ -98,8 +131,8 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     meta["processing_s"] = round(time.time() - t0, 3)
     with atomic_path(d / RESULT) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(
-            fh, forces=forces, contact_prob=prob, contact=contact, finger_max=fmax, motion=motion.astype(np.float32),
-            times=times.astype(np.float64), source_frame=np.asarray(source, np.int64), meta=np.array(json.dumps(meta)),
+            fh, forces=forces, contact_prob=prob, contact=contact, finger_max=fmax, motion=motion_arr.astype(np.float32),
+            times=times.astype(np.float64), source_frame=source_arr, meta=np.array(json.dumps(meta)),
         )  # fmt: skip
     if queue.get(job.id) is None:  # deleted while it ran: leave nothing behind
         import shutil
