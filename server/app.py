@@ -53,6 +53,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         predictor = Predictor(ckpt)
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
+        lock = _lock_data_dir(data)  # one server per data directory: recovery assumes it
         queue = SQLiteJobQueue(data / "jobs.sqlite3")
         for job in queue.recover(settings.job_max_attempts):
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
@@ -68,6 +69,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             pool.stop()
             batcher.stop()
             queue.close()
+            lock.close()
 
     app = FastAPI(
         title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
@@ -110,6 +112,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.openapi = openapi
     return app
+
+
+def _lock_data_dir(data):
+    """An exclusive lock on DATA/server.lock for the life of the process (the OS drops it when the process dies)."""
+    import fcntl
+
+    fh = open(data / "server.lock", "a+")  # noqa: SIM115 - held open for the server's life
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise RuntimeError(f"another server is using the data directory {data}; give this one its own --data-dir") from None
+    return fh
 
 
 def _video_handler(job, pool, predictor, queue, settings):

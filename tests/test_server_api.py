@@ -397,3 +397,16 @@ def test_readme_python_example_runs(server, tmp_path):
     res = subprocess.run([sys.executable, "-c", "\n".join(blocks)], check=False, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "thumb" in res.stdout
+
+
+def test_serve_without_a_checkpoint_says_what_to_do(tmp_path):
+    from mtnet.predict import demo_checkpoint
+
+    try:
+        demo_checkpoint()
+        pytest.skip("the demo model ships now: `mtnet serve` without --checkpoint would start")
+    except FileNotFoundError:
+        pass
+    res = subprocess.run([sys.executable, "-m", "mtnet.cli", "serve", "--data-dir", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+    assert res.returncode != 0 and "pass --checkpoint RUN" in res.stderr

@@ -317,6 +317,9 @@ def test_full_queue_then_restart_in_the_middle_of_a_job(slow_server, checkpoint,
         reader.start()
         reader.join(120)
         assert seen[:2] == ["queued", "running"] and seen.count("progress") >= 2
+        # a second server on the same data directory refuses to start (it would re-queue A under the first)
+        with pytest.raises(RuntimeError, match="another server is using the data directory"):
+            Server(s.data_dir, checkpoint).start()
         b = _upload(c, video).json()["id"]  # waits: the one queue place
         r = _upload(c, video)
         assert r.status_code == 503 and r.headers["retry-after"] == "7" and "queue is full" in r.json()["detail"]
