@@ -21,7 +21,7 @@ from server.jobs.sqlite import SQLiteJobQueue
 from server.jobs.video import run_video_job
 from server.jobs.worker import WorkerPool
 from server.routes import health, jobs, models, predict, reflex, stream, videos
-from server.security import TokenMiddleware
+from server.security import RedactTokenFilter, TokenMiddleware
 from server.settings import Settings
 from server.uploads import BodyLimitMiddleware
 
@@ -49,6 +49,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         from mtnet.predict import Predictor, demo_checkpoint
 
         torch.set_num_threads(settings.torch_threads)
+        access = logging.getLogger("uvicorn.access")
+        if not any(isinstance(f, RedactTokenFilter) for f in access.filters):
+            access.addFilter(RedactTokenFilter())
         ckpt = settings.checkpoint if settings.checkpoint is not None else demo_checkpoint()
         predictor = Predictor(ckpt)
         data = settings.data_dir

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hmac
 import json
+import logging
+import re
 from urllib.parse import parse_qs
 
 MISSING = "this server requires a token: send 'Authorization: Bearer TOKEN' (or ?token=TOKEN where headers cannot be set)"
@@ -56,3 +58,14 @@ class TokenMiddleware:
         await send({"type": "websocket.accept"})
         await send({"type": "websocket.send", "text": json.dumps({"type": "error", "status": 401, "detail": detail})})
         await send({"type": "websocket.close", "code": 1008, "reason": "unauthorized"})
+
+
+class RedactTokenFilter(logging.Filter):
+    """Keep ``?token=...`` out of the access log (uvicorn logs the full path with its query)."""
+
+    PATTERN = re.compile(r"(token=)[^&\s]*")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.args, tuple):
+            record.args = tuple(self.PATTERN.sub(r"\1***", a) if isinstance(a, str) else a for a in record.args)
+        return True

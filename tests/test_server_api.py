@@ -294,6 +294,16 @@ def test_every_route_requires_the_token(server, path):
     assert httpx.get(server.url + path, params={"token": TOKEN}).status_code == 200
 
 
+def test_the_token_stays_out_of_the_access_log():
+    import logging
+
+    from server.security import RedactTokenFilter
+
+    rec = logging.LogRecord("uvicorn.access", logging.INFO, "", 0, '%s - "%s %s HTTP/%s" %d', ("1.2.3.4", "GET", "/docs?token=s3cret&x=1", "1.1", 200), None)
+    RedactTokenFilter().filter(rec)
+    assert "s3cret" not in rec.getMessage() and "token=***&x=1" in rec.getMessage()
+
+
 def test_posts_require_the_token_too(server):
     imgs = frames(K5)
     assert httpx.post(server.url + "/v1/predict", files=_files(imgs)).status_code == 401
