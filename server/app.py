@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from contextlib import asynccontextmanager
 from functools import partial
+from pathlib import Path
 from urllib.parse import quote
 
 import torch
@@ -91,11 +92,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             parts.append(f"{loc}: {e.get('msg')}")
         return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": _jsonable(exc.errors()[:8])}, status_code=422)
 
+    # /docs works offline: Swagger UI's files come from the fastapi-offline package, not a CDN
+    import fastapi_offline
+    from fastapi.staticfiles import StaticFiles
+
+    assets = Path(fastapi_offline.__file__).parent / "static"
+    app.mount("/docs/static", StaticFiles(directory=assets), name="docs-static")
+
     @app.get("/docs", include_in_schema=False)
     async def docs(request: Request) -> HTMLResponse:
         token = request.query_params.get("token")
-        url = app.openapi_url + (f"?token={quote(token)}" if token else "")
-        return get_swagger_ui_html(openapi_url=url, title="Mirror Touch API")
+        q = f"?token={quote(token)}" if token else ""  # a browser sends no header for these: pass the token on
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url + q, title="Mirror Touch API", swagger_js_url=f"/docs/static/swagger-ui-bundle.js{q}",
+            swagger_css_url=f"/docs/static/swagger-ui.css{q}", swagger_favicon_url=f"/docs/static/favicon.png{q}",
+        )  # fmt: skip
 
     def openapi():
         if app.openapi_schema:

@@ -370,6 +370,11 @@ def test_openapi_is_complete_with_examples(client):
     assert spec["security"] and "bearer" in spec["components"]["securitySchemes"]
     html = client.get("/docs", params={"token": TOKEN}).text
     assert "swagger" in html.lower() and f"/openapi.json?token={TOKEN}" in html
+    # the page's own files are served here (no CDN), and need the token like everything else
+    for asset in re.findall(r'(?:src|href)="(/docs/static/[^"]+)"', html):
+        assert httpx.get(client.base_url.join(asset)).status_code == 200, asset
+    assert len(re.findall(r'"(/docs/static/[^"]+)"', html)) >= 2 and "cdn" not in html
+    assert httpx.get(client.base_url.join("/docs/static/swagger-ui.css")).status_code == 401
 
 
 # ----------------------------------------------------------------------------- README
