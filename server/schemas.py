@@ -76,6 +76,13 @@ class BatchInfo(BaseModel):
 
 
 class PredictResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "model": "mtnet", "finger_max": FINGERS_EXAMPLE,
+        "contact_prob": {"index_distal": 0.12, "thumb_distal": 0.91},
+        "contact": {"index_distal": False, "thumb_distal": True},
+        "batch": {"id": 17, "size": 3},
+    }]})  # fmt: skip
+
     model: str
     finger_max: dict[str, float] = Field(description="Largest taxel force magnitude per finger, N.", examples=[FINGERS_EXAMPLE])
     contact_prob: dict[str, float] = Field(description="Contact probability per sensor.")
@@ -86,6 +93,15 @@ class PredictResponse(BaseModel):
 
 # ----------------------------------------------------------------------------- jobs
 class JobPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "4f0c7d9e2b1a4c3d8e7f6a5b4c3d2e1f", "kind": "video", "state": "running", "progress": 0.42,
+        "stage": "predicting", "attempts": 1, "created": 1765600000.0, "started": 1765600001.2, "finished": None,
+        "error": None, "filename": "touch.mp4",
+        "video": {"fps": 29.97, "frames": 1798, "width": 640, "height": 480, "duration_s": 60.0},
+        "reflex": {"threshold": 0.2, "reset_s": 0.5}, "result": None,
+        "links": {"self": "/v1/jobs/4f0c...", "events": "/v1/jobs/4f0c.../events", "result": "/v1/jobs/4f0c.../result"},
+    }]})  # fmt: skip
+
     id: str = Field(examples=["4f0c7d9e2b1a4c3d8e7f6a5b4c3d2e1f"])
     kind: str = "video"
     state: Literal["queued", "running", "done", "failed"]
@@ -142,6 +158,11 @@ class FlickEventOut(BaseModel):
 
 
 class ReflexResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "events": [{"time": 0.0333, "frame": 1, "finger": 0, "finger_name": "index", "force": 0.3, "peak": 0.3}],
+        "fingers": ["index", "thumb"], "frames": 4, "threshold": 0.2, "reset_s": 0.5,
+    }]})  # fmt: skip
+
     events: list[FlickEventOut]
     fingers: list[str]
     frames: int

@@ -366,7 +366,8 @@ def test_openapi_is_complete_with_examples(client):
     body = paths["/v1/predict"]["post"]["requestBody"]["content"]
     assert {"application/json", "multipart/form-data"} <= set(body) and "example" in body["application/json"]
     assert "file" in paths["/v1/videos"]["post"]["requestBody"]["content"]["multipart/form-data"]["schema"]["properties"]
-    assert "examples" in spec["components"]["schemas"]["ReflexRequest"]
+    for name in ("ReflexRequest", "ReflexResponse", "PredictResponse", "JobPublic"):
+        assert "examples" in spec["components"]["schemas"][name], name
     assert spec["security"] and "bearer" in spec["components"]["securitySchemes"]
     html = client.get("/docs", params={"token": TOKEN}).text
     assert "swagger" in html.lower() and f"/openapi.json?token={TOKEN}" in html
