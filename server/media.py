@@ -35,6 +35,35 @@ class VideoLimits:
 STILL_IMAGE_FORMATS = {"image2", "png_pipe", "jpeg_pipe", "webp_pipe", "bmp_pipe", "tiff_pipe", "gif", "apng"}
 
 
+def check_header(head: bytes, limits: VideoLimits) -> bool:
+    """Judge the first bytes of an upload that is still arriving: when they hold the
+    container's header (MKV/WebM, an MP4 written with its index first, ...), refuse a video
+    over the resolution or duration limit at once (413). -> whether the header was readable;
+    an unreadable one decides nothing (the whole upload is validated when it has arrived)."""
+    import io
+
+    import av
+
+    try:
+        with av.open(io.BytesIO(head)) as container:
+            if not container.streams.video:
+                return False
+            stream = container.streams.video[0]
+            w, h = stream.codec_context.width, stream.codec_context.height
+            duration = None
+            if stream.duration is not None and stream.time_base:
+                duration = float(stream.duration * stream.time_base)
+            elif container.duration:
+                duration = container.duration / 1e6
+    except Exception:  # noqa: BLE001 - a partial file may fail in any way; that decides nothing
+        return False
+    if w and h:
+        limits.check_size(w, h)
+    if duration is not None and duration > limits.max_duration_s + 1e-6:
+        raise MediaError(f"the video lasts {duration:.1f} s; the longest this server accepts is {limits.max_duration_s:g} s", 413)
+    return bool(w and h)
+
+
 def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> dict:
     """Check ``path`` is a decodable video within ``limits``: the container's
     header first (size, duration), then every frame is decoded (not converted),

@@ -251,27 +251,27 @@ def test_upload_size_limit_from_the_declared_length(client):
     assert r.status_code == 413 and "most this server accepts" in r.json()["detail"]
 
 
-def test_upload_size_limit_while_streaming(server, client):
-    """No Content-Length (chunked), and the body never ends: the server still answers 413 once the
-    limit has streamed in, so it judged the upload while reading it, not after."""
+def _unfinished_upload(port: int, content: bytes, repeat: int = 1) -> bytes:
+    """POST /v1/videos by hand: chunked, the file part's first bytes (``content``, ``repeat`` times),
+    and then the body never ends. -> the server's reply (it can only come before the end)."""
     import socket
 
     boundary = "b0undary"
     head = f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.mp4"\r\nContent-Type: video/mp4\r\n\r\n'
-    with socket.create_connection(("127.0.0.1", server.port), timeout=60) as sock:
+
+    def chunk(data: bytes) -> bytes:
+        return f"{len(data):x}\r\n".encode() + data + b"\r\n"
+
+    with socket.create_connection(("127.0.0.1", port), timeout=60) as sock:
         sock.sendall(
             (f"POST /v1/videos HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; boundary={boundary}\r\n"
              "Transfer-Encoding: chunked\r\n\r\n").encode()
         )  # fmt: skip
-
-        def chunk(data: bytes) -> bytes:
-            return f"{len(data):x}\r\n".encode() + data + b"\r\n"
-
         sock.sendall(chunk(head.encode()))
-        block = b"\0" * 65536
         try:
-            for _ in range(int(MAX_UPLOAD_MB * 16 * 1.5)):  # 1.5x the limit, and then no end
-                sock.sendall(chunk(block))
+            for _ in range(repeat):
+                for i in range(0, len(content), 65536):
+                    sock.sendall(chunk(content[i : i + 65536]))
         except OSError:
             pass  # the server answered and closed while we were still sending
         reply = b""
@@ -280,10 +280,35 @@ def test_upload_size_limit_while_streaming(server, client):
             if not data:
                 break
             reply += data
-    status_line = reply.split(b"\r\n", 1)[0]
-    assert b" 413 " in status_line, reply[:500]
+    return reply
+
+
+def test_upload_size_limit_while_streaming(server, client):
+    """No Content-Length (chunked), and the body never ends: the server still answers 413 once the
+    limit has streamed in, so it judged the upload while reading it, not after."""
+    reply = _unfinished_upload(server.port, b"\0" * 65536, repeat=int(MAX_UPLOAD_MB * 16 * 1.5))  # 1.5x the limit
+    assert b" 413 " in reply.split(b"\r\n", 1)[0], reply[:500]
     assert b"most this server accepts" in reply
     assert client.get("/v1/health").status_code == 200  # and it keeps serving
+
+
+@pytest.mark.parametrize("kind", ["4k", "long"])
+def test_resolution_and_duration_judged_while_streaming(server, client, tmp_path, kind):
+    """A video whose header comes first (here an MP4 written with faststart) is refused from its
+    first bytes, while the rest of the upload has not arrived (and never does)."""
+    rng = np.random.default_rng(0)
+    if kind == "4k":
+        video = write_mp4(tmp_path / "4k.mp4", rng.integers(0, 256, (1, 2160, 3840, 3), dtype=np.uint8), faststart=True)
+        expect = b"3840x2160"
+    else:
+        video = write_mp4(tmp_path / "long.mp4", rng.integers(0, 256, (50, 64, 64, 3), dtype=np.uint8), fps=2, faststart=True)
+        expect = b"lasts 25.0 s"
+    data = video.read_bytes()
+    assert len(data) > 200_000
+    reply = _unfinished_upload(server.port, data[: len(data) * 2 // 3])  # two thirds, then nothing
+    assert b" 413 " in reply.split(b"\r\n", 1)[0], reply[:500]
+    assert expect in reply
+    assert client.get("/v1/health").status_code == 200
 
 
 # ----------------------------------------------------------------------------- full queue, restart

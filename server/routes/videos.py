@@ -16,7 +16,7 @@ from mtnet.io import atomic_path
 from server.deps import Ctx, retry_headers
 from server.jobs.queue import QueueFull
 from server.jobs.video import job_dir
-from server.media import MediaError, VideoLimits, probe_video
+from server.media import MediaError, VideoLimits, check_header, probe_video
 from server.routes.jobs import public
 from server.schemas import JobPublic
 from server.uploads import TooLarge, limited_stream
@@ -39,6 +39,34 @@ REQUEST_BODY = {
         }
     },
 }
+
+
+class _CheckingParser(MultiPartParser):
+    """Starlette's multipart parser, judging the video's header while the upload still arrives:
+    the first bytes of the file part are probed at a few sizes (64 KiB, 512 KiB, 4 MiB) until its
+    header is readable; a video over the resolution or duration limit is refused at once."""
+
+    PROBE_AT = (64 << 10, 512 << 10, 4 << 20)
+
+    def __init__(self, *args, limits: VideoLimits, **kw):
+        super().__init__(*args, **kw)
+        self.limits = limits
+        self.head = bytearray()
+        self.decided = False
+
+    def on_part_data(self, data: bytes, start: int, end: int) -> None:
+        super().on_part_data(data, start, end)
+        if self._current_part.file is None or self.decided:
+            return
+        before = len(self.head)
+        self.head.extend(data[start : min(end, start + self.PROBE_AT[-1] - before)])
+        for size in self.PROBE_AT:
+            if before < size <= len(self.head):
+                self.decided = check_header(bytes(self.head), self.limits)  # raises MediaError(413) over a limit
+                break
+        if self.decided or len(self.head) >= self.PROBE_AT[-1]:
+            self.decided = True
+            self.head = bytearray()
 
 
 def _number(form, name: str, default: float) -> float:
@@ -79,11 +107,14 @@ async def upload_video(request: Request, ctx: Ctx):
         raise HTTPException(415, "upload the video as multipart/form-data with the field 'file'")
     if ctx.queue.counts()["queued"] >= s.max_queued_jobs:
         raise HTTPException(503, f"the job queue is full ({s.max_queued_jobs} waiting); try again later", headers=retry_headers(ctx))
-    parser = MultiPartParser(request.headers, limited_stream(request, s.max_upload_bytes, "upload"), max_files=1, max_fields=8)
+    limits = VideoLimits(s.max_duration_s, s.max_width, s.max_height)
+    parser = _CheckingParser(request.headers, limited_stream(request, s.max_upload_bytes, "upload"), max_files=1, max_fields=8, limits=limits)
     try:
         form = await parser.parse()
     except TooLarge as exc:
         raise HTTPException(413, str(exc)) from None
+    except MediaError as exc:  # the header, read while the upload arrived, is over a limit
+        raise HTTPException(exc.status, f"the upload: {exc}") from None
     except MultiPartException as exc:
         raise HTTPException(422, f"malformed multipart body: {exc.message}") from None
     job_id = uuid.uuid4().hex
@@ -101,7 +132,7 @@ async def upload_video(request: Request, ctx: Ctx):
             with atomic_path(d / name) as tmp, open(tmp, "wb") as out:
                 up.file.seek(0)
                 shutil.copyfileobj(up.file, out, 1 << 20)
-            return probe_video(d / name, VideoLimits(s.max_duration_s, s.max_width, s.max_height), min_frames=ctx.predictor.k)
+            return probe_video(d / name, limits, min_frames=ctx.predictor.k)
 
         try:
             info = await run_in_threadpool(store_and_probe)
