@@ -219,7 +219,15 @@ def _zero_frame_video(tmp_path) -> bytes:
     ],
     ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window", "png"],
 )
-def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, make, status, message):
+@pytest.fixture(scope="module")
+def earlier_job(client, tmp_path_factory):
+    """A finished job made before the bad inputs: it and its result must survive them."""
+    video = write_mp4(tmp_path_factory.mktemp("earlier") / "earlier.mp4", frames(8, seed=11))
+    job = _done(client, _upload(client, video).json()["id"])
+    return job["id"], client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content
+
+
+def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, earlier_job, make, status, message):
     before = client.get("/v1/jobs").json()["counts"]
     r = client.post("/v1/videos", files={"file": ("clip.mp4", make(tmp_path), "video/mp4")})
     assert r.status_code == status, r.text
@@ -229,6 +237,9 @@ def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, make, st
     leftovers = [p for p in (server.data_dir / "jobs").iterdir() if not any(p.glob("result.npz"))] if (server.data_dir / "jobs").exists() else []
     states = {p.name: client.get(f"/v1/jobs/{p.name}").status_code for p in leftovers}
     assert all(code == 200 for code in states.values()), states  # no orphaned upload directories
+    job_id, result = earlier_job  # the earlier job and its result are untouched
+    assert client.get(f"/v1/jobs/{job_id}").json()["state"] == "done"
+    assert client.get(f"/v1/jobs/{job_id}/result", params={"format": "npz"}).content == result
 
 
 def test_bad_upload_requests(client, tmp_path):
