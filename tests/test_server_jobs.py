@@ -204,6 +204,14 @@ def _zero_frame_video(tmp_path) -> bytes:
     return p.read_bytes()
 
 
+@pytest.fixture(scope="module")
+def earlier_job(client, tmp_path_factory):
+    """A finished job made before the bad inputs: it and its result must survive them."""
+    video = write_mp4(tmp_path_factory.mktemp("earlier") / "earlier.mp4", frames(8, seed=11))
+    job = _done(client, _upload(client, video).json()["id"])
+    return job["id"], client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content
+
+
 @pytest.mark.parametrize(
     "make, status, message",
     [
@@ -219,14 +227,6 @@ def _zero_frame_video(tmp_path) -> bytes:
     ],
     ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window", "png"],
 )
-@pytest.fixture(scope="module")
-def earlier_job(client, tmp_path_factory):
-    """A finished job made before the bad inputs: it and its result must survive them."""
-    video = write_mp4(tmp_path_factory.mktemp("earlier") / "earlier.mp4", frames(8, seed=11))
-    job = _done(client, _upload(client, video).json()["id"])
-    return job["id"], client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content
-
-
 def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, earlier_job, make, status, message):
     before = client.get("/v1/jobs").json()["counts"]
     r = client.post("/v1/videos", files={"file": ("clip.mp4", make(tmp_path), "video/mp4")})
