@@ -23,7 +23,7 @@ class Settings(BaseSettings):
 
     # where and who
     host: str = Field("127.0.0.1", description="Interface to bind. Anything but loopback requires a token.")
-    port: int = Field(8000, ge=0, le=65535)
+    port: int = Field(8000, ge=0, le=65535, description="TCP port.")
     token: str | None = Field(None, description="Bearer token; when set, every route requires it.")
     data_dir: Path = Field(Path("server-data"), description="Uploads, results and the job database live here.")
     checkpoint: Path | None = Field(None, description="MTNet run directory [default: the shipped demo model].")
@@ -49,8 +49,8 @@ class Settings(BaseSettings):
     retry_after_s: int = Field(5, ge=1, description="The Retry-After of a 429/503.")
 
     # reflex defaults (a request may set its own)
-    reflex_threshold: float = Field(0.2, ge=0, description="Newtons.")
-    reflex_reset_s: float = Field(0.5, ge=0, description="Seconds below threshold before a finger is ready again.")
+    reflex_threshold: float = Field(0.2, ge=0, description="Reflex threshold, N (a job, request or stream may set its own).")
+    reflex_reset_s: float = Field(0.5, ge=0, description="Seconds at or below the threshold before a finger is ready again.")
 
     @property
     def max_upload_bytes(self) -> int:

@@ -426,3 +426,11 @@ def test_serve_without_a_checkpoint_says_what_to_do(tmp_path):
     res = subprocess.run([sys.executable, "-m", "mtnet.cli", "serve", "--data-dir", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
     assert res.returncode != 0 and "pass --checkpoint RUN" in res.stderr
+
+
+def test_every_setting_is_documented():
+    from server.settings import Settings
+
+    doc = (ROOT / "docs" / "server.md").read_text()
+    for name, field in Settings.model_fields.items():
+        assert f"| `{name}` | `MTNET_{name.upper()}` | `{field.default}` |" in doc, name
