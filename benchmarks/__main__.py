@@ -10,13 +10,14 @@ from benchmarks import DOC, write_doc
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
-    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "all"])
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "all"])
     p.add_argument("--quick", action="store_true", help="generate: 50 episodes + 10 sequences instead of 500 + 100, and extrapolate the full time")
     p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
     p.add_argument("--keep", metavar="DIR", default=None, help="generate: keep the (last) generated dataset in DIR, e.g. for `loader --data DIR`")
     p.add_argument("--data", metavar="DIR", default=None, help="loader: use this dataset instead of generating one")
     p.add_argument("--episodes", type=int, default=100, help="loader: episodes to generate when --data is not given (default 100)")
+    p.add_argument("--checkpoint", metavar="RUN", default=None, help="model: the checkpoint to time (default: the shipped demo model)")
     p.add_argument("--no-write", action="store_true", help=f"print only; do not update {DOC.relative_to(DOC.parent.parent)}")
     args = p.parse_args(argv)
 
@@ -35,6 +36,13 @@ def main(argv: list[str] | None = None) -> int:
         if data is None and args.which == "all" and args.keep:
             data = args.keep  # measure the loader on the dataset just generated
         results.append(bench_loader.run(data=data, episodes=args.episodes, repeats=args.repeats or 5))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("model", "all"):
+        from benchmarks import bench_model
+
+        results.append(bench_model.run(checkpoint=args.checkpoint, repeats=args.repeats or 200, data=args.data or args.keep))
         print(results[-1].markdown(), flush=True)
         if not args.no_write:
             write_doc(results[-1:])

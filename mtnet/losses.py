@@ -14,6 +14,11 @@
 | 10 | ``infonce`` force-aware InfoNCE of Z_v and Z_t | representational |
 | 11 | ``relational`` pairwise-distance discrepancy of Z_v and Z_t | relational |
 
+Beside them one auxiliary loss, ``touch_map``: BCE of the visual encoder's
+per-sensor touch maps against where the touched taxels project in the image
+(dense supervision of the visual pathway, which the paper does not have;
+weight 0 turns it off). No ablation switches it: every variant has it.
+
 Ablations (Table S1) switch groups off: ``no_distribution`` drops 8-9,
 ``no_representational`` drops 10, ``no_relational`` drops 11, ``unaligned``
 keeps the five reconstruction losses only (and the model decodes the visual
@@ -40,6 +45,7 @@ LOSS_NAMES = (
     "infonce",
     "relational",
 )
+AUX_LOSSES = ("touch_map",)
 GROUPS = {
     "reconstruction": LOSS_NAMES[:5],
     "distribution": LOSS_NAMES[5:9],
@@ -70,25 +76,30 @@ class LossConfig:
             "kl_momentum_posterior": 0.05,
             "infonce": 0.1,
             "relational": 0.1,
+            "touch_map": 1.0,
         }
     )
     contact_weight: float = 10.0  # weight of taxels on sensors in contact, background 1
     force_scale: float = 0.05  # newtons (the contact threshold): reconstruction errors are taken on forces / force_scale
     temperature: float = 0.1  # InfoNCE logits
     force_temperature: float = 0.1  # softness of the force-aware targets
+    # share of the visual reconstruction (losses 1, 2 and the visual BCE) taken
+    # on the decode of p_v's mean rather than of q_v: 0 is the plain CVAE, 1
+    # the prior alone (Sohn et al. 2015's hybrid CVAE/GSNN objective)
+    prior_decode: float = 0.5
     ablate: str = "none"
 
     def __post_init__(self) -> None:
         if self.ablate not in ABLATIONS:
             raise ValueError(f"unknown ablation {self.ablate!r}; choose one of {', '.join(ABLATIONS)}")
-        unknown = set(self.weights) - set(LOSS_NAMES)
+        unknown = set(self.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ValueError(f"unknown loss weights: {', '.join(sorted(unknown))}")
 
     def active(self) -> tuple[str, ...]:
         """The losses this configuration trains with."""
         off = set(ABLATIONS[self.ablate])
-        return tuple(n for n in LOSS_NAMES if n not in off and self.weights.get(n, 0.0) != 0.0)
+        return tuple(n for n in (*LOSS_NAMES, *AUX_LOSSES) if n not in off and self.weights.get(n, 0.0) != 0.0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -167,7 +178,32 @@ def relational_loss(z_v: torch.Tensor, z_t: torch.Tensor) -> torch.Tensor:
     return ((normalized_distances(z_v) - normalized_distances(z_t)) ** 2).mean()
 
 
+# ----------------------------------------------------------------- auxiliary
+def touch_map_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Class-balanced BCE of per-sensor touch-map logits (F, S, h, w) against
+    0/1 maps: the mean over touched cells and the mean over the others, half
+    each. Touched cells are about one in 10,000 of a batch's; a plain (or a
+    fixed-weight) BCE is then minimised by predicting no touch anywhere."""
+    target = target.to(logits.dtype)
+    if logits.shape[-2:] != target.shape[-2:]:  # an encoder whose map is not at stride 8: compare on the coarser grid
+        size = tuple(min(a, b) for a, b in zip(logits.shape[-2:], target.shape[-2:]))
+        logits, target = F.adaptive_max_pool2d(logits, size), F.adaptive_max_pool2d(target, size)
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    pos = target.sum()
+    negatives = (bce * (1 - target)).sum() / (target.numel() - pos).clamp_min(1)
+    dense = negatives if pos == 0 else 0.5 * (bce * target).sum() / pos + 0.5 * negatives
+    # and per (frame, sensor): the map's maximum is the sensor's touch
+    # evidence, so it must say "touched" exactly when the sensor is
+    # (multiple-instance learning; a stray hot cell costs here, not above)
+    evidence = F.binary_cross_entropy_with_logits(logits.amax(dim=(2, 3)), target.amax(dim=(2, 3)))
+    return dense + evidence
+
+
 # ----------------------------------------------------------------- all together
+def _scaled(x: torch.Tensor | None, s: float) -> torch.Tensor | None:
+    return None if x is None else x / s
+
+
 def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor, taxel_sensor: torch.Tensor, cfg: LossConfig) -> dict[str, torch.Tensor]:
     """Every active loss of a training pass (an ``MTNetOutput``), unweighted,
     plus ``total`` (the weighted sum). Inactive losses are absent."""
@@ -181,16 +217,22 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
     def want(name: str) -> bool:
         return name in active
 
+    a = cfg.prior_decode if out.forces_prior is not None else 0.0
+
+    def visual(loss, pred_visual, pred_prior, *rest):
+        value = loss(pred_visual, *rest)
+        return value if a == 0.0 else (1.0 - a) * value + a * loss(pred_prior, *rest)
+
     if want("wmse_visual"):
-        terms["wmse_visual"] = weighted_mse(out.forces_visual / s, t, w)
+        terms["wmse_visual"] = visual(weighted_mse, out.forces_visual / s, _scaled(out.forces_prior, s), t, w)
     if want("wmae_visual"):
-        terms["wmae_visual"] = weighted_mae(out.forces_visual / s, t, w)
+        terms["wmae_visual"] = visual(weighted_mae, out.forces_visual / s, _scaled(out.forces_prior, s), t, w)
     if want("wmse_tactile"):
         terms["wmse_tactile"] = weighted_mse(out.forces_tactile / s, t, w)
     if want("wmae_tactile"):
         terms["wmae_tactile"] = weighted_mae(out.forces_tactile / s, t, w)
     if want("bce_contact"):
-        terms["bce_contact"] = 0.5 * (contact_bce(out.contact_visual, target_contact) + contact_bce(out.contact_tactile, target_contact))
+        terms["bce_contact"] = 0.5 * (visual(contact_bce, out.contact_visual, out.contact_prior, target_contact) + contact_bce(out.contact_tactile, target_contact))
     qv, qt, qb, pv = out.posterior_visual, out.posterior_tactile, out.posterior_momentum, out.prior
     if want("kl_visual") and qv is not None:
         terms["kl_visual"] = kl_gaussians(qv.mean, qv.logvar, pv.mean, pv.logvar)
@@ -205,5 +247,7 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
         terms["infonce"] = force_aware_infonce(out.proj_visual, out.proj_tactile, targets, cfg.temperature)
     if want("relational"):
         terms["relational"] = relational_loss(out.z_visual, out.z_tactile)
+    if want("touch_map") and "touch_logits" in out.extra:
+        terms["touch_map"] = touch_map_loss(out.extra["touch_logits"], out.extra["touch_target"])
     terms["total"] = sum(cfg.weights[name] * value for name, value in terms.items())
     return terms

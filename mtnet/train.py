@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from mtnet.checkpoint import save_checkpoint
-from mtnet.losses import LOSS_NAMES, LossConfig, mtnet_losses
+from mtnet.losses import AUX_LOSSES, LOSS_NAMES, LossConfig, mtnet_losses
 from mtnet.models.mtnet import MTNet, MTNetConfig
 
 
@@ -30,10 +30,10 @@ from mtnet.models.mtnet import MTNet, MTNetConfig
 class TrainConfig:
     preset: str = "demo"
     steps: int = 3000
-    runs_per_batch: int = 4  # runs of consecutive windows per batch
-    run_length: int = 12  # windows per run
+    runs_per_batch: int = 8  # runs of consecutive windows per batch (more runs: more scenes per batch)
+    run_length: int = 6  # windows per run
     contact_run_fraction: float = 0.6  # share of runs drawn around a contact
-    lr: float = 2e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-4
     warmup_steps: int = 100
     grad_clip: float = 5.0
@@ -109,21 +109,30 @@ class RunSampler:
         return {k: torch.stack([r[k] for r in runs]) for k in runs[0]}
 
 
-def run_windows(model: MTNet, frames: torch.Tensor) -> torch.Tensor:
+def run_windows(model: MTNet, frames: torch.Tensor, touch: bool = False):
     """(R, L + K - 1, 3, H, W) runs -> Z_v of every window (R * L, D), each
-    frame encoded once."""
+    frame encoded once; with ``touch`` also every frame's touch-map logits."""
     r, n = frames.shape[:2]
     k = model.config.k
-    feats = model.encode_frames(frames.flatten(0, 1)).view(r, n, -1)
-    windows = feats.unfold(1, k, 1).permute(0, 1, 3, 2)  # (R, L, K, C)
-    return model.fuse(windows.flatten(0, 1))
+    encoded = model.encode_frames(frames.flatten(0, 1), touch=touch)
+    feats, maps = encoded if touch else (encoded, None)
+    windows = feats.view(r, n, -1).unfold(1, k, 1).permute(0, 1, 3, 2)  # (R, L, K, C)
+    z_v = model.fuse(windows.flatten(0, 1))
+    return (z_v, maps) if touch else z_v
 
 
 def forward_runs(model: MTNet, batch: dict, unaligned: bool):
-    """A training pass over a batch of runs (see :meth:`MTNet.forward`)."""
-    z_v = run_windows(model, batch["frames"])
+    """A training pass over a batch of runs (see :meth:`MTNet.forward`);
+    the touch maps come along when the batch has them."""
+    touch = "touch" in batch
+    z_v = run_windows(model, batch["frames"], touch=touch)
+    if touch:
+        z_v, maps = z_v
     forces = batch["forces"].flatten(0, 1)
-    return model.forward_features(z_v, forces, unaligned=unaligned), forces, batch["contact"].flatten(0, 1)
+    out = model.forward_features(z_v, forces, unaligned=unaligned)
+    if touch:
+        out.extra.update(touch_logits=maps, touch_target=batch["touch"].flatten(0, 1))
+    return out, forces, batch["contact"].flatten(0, 1)
 
 
 # ------------------------------------------------------------------ the loop
@@ -134,55 +143,107 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, progress))))
 
 
+class LossPass(torch.nn.Module):
+    """One training pass, frames to loss terms, as a module: what
+    DistributedDataParallel wraps (it synchronises gradients of whatever its
+    ``forward`` touched, and the run pass uses several of MTNet's methods)."""
+
+    def __init__(self, model: MTNet, loss: LossConfig):
+        super().__init__()
+        self.model, self.loss = model, loss
+
+    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        output, forces, contact = forward_runs(self.model, batch, self.loss.ablate == "unaligned")
+        return mtnet_losses(output, forces, contact, self.model.taxel_sensor, self.loss)
+
+
+@dataclass
+class Distributed:
+    """Where this process stands in a ``torchrun`` job (world 1 without one)."""
+
+    rank: int = 0
+    world: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    @classmethod
+    def from_env(cls) -> "Distributed":
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world <= 1:
+            return cls()
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("gloo")  # CPU machines; NCCL is for GPUs
+        return cls(dist.get_rank(), dist.get_world_size())
+
+
 def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
-    """Train on ``data``'s train split into run directory ``out``; return it."""
+    """Train on ``data``'s train split into run directory ``out``; return it.
+
+    Under ``torchrun`` (``WORLD_SIZE`` > 1) every process draws its own
+    batches (sampler seeded by seed + rank), gradients are averaged by
+    DistributedDataParallel over gloo, and rank 0 alone logs, validates and
+    writes checkpoints; the global batch is ``runs_per_batch`` x processes."""
     from tqdm import tqdm
 
     from mtnet.checkpoint import load_training_state, save_training_state
     from mtnet.data.windows import WindowDataset
 
+    dist = Distributed.from_env()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(cfg.threads or os.cpu_count() or 1)
-    seed_everything(cfg.seed)
-    train_set = WindowDataset(data, split="train", k=cfg.model.k)
+    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
+    seed_everything(cfg.seed)  # the same initial weights on every rank
+    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
     hand = train_set.hand
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
     model = MTNet(hand, cfg.model)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed)
+    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank)
     start = 0
     if resume and (out / "state.pt").exists():
         start = load_training_state(out, model, optimiser, sampler)
-    (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-    unaligned = cfg.loss.ablate == "unaligned"
+        if not dist.main:  # the saved sampler state is rank 0's
+            sampler.rng = np.random.default_rng([cfg.seed, dist.rank, start])
+    step_pass = LossPass(model, cfg.loss)
+    if dist.world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # ablations and the unaligned variant leave some heads unused
+        step_pass = DistributedDataParallel(step_pass, find_unused_parameters=True)
+    has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
-    fields = ["step", "lr", "seconds", "total", *LOSS_NAMES]
-    if start == 0 or not log_path.exists():
-        with open(log_path, "w", newline="") as fh:
-            csv.writer(fh).writerow(fields)
-    writer = _tensorboard(out)
+    writer = None
+    if dist.main:
+        (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        if start == 0 or not log_path.exists():
+            with open(log_path, "w", newline="") as fh:
+                csv.writer(fh).writerow(["step", "lr", "seconds", "total", *LOSS_NAMES, *AUX_LOSSES])
+        writer = _tensorboard(out)
     model.train()
-    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not progress)
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))
     t0 = time.perf_counter()
     running: dict[str, float] = {}
     log_rows = []
     for step in range(start, cfg.steps):
         for group in optimiser.param_groups:
             group["lr"] = lr_at(step, cfg)
-        batch = sampler.draw(cfg.runs_per_batch)
-        output, forces, contact = forward_runs(model, batch, unaligned)
-        terms = mtnet_losses(output, forces, contact, model.taxel_sensor, cfg.loss)
+        terms = step_pass(sampler.draw(cfg.runs_per_batch))
         optimiser.zero_grad(set_to_none=True)
         terms["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optimiser.step()
         model.update_momentum()
+        if not dist.main:
+            continue
         values = {k: float(v.detach()) for k, v in terms.items()}
         for k, v in values.items():
             running[k] = 0.9 * running.get(k, v) + 0.1 * v
-        log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in LOSS_NAMES]])
+        log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in (*LOSS_NAMES, *AUX_LOSSES)]])
         if writer is not None:
             for k, v in values.items():
                 writer.add_scalar(f"loss/{k}", v, step + 1)
@@ -190,18 +251,83 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             with open(log_path, "a", newline="") as fh:
                 csv.writer(fh).writerows(log_rows)
             log_rows = []
-            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "infonce") if k in running})
+            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map") if k in running})
         bar.update(1)
-        if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
-            save_checkpoint(out, model, hand, cfg.to_dict(), extra={"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1)})
+        validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
+        if validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+            extra = {"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1), "processes": dist.world}
+            save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
             save_training_state(out, model, optimiser, sampler, step + 1)
+        if validate and has_val:
+            metrics = _validate(out, data, step + 1, writer)
+            bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))
+            model.train()
     bar.close()
+    if dist.world > 1:
+        _check_replicas(model, out, dist)
+    if not dist.main:
+        return out
     if writer is not None:
         writer.close()
     from mtnet.plots import plot_losses
 
     plot_losses(log_path, out / "loss_curves.png", title=f"MTNet training losses ({cfg.preset}, ablate={cfg.loss.ablate})")
     return out
+
+
+def parameter_digest(model: torch.nn.Module) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _check_replicas(model: MTNet, out: Path, dist: Distributed) -> None:
+    """After a distributed run every rank must hold the same weights; rank 0
+    records the digests in ``replicas.json`` and a mismatch is an error."""
+    import torch.distributed as tdist
+
+    # DDP broadcasts rank 0's buffers (BatchNorm statistics) before each
+    # forward; after the last step each rank still holds its own
+    for buffer in model.buffers():
+        tdist.broadcast(buffer, src=0)
+    digests: list = [None] * dist.world
+    tdist.all_gather_object(digests, parameter_digest(model))
+    if dist.main:
+        (out / "replicas.json").write_text(json.dumps({"processes": dist.world, "digests": digests}, indent=1))
+    tdist.barrier()
+    tdist.destroy_process_group()
+    if len(set(digests)) != 1:
+        raise RuntimeError(f"distributed training ended with different weights on the {dist.world} processes: {digests}")
+
+
+VAL_COLUMNS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1", "t_iou_head", "w_f1_head")
+
+
+def _validate(out: Path, data, step: int, writer) -> dict:
+    """The five metrics on the val split from the checkpoint just written,
+    appended to ``val.csv`` (and TensorBoard): a run shows how its inference
+    path (the visual prior) is doing while it trains, not only its losses."""
+    from mtnet.evaluate import evaluate
+
+    result = evaluate(out, data, split="val", progress=False)
+    flat = {**result, **result.get("contact_head", {})}
+    row = {k: flat.get(k, float("nan")) for k in VAL_COLUMNS}
+    path = out / "val.csv"
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        w = csv.writer(fh)
+        if new:
+            w.writerow(["step", *VAL_COLUMNS])
+        w.writerow([step, *["" if row[k] is None else f"{row[k]:.5f}" for k in VAL_COLUMNS]])
+    if writer is not None:
+        for k, v in row.items():
+            if v is not None:
+                writer.add_scalar(f"val/{k}", v, step)
+    return row
 
 
 def _tensorboard(out: Path):

@@ -283,8 +283,9 @@ def test_there_are_eleven_losses():
 @pytest.mark.parametrize("ablate", sorted(EXPECTED_KEYS))
 def test_each_ablation_turns_off_exactly_its_terms(ablate):
     cfg = LossConfig(ablate=ablate)
-    assert set(cfg.active()) == EXPECTED_KEYS[ablate]
-    out = _fake_output(unaligned=ablate == "unaligned")
+    # the auxiliary touch-map loss is on in every variant
+    assert set(cfg.active()) == EXPECTED_KEYS[ablate] | {"touch_map"}
+    out = _fake_output(unaligned=ablate == "unaligned")  # without touch maps: no touch_map term
     forces, contact = _targets()
     terms = mtnet_losses(out, forces, contact, TOY_SENSOR, cfg)
     assert set(terms) == EXPECTED_KEYS[ablate] | {"total"}
@@ -424,3 +425,26 @@ def test_ablations_on_a_real_forward_pass_backpropagate(model_and_batch, ablate)
     # the visual posterior head only learns when the model is aligned
     vp = model.visual_posterior_head.net[0].weight.grad
     assert (vp is None) == (ablate == "unaligned")
+
+
+def test_touch_map_loss_is_balanced_bce_plus_evidence():
+    logits = torch.tensor([[[[2.0, -1.0]]]])  # (F, S, h, w) = (1, 1, 1, 2)
+    target = torch.tensor([[[[1, 0]]]], dtype=torch.uint8)
+    # balanced: half the touched cell's -log(sigmoid(2)), half the other's -log(1 - sigmoid(-1));
+    # plus the sensor's evidence (the map's maximum, 2) against "touched": -log(sigmoid(2))
+    expected = 0.5 * math.log1p(math.exp(-2.0)) + 0.5 * math.log1p(math.exp(-1.0)) + math.log1p(math.exp(-2.0))
+    assert L.touch_map_loss(logits, target).item() == pytest.approx(expected, rel=1e-6)
+    # all-negative predictions do not get away with a sparse map
+    sparse = torch.zeros(1, 1, 100, 100, dtype=torch.uint8)
+    sparse[0, 0, 5, 5] = 1
+    assert L.touch_map_loss(torch.full((1, 1, 100, 100), -10.0), sparse).item() > 4.9
+
+
+def test_touch_map_term_present_when_the_output_has_maps():
+    out = _fake_output()
+    out.extra.update(touch_logits=torch.zeros(3, 2, 2, 2), touch_target=torch.zeros(3, 2, 2, 2, dtype=torch.uint8))
+    forces, contact = _targets()
+    terms = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig())
+    assert terms["touch_map"].item() == pytest.approx(2 * math.log(2.0), rel=1e-6)  # dense + evidence, both at logit 0
+    off = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig(weights={**LossConfig().weights, "touch_map": 0.0}))
+    assert "touch_map" not in off

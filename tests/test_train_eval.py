@@ -125,3 +125,24 @@ def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
     assert all(m in result for m in METRICS)
     res = run_cli("eval", "--checkpoint", str(tmp_path), "--data", str(small_dataset), "--quiet")
     assert res.returncode == 1 and "checkpoint.json" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
+    """``torchrun`` with 2 processes (DDP over gloo): both ranks step together,
+    end with the same weights, and rank 0 alone writes the run."""
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 0}))
+    run = tmp_path / "ddp_run"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    res = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtnet",
+         "train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    replicas = json.loads((run / "replicas.json").read_text())
+    assert replicas["processes"] == 2 and len(replicas["digests"]) == 2
+    assert replicas["digests"][0] == replicas["digests"][1]
+    assert read_info(run)["processes"] == 2
+    rows = (run / "losses.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3  # header and one row per step, written once (by rank 0)

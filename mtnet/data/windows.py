@@ -123,6 +123,10 @@ class WindowDataset(Dataset):
     threads:
         Threads that read and decompress files at construction (default: the
         CPU count, at most 8).
+    touch_maps:
+        Also build the coarse per-frame maps of where the hand is touched
+        (:mod:`mtnet.data.touch_maps`; robot domain with ``cache=True``);
+        :meth:`run` then returns them as ``touch``.
     """
 
     def __init__(
@@ -133,6 +137,7 @@ class WindowDataset(Dataset):
         domain: str = "robot",
         cache: bool = True,
         threads: int | None = None,
+        touch_maps: bool = False,
     ):
         t0 = time.perf_counter()
         self.root = Path(root)
@@ -144,6 +149,10 @@ class WindowDataset(Dataset):
         self.domain = domain
         self.splits = _splits(split)
         self.cache = bool(cache)
+        self.touch_maps = bool(touch_maps)
+        if self.touch_maps and (domain != "robot" or not self.cache):
+            raise ValueError("touch_maps need domain='robot' and cache=True")
+        self._touch = None
         self._threads = max(1, int(threads or min(8, os.cpu_count() or 1)))
 
         self.manifest = fmt.read_manifest(self.root)
@@ -237,12 +246,22 @@ class WindowDataset(Dataset):
         self._contact = torch.empty((n_targets, self.n_sensors), dtype=torch.float32)
         frames_np, forces_np, contact_np = self._frames.numpy(), self._forces.numpy(), self._contact.numpy()
         pairs: dict[int, np.ndarray] = {}
+        if self.touch_maps:
+            from mtnet.data.touch_maps import episode_touch_maps, grid_size
+            from mtnet.hand.kinematics import Kinematics
+
+            kin = Kinematics(self.hand)
+            self._touch = torch.zeros((n_frames, self.n_sensors, *grid_size(h, w)), dtype=torch.uint8)
+            touch_np = self._touch.numpy()
 
         def load_source(i: int) -> None:
             src = self._sources[i]
             ep = self._read(src, frames=True)
             _check_count(src, ep)
             frames_np[src.offset : src.offset + src.n_frames] = ep.frames.transpose(0, 3, 1, 2)
+            if self.touch_maps:
+                touch_np[src.offset : src.offset + src.n_frames] = episode_touch_maps(
+                    kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
             if same:
                 forces_np[src.offset : src.offset + src.n_frames] = ep.forces
                 contact_np[src.offset : src.offset + src.n_frames] = ep.contact
@@ -479,11 +498,14 @@ class WindowDataset(Dataset):
             raise ValueError(f"windows {start}..{last} are not one run")
         frames = self._frames.numpy()[first_end - self.k + 1 : first_end + length].copy()
         targets = self._target[start : start + length]
-        return {
+        out = {
             "frames": torch.from_numpy(frames),
             "forces": torch.from_numpy(self._forces.numpy()[targets].copy()),
             "contact": torch.from_numpy(self._contact.numpy()[targets].copy()),
         }
+        if self._touch is not None:  # per frame, like ``frames``
+            out["touch"] = self._touch[first_end - self.k + 1 : first_end + length].clone()
+        return out
 
     @property
     def nbytes(self) -> int:

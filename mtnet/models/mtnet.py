@@ -42,6 +42,7 @@ class MTNetConfig:
     image_width: int = 160
     channels: tuple[int, ...] = (16, 32, 64, 128)
     blocks_per_stage: int = 1
+    spatial_channels: int = 16  # per-frame feature: a 4 x 5 grid of this many channels (0: global pooling)
     feature_dim: int = 128
     latent_dim: int = 32
     tactile_hidden: tuple[int, ...] = (64, 128)
@@ -185,6 +186,8 @@ class MTNetOutput:
     posterior_momentum: Gaussian | None  # q̄_t (no gradient)
     proj_visual: torch.Tensor | None = None  # contrastive projections (B, P), unit norm
     proj_tactile: torch.Tensor | None = None
+    forces_prior: torch.Tensor | None = None  # (B, N, 3) decoded from the mean of p_v (aligned training)
+    contact_prior: torch.Tensor | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -200,8 +203,14 @@ class MTNet(nn.Module):
         self.register_buffer("taxel_sensor", torch.from_numpy(sensor), persistent=True)
         d, latent = cfg.feature_dim, cfg.latent_dim
 
-        self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage)
-        c = self.frame_encoder.out_dim
+        self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage, spatial_channels=cfg.spatial_channels)
+        # Per-sensor touch maps from the stride-8 feature map: where in the
+        # image each sensor is touched. Trained by the touch-map loss (dense
+        # supervision: a CNN learns "an object presses this pad here" locally
+        # far faster than from a global label); each map's maximum joins the
+        # frame's features as that sensor's touch evidence.
+        self.touch_head = nn.Conv2d(self.frame_encoder.map_channels, self.n_sensors, 1)
+        c = self.frame_encoder.out_dim + self.n_sensors
         # temporal fusion: the K features in order plus the last frame's change
         self.temporal = mlp([(cfg.k + 1) * c, 2 * d, d])
         self.tactile_encoder = TactileEncoder(cfg.tactile_hidden, d, cfg.taxel_frequencies)
@@ -221,11 +230,16 @@ class MTNet(nn.Module):
         self.register_buffer("pixel_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
 
     # ------------------------------------------------------------ pathways
-    def encode_frames(self, frames: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) uint8 or float in [0, 1] -> per-frame features (B, C)."""
+    def encode_frames(self, frames: torch.Tensor, touch: bool = False):
+        """(B, 3, H, W) uint8 or float in [0, 1] -> per-frame features (B, C);
+        with ``touch`` also the per-sensor touch-map logits (B, S, H/8, W/8)."""
         if frames.dtype == torch.uint8:
             frames = frames.float() / 255.0
-        return self.frame_encoder((frames - self.pixel_mean) / self.pixel_std)
+        x = (frames - self.pixel_mean) / self.pixel_std
+        feats, fmap = self.frame_encoder(x, with_map=True)
+        maps = self.touch_head(fmap)  # (B, S, H/8, W/8) logits
+        feats = torch.cat([feats, maps.amax(dim=(2, 3))], dim=1)
+        return (feats, maps) if touch else feats
 
     def fuse(self, features: torch.Tensor) -> torch.Tensor:
         """(B, K, C) per-frame features, oldest first -> Z_v (B, D)."""
@@ -247,9 +261,13 @@ class MTNet(nn.Module):
     def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z (B, L) -> forces (B, N, 3) newtons, contact logits (B, S).
 
-        The taxel output is scaled by its sensor's contact probability."""
+        The taxel output is scaled by its sensor's contact probability. The
+        force losses do not reach the contact head through this product
+        (the probability is detached): their gradients are far larger than
+        the BCE's and would otherwise set the contact probabilities, which
+        then stay at the base rate while the decoder absorbs the scale."""
         logits = self.contact_head(z)
-        prob = torch.sigmoid(logits)[:, self.taxel_sensor]  # (B, N)
+        prob = torch.sigmoid(logits).detach()[:, self.taxel_sensor]  # (B, N)
         forces = self.decoder(z, self.taxel_coords) * prob[..., None]
         return forces * self.config.force_scale, logits
 
@@ -275,6 +293,10 @@ class MTNet(nn.Module):
         else:
             q_v = self.visual_posterior_head(torch.cat([z_v, z_t], dim=1))
             f_v, c_v = self.decode(q_v.sample() if self.training else q_v.mean)
+        # The inference path, decoded too: its reconstruction joins the
+        # visual path's (the hybrid objective of Sohn et al. 2015), so the
+        # prior is trained on what it will be asked at test time.
+        f_p, c_p = (None, None) if unaligned else self.decode(prior.mean)
         f_t, c_t = self.decode(q_t.sample() if self.training else q_t.mean)
         return MTNetOutput(
             forces_visual=f_v,
@@ -289,6 +311,8 @@ class MTNet(nn.Module):
             posterior_momentum=q_bar.detach(),
             proj_visual=F.normalize(self.proj_visual(z_v), dim=-1),
             proj_tactile=F.normalize(self.proj_tactile(z_t), dim=-1),
+            forces_prior=f_p,
+            contact_prior=c_p,
         )
 
     @torch.no_grad()

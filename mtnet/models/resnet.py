@@ -7,16 +7,24 @@ import torch
 from torch import nn
 
 
+def norm(channels: int) -> nn.GroupNorm:
+    """GroupNorm, not BatchNorm: training batches are runs of consecutive
+    frames from a handful of scenes, whose batch statistics are far from the
+    data's; BatchNorm then behaves differently in training and inference (and
+    differs between DDP processes). GroupNorm is the same in both."""
+    return nn.GroupNorm(min(8, channels // 4) or 1, channels)
+
+
 class BasicBlock(nn.Module):
     def __init__(self, cin: int, cout: int, stride: int = 1):
         super().__init__()
         self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(cout)
+        self.bn1 = norm(cout)
         self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
-        self.bn2 = nn.BatchNorm2d(cout)
+        self.bn2 = norm(cout)
         self.relu = nn.ReLU(inplace=True)
         self.shortcut = (
-            nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+            nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), norm(cout))
             if stride != 1 or cin != cout
             else nn.Identity()
         )
@@ -31,14 +39,19 @@ class ResNetEncoder(nn.Module):
     """(B, 3, H, W) float images -> (B, channels[-1]) features.
 
     A stride-2 stem, then one or more BasicBlocks per stage (the first of each
-    stage after the first halves the resolution), global average pooling.
+    stage after the first halves the resolution), then a spatial head: a 1x1
+    convolution to ``spatial_channels``, average pooling to a ``grid`` of
+    cells, flattened. Which finger is touched is a matter of *where* the
+    object is in the image, and global average pooling would throw the layout
+    away; ``spatial_channels=0`` gives the classic global pooling.
     """
 
-    def __init__(self, channels: tuple[int, ...] = (16, 32, 64, 128), blocks_per_stage: int = 1, stem_stride: int = 2):
+    def __init__(self, channels: tuple[int, ...] = (16, 32, 64, 128), blocks_per_stage: int = 1, stem_stride: int = 2,
+                 spatial_channels: int = 16, grid: tuple[int, int] = (4, 5)):
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(3, channels[0], 5, stem_stride, 2, bias=False),
-            nn.BatchNorm2d(channels[0]),
+            norm(channels[0]),
             nn.ReLU(inplace=True),
         )
         stages = []
@@ -48,7 +61,23 @@ class ResNetEncoder(nn.Module):
                 stages.append(BasicBlock(cin, cout, stride=2 if (i > 0 and b == 0) else 1))
                 cin = cout
         self.stages = nn.Sequential(*stages)
-        self.out_dim = channels[-1]
+        # the stride-8 stage (third), whose map the touch-map head reads
+        self.map_block = min(3, len(channels)) * blocks_per_stage - 1
+        self.map_channels = channels[min(3, len(channels)) - 1]
+        if spatial_channels:
+            self.head = nn.Sequential(nn.Conv2d(cin, spatial_channels, 1), nn.ReLU(inplace=True), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
+            self.out_dim = spatial_channels * grid[0] * grid[1]
+        else:
+            self.head = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten())
+            self.out_dim = cin
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.stages(self.stem(x)).mean(dim=(2, 3))
+    def forward(self, x: torch.Tensor, with_map: bool = False):
+        """Features (B, out_dim); with ``with_map`` also the stride-8 map (B, C8, H/8, W/8)."""
+        h = self.stem(x)
+        fmap = None
+        for i, block in enumerate(self.stages):
+            h = block(h)
+            if i == self.map_block:
+                fmap = h
+        out = self.head(h)
+        return (out, fmap) if with_map else out

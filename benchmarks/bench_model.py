@@ -1,0 +1,157 @@
+"""MTNet inference and training cost on this machine.
+
+Measured side by side in one run, on the same loaded model:
+
+* one window of K frames (the REST endpoint's work), median and p99;
+* one new frame pushed to the streaming predictor (the live stream's work),
+  which re-encodes only that frame; the ratio of the two;
+* a whole video predicted in batches (frames per second);
+* the model's FLOPs per window and per streamed frame (counted by
+  ``torch.utils.flop_counter``) against the machine's measured float32
+  matrix-multiply peak, so the latencies can be read as a share of what the
+  cores could do;
+* a training step of the demo preset, and from it the time of one epoch
+  (every train window once).
+
+Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks import Result, cores, load, machine, median, now
+
+GOAL_WINDOW_MS = 10.0
+CAMERA_HZ = 30.0
+
+
+def _percentile(values, q: float) -> float:
+    return float(np.percentile(np.asarray(values), q))
+
+
+def matmul_peak(n: int = 1024, repeats: int = 20) -> float:
+    """Float32 GFLOP/s of an n x n matrix product, best of ``repeats``."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        best = max(best, 2 * n**3 / (time.perf_counter() - t0) / 1e9)
+    return best
+
+
+def count_flops(fn) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def _timed(fn, repeats: int, warmup: int = 5) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def _predictor(checkpoint: str | None, tmp: Path):
+    """The shipped demo model (or ``checkpoint``); an untrained model of the
+    demo preset's size when neither exists: the cost does not depend on the
+    weights."""
+    from mtnet.predict import Predictor, demo_checkpoint
+
+    if checkpoint is None:
+        try:
+            checkpoint = str(demo_checkpoint())
+        except FileNotFoundError:
+            from mtnet.checkpoint import save_checkpoint
+            from mtnet.hand.robot import default_robot_hand
+            from mtnet.models.mtnet import MTNet
+            from mtnet.train import preset
+
+            cfg = preset("demo")
+            hand = default_robot_hand()
+            torch.manual_seed(0)
+            save_checkpoint(tmp / "untrained", MTNet(hand, cfg.model), hand, cfg.to_dict())
+            checkpoint = str(tmp / "untrained")
+    return Predictor(checkpoint), checkpoint
+
+
+def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
+    torch.set_num_threads(cores())
+    info = machine()
+    date = now()
+    with tempfile.TemporaryDirectory(prefix="mtnet-bench-model-") as tmp:
+        predictor, used = _predictor(checkpoint, Path(tmp))
+        k, h, w = predictor.k, predictor.height, predictor.width
+        rng = np.random.default_rng(0)
+        window = rng.integers(0, 256, (k, h, w, 3), dtype=np.uint8)
+        video = rng.integers(0, 256, (video_frames, h, w, 3), dtype=np.uint8)
+
+        print(f"[model] timing one window ({k} frames {w}x{h}) ...", file=sys.stderr, flush=True)
+        t_window = _timed(lambda: predictor.predict_window(window), repeats)
+        stream = predictor.stream()
+        for f in window:
+            stream.push(f)
+        frame = window[-1]
+        print("[model] timing the streaming predictor ...", file=sys.stderr, flush=True)
+        t_stream = _timed(lambda: stream.push(frame), repeats)
+        print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
+        t_video = _timed(lambda: predictor.predict_video(video), max(3, repeats // 40), warmup=1)
+
+        x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
+        flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
+        flops_frame = count_flops(lambda: stream.push(frame))
+        print("[model] measuring the matrix-multiply peak ...", file=sys.stderr, flush=True)
+        peak = matmul_peak()
+
+        epoch_row = None
+        if data is not None:
+            from benchmarks.bench_loader import training_rate
+            from mtnet.data.windows import WindowDataset
+
+            print("[model] timing the demo training step ...", file=sys.stderr, flush=True)
+            ds = WindowDataset(data, split="train", k=k)
+            rates, _, per_step = training_rate(ds, repeats=3, steps=train_steps)
+            epoch_s = len(ds) / median(rates)
+            epoch_row = ["training epoch (demo preset, every train window once)", f"{epoch_s / 60:.1f} min ({len(ds):,} windows at {median(rates):.1f} windows/s, {per_step} per step)"]
+    info["load_after"] = load()
+
+    win_ms, stream_ms = 1000 * median(t_window), 1000 * median(t_stream)
+    video_fps = video_frames / median(t_video)
+    headroom = (1000.0 / CAMERA_HZ) / win_ms
+    verdict = "meets" if win_ms <= GOAL_WINDOW_MS else "MISSES"
+
+    def share(flops: int, seconds: float) -> str:
+        return f"{flops / seconds / 1e9:.1f} GFLOP/s = {100 * flops / seconds / 1e9 / peak:.0f} % of peak"
+
+    rows = [
+        ["model", f"`{used}`: K={k}, {w}x{h} frames, {sum(p.numel() for p in predictor.model.parameters()):,} parameters"],
+        ["one window (predict_window, K frames)", f"median {win_ms:.2f} ms, p99 {1000 * _percentile(t_window, 99):.2f} ms; {verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {headroom:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
+        ["one streamed frame (StreamingPredictor.push)", f"median {stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream, 99):.2f} ms"],
+        ["ratio window / streamed frame", f"{win_ms / stream_ms:.1f}x"],
+        [f"batched video ({video_frames} frames, predict_video)", f"{video_fps:.0f} frames/s ({video_fps / CAMERA_HZ:.0f}x real time at {CAMERA_HZ:.0f} Hz)"],
+        ["FLOPs per window / per streamed frame", f"{flops_window / 1e6:.1f} MFLOP / {flops_frame / 1e6:.1f} MFLOP"],
+        ["measured float32 matmul peak (1024x1024)", f"{peak:.1f} GFLOP/s"],
+        ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
+    ]
+    if epoch_row:
+        rows.append(epoch_row)
+    notes = [
+        f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
+    ]
+    return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)
