@@ -57,9 +57,20 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> s
     seen, unseen = result.get("seen_objects") or {}, result.get("unseen_objects") or {}
     for m in METRICS:
         lines.append(f"| {LABELS[m]} | {fmt(result.get(m))} | {fmt(seen.get(m))} | {fmt(unseen.get(m))} | {PAPER_ALIGNED[m]:.4f} |")
+    reached = [m for m in ("t_iou", "w_f1", "s_ccc") if (result.get(m) or 0) >= PAPER_ALIGNED[m]]
+    missed = [LABELS[m] for m in ("t_iou", "w_f1", "s_ccc") if m not in reached]
+    lines += ["", "**Quality goal** (reach or beat the paper's T-IoU, W-F1 and S-CCC): "
+              + ("reached." if not missed else f"not reached ({', '.join(missed)} below the paper's).")]
     head = result.get("contact_head") or {}
     if head:
         lines += ["", f"With contact states from the contact head instead of the forces: T-IoU {fmt(head.get('t_iou_head'))}, W-F1 {fmt(head.get('w_f1_head'))}."]
+    val = run / "val.csv"
+    if val.exists():
+        import csv
+
+        rows = list(csv.DictReader(val.open()))
+        lines += ["", "Validation split during training (the run's `val.csv`):", "", "| step | S-CCC | T-IoU | W-F1 |", "| --- | --- | --- | --- |"]
+        lines += [f"| {r['step']} | {r['s_ccc']} | {r['t_iou']} | {r['w_f1']} |" for r in rows]
     lines += [
         "",
         "The paper's figures are on its real robot data; ours are on synthetic data, so the comparison is a reference, not a like-for-like test.",

@@ -43,7 +43,7 @@ def free_port() -> int:
 class Server:
     """``mtnet serve`` in a subprocess, on a free loopback port."""
 
-    def __init__(self, data_dir: Path, checkpoint: Path, token: str | None = None, **settings):
+    def __init__(self, data_dir: Path, checkpoint: Path | None, token: str | None = None, **settings):
         self.data_dir, self.checkpoint, self.token, self.settings = Path(data_dir), checkpoint, token, settings
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -61,7 +61,9 @@ class Server:
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
         env.update({f"MTNET_{k.upper()}": str(v) for k, v in self.settings.items()})
         cmd = [sys.executable, "-m", "mtnet.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
-               "--data-dir", str(self.data_dir), "--checkpoint", str(self.checkpoint), "--log-level", "warning"]  # fmt: skip
+               "--data-dir", str(self.data_dir), "--log-level", "warning"]  # fmt: skip
+        if self.checkpoint is not None:  # None: the shipped demo model
+            cmd += ["--checkpoint", str(self.checkpoint)]
         if self.token:
             cmd += ["--token", self.token]
         self.data_dir.parent.mkdir(parents=True, exist_ok=True)

@@ -415,17 +415,17 @@ def test_readme_python_example_runs(server, tmp_path):
     assert "thumb" in res.stdout
 
 
-def test_serve_without_a_checkpoint_says_what_to_do(tmp_path):
+def test_serve_without_a_checkpoint_serves_the_shipped_demo_model(tmp_path):
     from mtnet.predict import demo_checkpoint
 
+    srv = Server(tmp_path / "data", None).start()
     try:
-        demo_checkpoint()
-        pytest.skip("the demo model ships now: `mtnet serve` without --checkpoint would start")
-    except FileNotFoundError:
-        pass
-    res = subprocess.run([sys.executable, "-m", "mtnet.cli", "serve", "--data-dir", str(tmp_path)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
-    assert res.returncode != 0 and "pass --checkpoint RUN" in res.stderr
+        with srv.client() as c:
+            (m,) = c.get("/v1/models").json()["models"]
+            assert m["checkpoint"] == str(demo_checkpoint())
+            assert (m["image_height"], m["image_width"]) == (120, 160) and m["hand"]["n_taxels"] == 1140
+    finally:
+        srv.stop()
 
 
 def test_every_setting_is_documented():

@@ -131,6 +131,14 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
     contact_model = ContactModel(hand, script.objects)
     forces = simulate_forces(hand, script, contact_model)
     contact = contact_model.sensor_contact(forces)
+    # the pressed fingers give way (and the objects held in their frames follow)
+    from dataclasses import replace
+
+    from mtnet.hand.kinematics import Kinematics
+    from mtnet.sim.compliance import ComplianceParams, yielded_joints
+
+    compliance = ComplianceParams()
+    script = replace(script, q=yielded_joints(Kinematics(hand), script.q, script.base, forces, compliance))
     look = SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot")
     frames, extra = _render(hand, script, look, cfg)
     stats = _episode_stats(hand, forces, contact)
@@ -147,6 +155,7 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
         "joint_names": hand.joint_names,
         "contact_threshold_n": contact_model.params.contact_threshold,
         "contact_params": contact_model.params.to_dict(),
+        "compliance": compliance.to_dict(),
         "look": look.to_dict(),
         "camera": extra["camera"],
         "stats": stats,

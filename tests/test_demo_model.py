@@ -1,0 +1,30 @@
+"""The shipped demo model: present, small, for the default hand, and its card tells the truth."""
+
+import json
+
+import numpy as np
+
+from mtnet.checkpoint import read_info
+from mtnet.predict import Predictor, demo_checkpoint
+
+
+def test_demo_model_loads_and_predicts(robot_hand):
+    path = demo_checkpoint()
+    assert (path / "model.safetensors").stat().st_size <= 20e6
+    p = Predictor()  # no checkpoint: the shipped one
+    assert p.hand.identity() == robot_hand.identity()
+    frames = np.random.default_rng(0).integers(0, 256, (p.k, p.height, p.width, 3), dtype=np.uint8)
+    pred = p.predict_window(frames)
+    assert pred.forces.shape == (1, robot_hand.n_taxels, 3) and np.isfinite(pred.forces).all()
+    assert ((pred.contact_prob >= 0) & (pred.contact_prob <= 1)).all()
+
+
+def test_model_card_matches_the_shipped_evaluation():
+    path = demo_checkpoint()
+    info = read_info(path)
+    metrics = json.loads((path / "metrics_test.json").read_text())
+    card = (path / "MODEL_CARD.md").read_text()
+    assert info["train_config"]["preset"] == "demo"
+    assert "mtnet train --data data/vt --out runs/demo --preset demo" in card
+    for m in ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1"):
+        assert f"{metrics[m]:.4f}" in card, m
