@@ -85,3 +85,16 @@ def look_at(eye, target, up) -> np.ndarray:
     right /= np.linalg.norm(right)
     true_up = np.cross(back, right)
     return np.stack([right, true_up, back], axis=1)
+
+
+def project(points: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray) -> np.ndarray:
+    """(N, 3) world points -> (N, 2) pixel coordinates (u, v) through a pinhole
+    camera (OpenCV convention: x right, y down, z forward); NaN behind it."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(world_to_camera, dtype=np.float64)
+    c = p @ t[:3, :3].T + t[:3, 3]
+    uvw = c @ np.asarray(intrinsics, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    uv[c[:, 2] <= 0] = np.nan
+    return uv

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mtnet.geometry import pose_to_matrix
+from mtnet.geometry import pose_to_matrix, project
 from mtnet.hand.kinematics import Kinematics
 
 CELL = 8  # pixels per map cell: the encoder's stride-8 stage
@@ -23,16 +23,6 @@ CELL = 8  # pixels per map cell: the encoder's stride-8 stage
 
 def grid_size(height: int, width: int, cell: int = CELL) -> tuple[int, int]:
     return -(-height // cell), -(-width // cell)
-
-
-def project(points: np.ndarray, intrinsics: np.ndarray, world_to_camera: np.ndarray) -> np.ndarray:
-    """(N, 3) world points -> (N, 2) pixel (u, v); NaN behind the camera."""
-    c = points @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
-    uvw = c @ intrinsics.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = uvw[:, :2] / uvw[:, 2:3]
-    uv[c[:, 2] <= 0] = np.nan
-    return uv
 
 
 def episode_touch_maps(kin: Kinematics, forces: np.ndarray, joints: np.ndarray, hand_pose: np.ndarray, camera: dict,

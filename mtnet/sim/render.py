@@ -639,14 +639,9 @@ class SceneRenderer:
     def project(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 3) world points -> (N, 2) pixel coordinates (u, v) of the rendered
         image: ``image[round(v), round(u)]``. Points behind the camera give NaN."""
-        p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
-        t = self.world_to_camera()
-        c = p @ t[:3, :3].T + t[:3, 3]
-        uvw = c @ self.intrinsics().T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = uvw[:, :2] / uvw[:, 2:3]
-        uv[c[:, 2] <= 0] = np.nan
-        return uv
+        from mtnet.geometry import project
+
+        return project(points_world, self.intrinsics(), self.world_to_camera())
 
     # ------------------------------------------------------------ frames
     @staticmethod
