@@ -31,7 +31,6 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> s
 
     cfg = info.get("train_config", {})
     model = cfg.get("model", {})
-    params = info.get("parameters")
     size_mb = (run / "model.safetensors").stat().st_size / 2**20
     lines = [
         "# Model card: the Mirror Touch demo MTNet",
@@ -46,7 +45,7 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> s
         f"{info.get('processes', 1)} process(es).",
         f"- Training time on the development machine (2 CPU cores): {info.get('train_seconds', 0) / 60:.1f} min.",
         f"- Model: K = {model.get('k')} frames of {model.get('image_width')}x{model.get('image_height')}, ResNet channels {model.get('channels')}, "
-        f"latent {model.get('latent_dim')}" + (f", {params:,} parameters" if params else "") + f"; weights {size_mb:.1f} MiB (limit {LIMIT_MB:.0f} MB).",
+        f"latent {model.get('latent_dim')}; weights {size_mb:.1f} MiB (limit {LIMIT_MB:.0f} MB).",
         f"- Hand: `{info.get('hand', {}).get('name', '?')}` (identity `{info.get('hand_identity', '?')[:16]}...`); a checkpoint for another hand is refused.",
         "",
         f"## Test metrics (split `{result.get('split')}`, {result.get('episodes')} episodes)",

@@ -24,3 +24,18 @@ def small_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("data") / "small"
     generate(root, GenerateConfig(episodes=6, hand_sequences=2, seed=3), workers=2, progress=False)
     return root
+
+
+# For the server tests: each of their modules defines its own ``server`` (a
+# running ``mtnet serve``) and ``checkpoint``; these build on whichever it is.
+@pytest.fixture(scope="module")
+def client(server):
+    with server.client() as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def predictor(checkpoint):
+    from mtnet.predict import Predictor
+
+    return Predictor(checkpoint)

@@ -30,19 +30,6 @@ def server(checkpoint, tmp_path_factory):
     s.stop()
 
 
-@pytest.fixture(scope="module")
-def client(server):
-    with server.client() as c:
-        yield c
-
-
-@pytest.fixture(scope="module")
-def predictor(checkpoint):
-    from mtnet.predict import Predictor
-
-    return Predictor(checkpoint)
-
-
 def _files(imgs):
     return [("frames", (f"f{i}.png", png(im), "image/png")) for i, im in enumerate(imgs)]
 

@@ -39,19 +39,6 @@ def server(checkpoint, tmp_path_factory):
     s.stop()
 
 
-@pytest.fixture(scope="module")
-def client(server):
-    with server.client() as c:
-        yield c
-
-
-@pytest.fixture(scope="module")
-def predictor(checkpoint):
-    from mtnet.predict import Predictor
-
-    return Predictor(checkpoint)
-
-
 def _upload(client, path, **data):
     with open(path, "rb") as fh:
         return client.post("/v1/videos", files={"file": (path.name, fh, "video/mp4")}, data=data)

@@ -12,7 +12,7 @@ import json
 import os
 import shutil
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -132,8 +132,6 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
     forces = simulate_forces(hand, script, contact_model)
     contact = contact_model.sensor_contact(forces)
     # the pressed fingers give way (and the objects held in their frames follow)
-    from dataclasses import replace
-
     from mtnet.hand.kinematics import Kinematics
     from mtnet.sim.compliance import ComplianceParams, yielded_joints
 

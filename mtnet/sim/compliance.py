@@ -81,4 +81,4 @@ def yielded_joints(kin: Kinematics, q: np.ndarray, base: np.ndarray, forces: np.
             origin, rot = links[i][:3, 3], links[i][:3, :3]
             torque = np.cross(pos[carried] - origin, on_finger[carried]).sum(0) @ (rot @ axis)
             out[t, j] += params.max_deflection * np.tanh(torque / params.torque_scale)
-    return kin.clip(out) if out.ndim == 1 else np.stack([kin.clip(row) for row in out])
+    return kin.clip(out)  # the limits broadcast over the frames
