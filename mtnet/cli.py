@@ -145,7 +145,7 @@ def _train_config(preset_name: str, config_file: Path | None):
             overrides = json.loads(config_file.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{config_file}: not valid JSON ({exc})") from None
-        for key in ("model", "loss"):
+        for key in ("model", "loss", "augment"):
             merged[key].update(overrides.pop(key, {}))
         merged.update(overrides)
         try:
@@ -260,6 +260,50 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
         demo_checkpoint()  # a clear error now rather than at start-up
     app = create_app(settings)  # refuses a non-loopback host without a token
     click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets")
+
+
+@main.command("demo")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Interface to bind; off loopback a token is made (or give --token).")
+@click.option("--port", default=8000, show_default=True, type=int)
+@click.option("--token", default=None, help="Access token [default: none on loopback; off loopback one kept in DATA/demo-token].")
+@click.option("--data-dir", default=Path("server-data"), show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database.")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="MTNet run directory [default: the shipped demo model].")
+@click.option("--open/--no-browser", "open_browser", default=None, help="Open the page in a browser [default: only when a display is present].")
+@click.option("--log-level", default="warning", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+@friendly_errors
+def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
+    """The browser demo: the server with the shipped model and sample clips; prints the URL."""
+    try:
+        import uvicorn
+
+        from server.app import create_app
+        from server.demo import demo_token, demo_urls
+        from server.settings import is_loopback, load_settings
+    except ImportError as exc:
+        raise click.ClickException(f"the demo needs the server's dependencies ({exc.name} is missing): pip install -e .") from None
+    if token is None and not is_loopback(host):
+        token = demo_token(data_dir)  # the same token after a restart: shared links keep working
+    settings = load_settings(None, host=host, port=port, token=token, data_dir=data_dir, checkpoint=checkpoint)
+    if settings.checkpoint is None:
+        from mtnet.predict import demo_checkpoint
+
+        demo_checkpoint()
+    app = create_app(settings)
+    urls = demo_urls(settings.host, settings.port, settings.token)
+    click.echo("Mirror Touch demo", err=True)
+    for label, url in urls:
+        click.echo(f"  {label}: {url}", err=True)
+    click.echo("  (Ctrl+C stops it)", err=True)
+    if open_browser is None:
+        import os
+
+        open_browser = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+    if open_browser:
+        import threading
+        import webbrowser
+
+        threading.Timer(2.0, webbrowser.open, (urls[0][1],)).start()
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets")
 
 

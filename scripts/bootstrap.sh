@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Idempotent set-up of a Debian 12 machine for Mirror Touch:
 #   (a) system GL libraries for MuJoCo offscreen rendering (EGL, OSMesa fallback),
+#       and Debian's chromium for the browser tests of the demo pages (Playwright drives it),
 #   (b) a virtual environment in .venv,
 #   (c) the pinned CPU torch, then the project in editable mode with its dev extra.
 # Step (c) is skipped while .venv/.bootstrap-stamp matches pyproject.toml's sha256,
@@ -14,7 +15,7 @@ PYTHON="${PYTHON:-python3}"
 VENV="$ROOT/.venv"
 STAMP="$VENV/.bootstrap-stamp"
 TORCH_REQ="torch==2.13.0"   # keep in step with pyproject.toml
-APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
+APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium)
 
 log() { printf '[bootstrap] %s\n' "$*"; }
 
@@ -45,7 +46,7 @@ if command -v dpkg-query >/dev/null 2>&1; then
                 > /dev/null 2> >(sed -u '/^debconf: delaying package configuration/d' >&2)
         else
             log "WARNING: missing system packages: ${missing[*]}" >&2
-            log "MuJoCo offscreen rendering needs them; install them as root with:" >&2
+            log "MuJoCo offscreen rendering and the browser tests need them; install them as root with:" >&2
             log "    sudo sh -c '$cmd'" >&2
         fi
     fi

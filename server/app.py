@@ -19,12 +19,14 @@ from mtnet import __version__
 from server.batching import Batcher
 from server.deps import Context
 from server.jobs.sqlite import SQLiteJobQueue
-from server.jobs.video import run_video_job
+from server.jobs.video import load_result, run_video_job
 from server.jobs.worker import WorkerPool
-from server.routes import health, jobs, models, predict, reflex, stream, videos
+from server.routes import health, jobs, models, pages, predict, reflex, stream, videos
 from server.security import RedactTokenFilter, TokenMiddleware
 from server.settings import Settings
 from server.uploads import BodyLimitMiddleware
+from server.viewer import proxy as viewer_proxy
+from server.viewer.bridge import Viewer
 
 log = logging.getLogger("server")
 
@@ -65,11 +67,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool.handlers["video"] = partial(_video_handler, predictor=predictor, queue=queue, settings=settings)
         batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue)
         app.state.ctx = Context(settings, predictor, queue, pool, batcher, checkpoint=str(ckpt))
+        # the 3D view: viser on loopback, reached only through /viewer (behind the token middleware)
+        app.state.viewer = Viewer(predictor.hand, partial(load_result, data))
+        app.state.viewer.start()
         batcher.start()
         pool.start()
         try:
             yield
         finally:
+            app.state.viewer.stop()
             pool.stop()
             batcher.stop()
             queue.close()
@@ -83,6 +89,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(TokenMiddleware, token=settings.token)  # added last: runs first
     for r in (health, models, predict, videos, jobs, reflex, stream):
         app.include_router(r.router, prefix="/v1")
+    # the browser demo: pages, their static files, the 3D view's proxy (docs/demo.md)
+    app.include_router(pages.api, prefix="/v1")
+    app.include_router(viewer_proxy.api, prefix="/v1")
+    app.include_router(pages.router)
+    app.include_router(viewer_proxy.router)
+    app.mount("/static", pages.static_files(), name="static")
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):

@@ -2,6 +2,9 @@
 
 The token goes as ``Authorization: Bearer T`` or, where a browser cannot set
 headers (a WebSocket, a link to /docs), as the query parameter ``?token=T``.
+A page opened with the right ``?token=T`` also gets it as an HttpOnly,
+SameSite=Strict cookie (``mtnet_token``), so the page's own requests, its
+viser iframe and its WebSockets carry it without putting it in every URL.
 Checked in one ASGI middleware, for HTTP and WebSocket alike, so no route can
 forget it. Comparison in constant time.
 """
@@ -14,6 +17,8 @@ import logging
 import re
 from urllib.parse import parse_qs
 
+COOKIE = "mtnet_token"
+COOKIE_SAFE = re.compile(r"^[A-Za-z0-9._~+/=-]+$")  # a token that is a valid cookie value as it is
 MISSING = "this server requires a token: send 'Authorization: Bearer TOKEN' (or ?token=TOKEN where headers cannot be set)"
 WRONG = "the token is wrong"
 
@@ -27,7 +32,25 @@ def token_from_scope(scope) -> str | None:
     qs = parse_qs(scope.get("query_string", b"").decode("latin-1"))
     if qs.get("token"):
         return qs["token"][0]
+    return _cookie(scope)
+
+
+def _cookie(scope) -> str | None:
+    from http.cookies import CookieError, SimpleCookie
+
+    for name, value in scope.get("headers", []):
+        if name == b"cookie":
+            try:
+                jar = SimpleCookie(value.decode("latin-1"))
+            except CookieError:
+                continue
+            if COOKIE in jar and jar[COOKIE].value:
+                return jar[COOKIE].value
     return None
+
+
+def _from_query(scope) -> bool:
+    return bool(parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token"))
 
 
 class TokenMiddleware:
@@ -40,13 +63,18 @@ class TokenMiddleware:
             return await self.app(scope, receive, send)
         given = token_from_scope(scope)
         if given is not None and hmac.compare_digest(given.encode(), self.token.encode()):
+            if scope["type"] == "http" and _from_query(scope) and COOKIE_SAFE.match(self.token):
+                return await self.app(scope, receive, self._set_cookie(send))
             return await self.app(scope, receive, send)
         detail = MISSING if given is None else WRONG
         if scope["type"] == "http":
-            body = json.dumps({"detail": detail}).encode()
+            if _wants_html(scope):  # a person at a browser: say it in words, not JSON
+                body, ctype = _html(detail).encode(), b"text/html; charset=utf-8"
+            else:
+                body, ctype = json.dumps({"detail": detail}).encode(), b"application/json"
             await send({
                 "type": "http.response.start", "status": 401,
-                "headers": [(b"content-type", b"application/json"), (b"www-authenticate", b"Bearer"),
+                "headers": [(b"content-type", ctype), (b"www-authenticate", b"Bearer"),
                             (b"content-length", str(len(body)).encode())],
             })  # fmt: skip
             await send({"type": "http.response.body", "body": body})
@@ -58,6 +86,36 @@ class TokenMiddleware:
         await send({"type": "websocket.accept"})
         await send({"type": "websocket.send", "text": json.dumps({"type": "error", "status": 401, "detail": detail})})
         await send({"type": "websocket.close", "code": 1008, "reason": "unauthorized"})
+
+
+    def _set_cookie(self, send):
+        cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict".encode("latin-1")
+
+        async def wrapped(message):
+            if message["type"] == "http.response.start":
+                message = {**message, "headers": [*message.get("headers", []), (b"set-cookie", cookie)]}
+            await send(message)
+
+        return wrapped
+
+
+def _wants_html(scope) -> bool:
+    for name, value in scope.get("headers", []):
+        if name == b"accept":
+            return b"text/html" in value
+    return False
+
+
+def _html(detail: str) -> str:
+    return (
+        "<!doctype html><meta charset=utf-8><meta name=viewport content='width=device-width'>"
+        "<title>Mirror Touch: access token needed</title>"
+        "<body style='font-family:system-ui,sans-serif;max-width:40em;margin:3em auto;padding:0 1em'>"
+        "<h1>This demo needs its access token</h1>"
+        f"<p>{'The token in this link is wrong.' if detail == WRONG else 'This server is shared with a token.'} "
+        "Open the share link that <code>mtnet demo</code> printed (it ends in <code>?token=...</code>), "
+        "or ask the person running the demo for it.</p></body>"
+    )
 
 
 class RedactTokenFilter(logging.Filter):

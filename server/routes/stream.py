@@ -9,7 +9,8 @@ Protocol (JSON text messages unless said otherwise):
   "motion", "events", "forces"?}``; ``ready`` is false (and the values null) for the first K-1 frames;
 * client -> server: ``{"type": "config", "threshold"?, "reset_s"?, "forces"?: bool}`` (answered
   ``{"type": "config", ...}``), ``{"type": "reset"}`` to start over;
-* a bad message is answered ``{"type": "error", "detail"}`` and the stream goes on.
+* a bad message is answered ``{"type": "error", "detail"}`` and the stream goes on;
+* ``?viewer=SESSION`` on the URL draws each prediction in that browser tab's 3D view (docs/demo.md).
 
 Each connection has its own :class:`StreamingPredictor`, so a frame costs one frame encoding.
 """
@@ -48,6 +49,7 @@ class Session:
         self.frame = -1
         self.last_t = -math.inf
         self.forces = False
+        self.last_forces: np.ndarray | None = None  # for a 3D view that follows this stream
 
     def reset(self) -> None:
         self.stream.reset()
@@ -61,6 +63,7 @@ class Session:
         if not math.isfinite(t) or t < self.last_t:
             raise ReflexInputError(f"frame time {t} must be finite and not before the last one ({self.last_t})")
         pred = self.stream.push(img)
+        self.last_forces = None if pred is None else pred.forces
         motion = self.motion.push(img)
         self.frame, self.last_t = frame, t
         out = {"type": "prediction", "frame": frame, "t": t, "ready": pred is not None, "motion": round(motion, 6),
@@ -83,6 +86,7 @@ class Session:
 async def stream(ws: WebSocket, ctx: Ctx):
     await ws.accept()
     s = Session(ctx)
+    viewer_session = ws.query_params.get("viewer")  # ?viewer=SESSION: draw the predictions in that 3D view
     h = ctx.predictor.hand
     await ws.send_json({"type": "hello", "k": ctx.predictor.k, "fps": FPS, "fingers": h.fingers, "sensors": h.sensor_names,
                         "threshold": s.cfg.threshold, "reset_s": s.cfg.reset_s})  # fmt: skip
@@ -95,6 +99,8 @@ async def stream(ws: WebSocket, ctx: Ctx):
                 reply = await _handle(s, msg, ctx)
             except (MediaError, PredictionInputError, ReflexInputError, ValueError) as exc:
                 reply = {"type": "error", "detail": str(exc)}
+            if viewer_session and reply.get("type") == "prediction":  # the page's 3D view follows the stream
+                ws.app.state.viewer.show_live(viewer_session, s.last_forces, reply["events"], reply["t"])
             await ws.send_json(reply)
     except WebSocketDisconnect:
         return

@@ -1,0 +1,53 @@
+"""What ``mtnet demo`` adds to ``mtnet serve``: a kept token for a remote demo, and the URLs to print."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import socket
+from pathlib import Path
+from urllib.parse import quote
+
+from mtnet.io import atomic_path
+from server.settings import is_loopback
+
+TOKEN_FILE = "demo-token"
+
+
+def demo_token(data_dir: Path) -> str:
+    """The demo's token, made once (``secrets.token_urlsafe``) and kept in DATA/demo-token (mode 0600),
+    so that a share link still works after the demo restarts. Delete the file for a new one."""
+    path = Path(data_dir) / TOKEN_FILE
+    if path.exists():
+        token = path.read_text().strip()
+        if token:
+            return token
+    Path(data_dir).mkdir(parents=True, exist_ok=True)
+    token = secrets.token_urlsafe(24)
+    with atomic_path(path) as tmp:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(token + "\n")
+    return token
+
+
+def _lan_address() -> str | None:
+    """This machine's address on its default route (no packet is sent: a UDP socket only picks a route)."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))  # TEST-NET-1: never routed anywhere, only used to pick the interface
+            return s.getsockname()[0]
+    except OSError:
+        return None
+
+
+def demo_urls(host: str, port: int, token: str | None) -> list[tuple[str, str]]:
+    """[(label, url)]: the Predict page here, the Live page, and for a remote demo the share link."""
+    q = f"?token={quote(token)}" if token else ""
+    local = "127.0.0.1" if host in ("0.0.0.0", "::", "") or is_loopback(host) else host
+    urls = [("Predict", f"http://{local}:{port}/{q}"), ("Live", f"http://{local}:{port}/live{q}")]
+    if not is_loopback(host):
+        shared = _lan_address() if host in ("0.0.0.0", "::", "") else host
+        if shared:
+            urls.append(("Share (carries the token)", f"http://{shared}:{port}/{q}"))
+    return urls

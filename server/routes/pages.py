@@ -1,0 +1,60 @@
+"""The browser pages: Predict (``/``), Live (``/live``), their static files (``/static``), and a job's video.
+
+The pages are plain HTML and JavaScript in ``webui/`` (no build step); the plots
+use the vendored uPlot (``webui/vendor/``). Nothing is fetched from elsewhere.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.deps import Ctx
+from server.jobs.video import job_dir
+
+WEBUI = Path(__file__).resolve().parents[2] / "webui"
+router = APIRouter(include_in_schema=False)
+api = APIRouter(tags=["jobs"])
+
+
+def static_files() -> StaticFiles:
+    return StaticFiles(directory=WEBUI)
+
+
+def _page(name: str) -> FileResponse:
+    return FileResponse(WEBUI / name, media_type="text/html", headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/")
+def predict_page():
+    return _page("index.html")
+
+
+@router.get("/live")
+def live_page():
+    return _page("live.html")
+
+
+def _video_type(path: Path) -> str:
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+    if head[4:8] == b"ftyp":
+        return "video/mp4"
+    if head[:4] == b"\x1a\x45\xdf\xa3":
+        return "video/webm"  # Matroska or WebM: browsers play the WebM codecs
+    return "application/octet-stream"
+
+
+@api.get("/jobs/{job_id}/video", summary="The job's uploaded video, as it was uploaded",
+         responses={200: {"content": {"video/mp4": {}}}, 404: {"description": "No job with that id"}})  # fmt: skip
+def job_video(job_id: str, ctx: Ctx):
+    job = ctx.queue.get(job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id!r} (never existed, or deleted)")
+    path = job_dir(ctx.settings.data_dir, job_id) / job.params.get("file", "input.video")
+    if not path.exists():
+        raise HTTPException(410, "the job's video is gone from the data directory")
+    return FileResponse(path, media_type=_video_type(path))  # FileResponse answers Range requests (seeking)

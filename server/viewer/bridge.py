@@ -1,0 +1,273 @@
+"""The viser side of the demo: one loopback viser server, one scene per browser tab, the replay export.
+
+A browser tab picks a random *session* id and uses it twice:
+
+* its viser iframe loads ``/viewer/s/SESSION/``; the proxy (``server/viewer/proxy.py``)
+  connects upstream to ``ws://127.0.0.1:VISER/SESSION``, so the upstream request's path
+  names the session and the new viser client is tied to it;
+* its control WebSocket ``/viewer/control/SESSION`` says which job it shows and the
+  video's current time, or the live stream (``/v1/stream?viewer=SESSION``) feeds it.
+
+Each session draws into its own ``client.scene``: each viewer's scene follows that
+viewer's own playback. Results are cached per job (magnitudes and forces as float16),
+a few at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mtnet.hand.description import HandDescription
+from server.viewer.scene import HandGeometry, HandView, flick_amounts, nice_scale
+
+log = logging.getLogger("server.viewer")
+
+FPS = 30.0
+MAX_SESSIONS = 256
+CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (float16 forces: ~7 kB a frame)
+LIVE_SCALE_N = 0.5
+EXPORT_MAX_FRAMES = 900  # a standalone replay holds at most this many frames (~8 kB each); longer results are strided
+ARROW_MODES = ("off", "top", "all")
+
+
+def _quiet_viser(viser, host: str):
+    """A viser server on ``host`` and a free port, without its start-up banner (its loopback
+    URL is not one a user should open: the demo's URL is the FastAPI server's)."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=0, verbose=False)
+
+
+class ViewerError(ValueError):
+    """A request the viewer cannot serve; the message says why, in words for the page."""
+
+
+@dataclass
+class JobFrames:
+    """What the viewer needs of a job's result."""
+
+    job: str
+    magnitude: np.ndarray  # (T, N) float16, NaN before the first prediction
+    forces: np.ndarray  # (T, N, 3) float16
+    events: list[dict]
+    fingers: list[str]
+    scale_max: float
+    duration_s: float
+
+    @property
+    def nbytes(self) -> int:
+        return self.magnitude.nbytes + self.forces.nbytes
+
+    def frame(self, t: float) -> int:
+        return int(np.clip(round(t * FPS), 0, len(self.magnitude) - 1))
+
+
+def load_job_frames(job: str, result: dict) -> JobFrames:
+    forces = result["forces"].astype(np.float32)
+    mag = np.linalg.norm(forces, axis=-1)
+    meta = result["meta"]
+    peak = float(np.nanpercentile(mag, 99.9)) if np.isfinite(mag).any() else 0.0
+    return JobFrames(job, mag.astype(np.float16), forces.astype(np.float16), meta["reflex"]["events"], meta["fingers"],
+                     nice_scale(peak), float(meta["duration_s"]))  # fmt: skip
+
+
+@dataclass
+class Session:
+    id: str
+    view: HandView | None = None
+    client_id: int | None = None
+    controls: int = 0  # open control WebSockets
+    job: JobFrames | None = None
+    t: float = 0.0
+    playing: bool = False
+    arrows: str = "off"
+    live_events: list[dict] = field(default_factory=list)
+    updates: int = 0
+    touched: float = field(default_factory=time.monotonic)
+
+
+class Viewer:
+    def __init__(self, hand: HandDescription, load_result, host: str = "127.0.0.1"):
+        """``load_result(job_id) -> dict`` reads a job's result (``server.jobs.video.load_result``)."""
+        self.geom = HandGeometry(hand)
+        self.load_result = load_result
+        self.host = host
+        self.server = None
+        self.sessions: dict[str, Session] = {}
+        self.cache: OrderedDict[str, JobFrames] = OrderedDict()
+        self.lock = threading.RLock()
+        self.export_lock = threading.Lock()
+        self._export_server = None
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        import viser
+
+        # loopback only, port chosen by the OS: reached through the authenticated proxy, never directly
+        self.server = _quiet_viser(viser, self.host)
+        self.server.on_client_connect(self._connected)
+        self.server.on_client_disconnect(self._disconnected)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        for s in (self.server, self._export_server):
+            if s is not None:
+                s.stop()
+        self.server = self._export_server = None
+
+    # ------------------------------------------------------------ sessions
+    def session(self, sid: str) -> Session:
+        with self.lock:
+            s = self.sessions.get(sid)
+            if s is None:
+                self._forget_idle()
+                if len(self.sessions) >= MAX_SESSIONS:
+                    raise ViewerError(f"the server already shows {MAX_SESSIONS} 3D views; close a tab and reload")
+                s = self.sessions[sid] = Session(sid)
+            s.touched = time.monotonic()
+            return s
+
+    def _forget_idle(self) -> None:
+        for sid in [k for k, s in self.sessions.items() if s.client_id is None and s.controls == 0]:
+            del self.sessions[sid]
+
+    def _session_of_client(self, client) -> str | None:
+        # The upstream request path carries the session (the proxy connects to /SESSION).
+        # viser keeps each live connection by client id; its request is websockets' own object.
+        conn = self.server._websock_server._live_connections.get(client.client_id)
+        path = getattr(getattr(conn, "request", None), "path", "") or ""
+        sid = path.split("?")[0].strip("/")
+        return sid or None
+
+    def _connected(self, client) -> None:
+        sid = self._session_of_client(client)
+        if sid is None:
+            return
+        try:
+            s = self.session(sid)
+        except ViewerError:
+            return
+        # the page has its own controls: viser's panel starts minimised
+        client.gui.configure_theme(show_logo=False, show_share_button=False)
+        client.gui.main_panel.minimize()
+        view = HandView(client.scene, self.geom, s.job.scale_max if s.job else LIVE_SCALE_N)
+        with self.lock:
+            s.view, s.client_id = view, client.client_id
+        self.render(s)
+
+    def _disconnected(self, client) -> None:
+        with self.lock:
+            for s in self.sessions.values():
+                if s.client_id == client.client_id:
+                    s.view, s.client_id = None, None
+
+    def control_opened(self, sid: str) -> Session:
+        s = self.session(sid)
+        with self.lock:
+            s.controls += 1
+        return s
+
+    def control_closed(self, s: Session) -> None:
+        with self.lock:
+            s.controls = max(0, s.controls - 1)
+
+    # ------------------------------------------------------------ playback
+    def job_frames(self, job_id: str) -> JobFrames:
+        with self.lock:
+            jf = self.cache.get(job_id)
+            if jf is not None:
+                self.cache.move_to_end(job_id)
+                return jf
+        jf = load_job_frames(job_id, self.load_result(job_id))
+        with self.lock:
+            self.cache[job_id] = jf
+            while sum(j.nbytes for j in self.cache.values()) > CACHE_BYTES and len(self.cache) > 1:
+                self.cache.popitem(last=False)
+        return jf
+
+    def forget_job(self, job_id: str) -> None:
+        with self.lock:
+            self.cache.pop(job_id, None)
+
+    def show_job(self, s: Session, job_id: str) -> JobFrames:
+        jf = self.job_frames(job_id)
+        s.job, s.t, s.live_events = jf, 0.0, []
+        if s.view is not None:
+            s.view.set_scale(jf.scale_max)
+        self.render(s)
+        return jf
+
+    def seek(self, s: Session, t: float, playing: bool) -> None:
+        s.t, s.playing = float(t), bool(playing)
+        self.render(s)
+
+    def set_arrows(self, s: Session, mode: str) -> None:
+        if mode not in ARROW_MODES:
+            raise ViewerError(f"arrows must be one of {', '.join(ARROW_MODES)}")
+        s.arrows = mode
+        self.render(s)
+
+    def render(self, s: Session) -> None:
+        view, jf = s.view, s.job
+        if view is None or jf is None:
+            return
+        i = jf.frame(s.t)
+        mode = s.arrows
+        if mode == "top" and not s.playing:
+            mode = "all"  # paused: every taxel's arrow (too costly at 30 Hz)
+        view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, s.t),
+                  jf.forces[i].astype(np.float32), mode)  # fmt: skip
+        s.updates += 1
+
+    def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float) -> None:
+        """One frame of a live stream (``forces`` None before the first full window)."""
+        with self.lock:
+            s = self.sessions.get(sid)
+        if s is None or s.view is None:
+            return
+        s.job = None
+        s.live_events = [e for e in s.live_events + list(events) if t - float(e["t"]) < 1.0]
+        n = self.geom.hand.n_taxels
+        mag = np.full(n, np.nan, np.float32) if forces is None else np.linalg.norm(forces, axis=-1)
+        s.view.show(mag, flick_amounts(s.live_events, self.geom.hand.fingers, t), forces,
+                    "top" if s.arrows != "off" else "off")  # fmt: skip
+        s.updates += 1
+
+    # ------------------------------------------------------------ export
+    def export_html(self, job_id: str, out: Path) -> Path:
+        """The job's replay as one standalone HTML file (viser's recording and its client), written atomically."""
+        import viser
+
+        from mtnet.io import atomic_path
+
+        jf = self.job_frames(job_id)
+        t_total = len(jf.magnitude)
+        step = max(1, int(np.ceil(t_total / EXPORT_MAX_FRAMES)))
+        with self.export_lock:
+            if self._export_server is None:
+                self._export_server = _quiet_viser(viser, "127.0.0.1")
+            srv = self._export_server
+            srv.scene.reset()
+            view = HandView(srv.scene, self.geom, jf.scale_max)
+            rec = srv.get_scene_serializer()
+            for i in range(0, t_total, step):
+                t = i / FPS
+                view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, t))
+                rec.insert_sleep(step / FPS)
+            html = rec.as_html()
+            srv.scene.reset()
+        with atomic_path(out) as tmp:
+            Path(tmp).write_text(html, encoding="utf-8")
+        return out

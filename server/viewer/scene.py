@@ -1,0 +1,230 @@
+"""The 3D hand of the demo, drawn into one viser scene (one browser tab's, or a recording's).
+
+What is drawn: one mesh per link of the hand description, posed by its
+kinematics; the taxels as one point cloud coloured by force magnitude; a
+colour bar with its scale; optional force arrows for the strongest taxels;
+and the fingers flicking when the reflex simulator fires.
+
+Scene units are decimetres (the hand's metres x ``SCALE``) and the hand is
+moved so that its middle sits at the origin (``CENTRE``), so that viser's
+default camera frames the ~0.2 m hand: a standalone recording carries no
+camera settings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from mtnet.geometry import matrix_to_quat
+from mtnet.hand.description import HandDescription
+from mtnet.hand.kinematics import Kinematics, geom_mesh
+
+SCALE = 10.0
+CENTRE = np.array([0.0, 0.1, 0.0])  # metres, hand frame: about the middle of the palm and fingers
+FLICK_S = 0.35  # a flick: the finger curls and comes back within this time
+# joint angle (rad) added at the peak of a flick, by the joint's segment
+FLICK_RAD = {"proximal": 0.9, "middle": 0.7, "distal": 0.5}
+COLORMAP = "inferno"
+ARROWS_TOP = 24  # while playing, arrows for this many strongest taxels (all of them cost ~9x a colour update)
+ARROW_MIN_N = 0.02  # no arrow below this force
+ARROW_LEN_PER_N = 0.25  # scene units per newton
+
+
+def colour_lut(name: str = COLORMAP) -> np.ndarray:
+    """(256, 3) uint8, from matplotlib's colour map (dark: no force)."""
+    from matplotlib import colormaps
+
+    # start a little above black so an untouched taxel still shows on the dark hand
+    return (colormaps[name](np.linspace(0.08, 1.0, 256))[:, :3] * 255).round().astype(np.uint8)
+
+
+LUT = colour_lut()
+
+
+def colours(magnitude: np.ndarray, scale_max: float) -> np.ndarray:
+    """Per-taxel force magnitudes (N) -> (N, 3) uint8 colours; NaN (no prediction) is grey."""
+    m = np.asarray(magnitude, np.float32)
+    idx = np.clip(np.nan_to_num(m, nan=0.0) / max(scale_max, 1e-9) * 255.0, 0, 255).astype(np.uint8)
+    out = LUT[idx]
+    if np.isnan(m).any():
+        out = out.copy()
+        out[np.isnan(m)] = (90, 90, 90)
+    return out
+
+
+def nice_scale(peak: float, floor: float = 0.5) -> float:
+    """The colour scale's top: the peak rounded up to 1, 2 or 5 x 10^k, at least ``floor`` N."""
+    peak = max(float(peak), floor)
+    e = 10 ** math.floor(math.log10(peak))
+    for m in (1, 2, 2.5, 5, 10):
+        if peak <= m * e + 1e-12:
+            return m * e
+    return 10 * e
+
+
+def colourbar_image(scale_max: float, height: int = 256, width: int = 150) -> np.ndarray:
+    """An RGB image of the colour scale with its ticks in newtons (drawn with OpenCV)."""
+    import cv2
+
+    img = np.full((height + 40, width, 3), 255, np.uint8)
+    bar = LUT[np.linspace(255, 0, height).astype(int)]  # top = strongest
+    img[20 : 20 + height, 10:40] = bar[:, None, :]
+    for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
+        y = int(20 + (1 - frac) * (height - 1))
+        cv2.line(img, (40, y), (48, y), (0, 0, 0), 1)
+        cv2.putText(img, f"{frac * scale_max:.2g} N", (52, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, "|force|", (8, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+@dataclass
+class HandGeometry:
+    """What drawing needs from a hand description, computed once per hand."""
+
+    hand: HandDescription
+    kin: Kinematics = field(init=False)
+    meshes: dict[str, trimesh.Trimesh] = field(init=False)  # per link, in the link's own frame (scene units)
+    flick_joints: list[tuple[int, float]] = field(init=False)  # per finger: [(joint index, peak angle)]
+
+    def __post_init__(self):
+        h = self.hand
+        self.kin = Kinematics(h)
+        self.meshes = {}
+        for link in h.links:
+            parts = [geom_mesh(g) for g in link.geoms]
+            if parts:
+                m = trimesh.util.concatenate(parts)
+                m.apply_scale(SCALE)
+                self.meshes[link.name] = m
+        names = h.joint_names
+        self.flick_joints = []
+        for finger in h.fingers:
+            js = []
+            for j, name in enumerate(names):
+                if name.startswith(finger + "_"):
+                    seg = name[len(finger) + 1 :]
+                    if seg in FLICK_RAD:
+                        js.append((j, FLICK_RAD[seg]))
+            self.flick_joints.append(js)
+        self.rest_q = np.clip(np.zeros(h.n_joints), h.joint_limits[:, 0], h.joint_limits[:, 1])
+
+    def pose(self, flick: np.ndarray) -> np.ndarray:
+        """Joint angles for per-finger flick amounts in [0, 1]."""
+        q = self.rest_q.copy()
+        for f, js in enumerate(self.flick_joints):
+            for j, peak in js:
+                q[j] += float(flick[f]) * peak
+        return self.kin.clip(q)
+
+    def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per drawn link: (wxyz, position in scene units)."""
+        t = self.kin.link_transforms(q)
+        out = {}
+        for i, link in enumerate(self.hand.links):
+            if link.name in self.meshes:
+                out[link.name] = (np.asarray(matrix_to_quat(t[i, :3, :3])), (t[i, :3, 3] - CENTRE) * SCALE)
+        return out
+
+    def taxel_frames(self, q: np.ndarray):
+        pos, normal, shear_u = self.kin.taxel_frames(q)
+        return (pos - CENTRE) * SCALE, normal, shear_u
+
+
+def flick_amounts(events: list[dict], fingers: list[str], t: float) -> np.ndarray:
+    """Per finger, how far into a flick it is at time ``t`` (0: at rest, 1: the peak).
+
+    A flick is a half sine over ``FLICK_S`` from the event's time."""
+    out = np.zeros(len(fingers))
+    index = {f: i for i, f in enumerate(fingers)}
+    for e in events:
+        dt = t - float(e["t"])
+        if 0.0 <= dt < FLICK_S and e["finger"] in index:
+            out[index[e["finger"]]] = max(out[index[e["finger"]]], math.sin(math.pi * dt / FLICK_S))
+    return out
+
+
+def world_forces(forces: np.ndarray, normal: np.ndarray, shear_u: np.ndarray) -> np.ndarray:
+    """Taxel-frame forces (normal, shear-u, shear-v) -> hand-frame vectors (N, 3)."""
+    shear_v = np.cross(normal, shear_u)
+    return forces[:, :1] * normal + forces[:, 1:2] * shear_u + forces[:, 2:3] * shear_v
+
+
+class HandView:
+    """The hand in one viser scene (``client.scene`` for a browser tab, ``server.scene`` for a recording).
+
+    ``show(magnitude, flick, forces)`` sets the colours, the pose and the arrows of one
+    frame; it sends only what changed (a colour update is ~3.6 kB for 1,140 taxels).
+    """
+
+    def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.012):
+        self.scene, self.geom, self.scale_max = scene, geom, scale_max
+        n_f = geom.hand.n_fingers
+        self._flick = np.zeros(n_f)
+        q = geom.pose(self._flick)
+        scene.set_up_direction("+y")
+        self.links = {}
+        for name, (wxyz, pos) in geom.link_poses(q).items():
+            self.links[name] = scene.add_mesh_trimesh(f"/hand/{name}", geom.meshes[name], wxyz=wxyz, position=pos)
+        pos, self._normal, self._shear_u = geom.taxel_frames(q)
+        self._pos = pos
+        n = geom.hand.n_taxels
+        # lift the points just off the pad along their normals so the pads never hide them
+        self.taxels = scene.add_point_cloud(
+            "/taxels", points=(pos + self._normal * 0.004).astype(np.float32), colors=colours(np.zeros(n), scale_max),
+            point_size=point_size, point_shape="circle", point_shading="flat", precision="float32",
+        )  # fmt: skip
+        self.arrows = None
+        self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.55, render_height=1.06,
+                                      format="png", position=(-1.3, 0.3, 0.0))  # fmt: skip
+        self._last_colours: np.ndarray | None = None
+
+    def set_scale(self, scale_max: float) -> None:
+        if scale_max != self.scale_max:
+            self.scale_max = scale_max
+            self.legend.image = colourbar_image(scale_max)
+            self._last_colours = None
+
+    def show(self, magnitude: np.ndarray, flick: np.ndarray | None = None, forces: np.ndarray | None = None,
+             arrows: str = "off") -> None:  # fmt: skip
+        """One frame. ``arrows``: "off", "top" (the strongest taxels) or "all" (every taxel over ARROW_MIN_N)."""
+        if flick is not None and not np.allclose(flick, self._flick, atol=1e-3):
+            self._flick = np.asarray(flick, float).copy()
+            q = self.geom.pose(self._flick)
+            for name, (wxyz, pos) in self.geom.link_poses(q).items():
+                self.links[name].wxyz, self.links[name].position = wxyz, pos
+            self._pos, self._normal, self._shear_u = self.geom.taxel_frames(q)
+            self.taxels.points = (self._pos + self._normal * 0.004).astype(np.float32)
+        c = colours(magnitude, self.scale_max)
+        if self._last_colours is None or not np.array_equal(c, self._last_colours):
+            self.taxels.colors = c
+            self._last_colours = c
+        self._show_arrows(magnitude, forces, arrows)
+
+    def _show_arrows(self, magnitude, forces, mode: str) -> None:
+        if mode == "off" or forces is None:
+            if self.arrows is not None:
+                self.arrows.remove()
+                self.arrows = None
+            return
+        m = np.nan_to_num(np.asarray(magnitude, np.float32))
+        idx = np.flatnonzero(m > ARROW_MIN_N)
+        if mode == "top" and len(idx) > ARROWS_TOP:
+            idx = idx[np.argsort(m[idx])[-ARROWS_TOP:]]
+        if self.arrows is not None:
+            self.arrows.remove()
+            self.arrows = None
+        if len(idx) == 0:
+            return
+        f = world_forces(np.nan_to_num(forces[idx]), self._normal[idx], self._shear_u[idx])
+        # the object presses on the skin: the arrow ends at the taxel and points into it
+        # (a pressed taxel's normal component is positive, along its outward normal)
+        end = self._pos[idx] + self._normal[idx] * 0.004
+        start = end + f * ARROW_LEN_PER_N * SCALE
+        self.arrows = self.scene.add_arrows(
+            "/arrows", points=np.stack([start, end], axis=1).astype(np.float32), colors=colours(m[idx], self.scale_max),
+            shaft_radius=0.004, head_radius=0.009, head_length=0.015,
+        )  # fmt: skip

@@ -1,0 +1,101 @@
+// What both pages share: the API's errors in words, a session id, the 3D view and its control socket.
+"use strict";
+
+const MT = (window.MT = window.MT || {});
+
+// The API answers {"detail": "..."}; a person gets that sentence, never a stack trace.
+MT.apiError = async function (resp) {
+  let detail = "";
+  try {
+    const body = await resp.json();
+    detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail);
+  } catch (e) {
+    detail = resp.statusText;
+  }
+  if (resp.status === 401) return "The server wants its access token: open the share link printed by `mtnet demo`.";
+  if (resp.status === 413) return "Too large: " + detail;
+  if (resp.status === 503 || resp.status === 429) return "The server is busy: " + detail + " Try again in a few seconds.";
+  return detail || `The server answered ${resp.status}.`;
+};
+
+MT.getJSON = async function (url) {
+  let resp;
+  try {
+    resp = await fetch(url, { credentials: "same-origin" });
+  } catch (e) {
+    throw new Error("The server cannot be reached. Is `mtnet demo` still running?");
+  }
+  if (!resp.ok) throw new Error(await MT.apiError(resp));
+  return resp.json();
+};
+
+MT.show = function (el, text, kind) {
+  el.textContent = text;
+  el.className = "message " + (kind || "error");
+};
+MT.hide = (el) => el.classList.add("hidden");
+
+MT.newSession = function () {
+  const a = new Uint8Array(12);
+  crypto.getRandomValues(a);
+  return Array.from(a, (b) => b.toString(16).padStart(2, "0")).join("");
+};
+
+MT.wsURL = function (path) {
+  return (location.protocol === "https:" ? "wss://" : "ws://") + location.host + path;
+};
+
+// The 3D view: viser's client in an iframe (through the server's proxy), and a control
+// socket that tells the server what this tab shows. Reconnects by itself; says so on screen.
+MT.Viewer = class {
+  constructor(frame, banner, session, onMessage) {
+    this.frame = frame;
+    this.banner = banner;
+    this.session = session;
+    this.onMessage = onMessage || (() => {});
+    this.ws = null;
+    this.pending = [];
+    this.retry = 0;
+    this.closed = false;
+    // a view of the palm side, fingers up (scene units: decimetres, hand centred at the origin)
+    frame.src = `/viewer/s/${session}/?hideViserLogo&initialCameraPosition=0.6,-0.4,2.6&initialCameraLookAt=0,0,0&initialCameraUp=0,1,0`;
+    this.connect();
+  }
+  connect() {
+    const ws = (this.ws = new WebSocket(MT.wsURL(`/viewer/control/${this.session}`)));
+    ws.onopen = () => {
+      this.retry = 0;
+      MT.hide(this.banner);
+      for (const m of this.pending.splice(0)) ws.send(m);
+      if (this.lastJob) ws.send(JSON.stringify({ type: "job", job: this.lastJob }));
+    };
+    ws.onmessage = (ev) => this.onMessage(JSON.parse(ev.data));
+    ws.onclose = () => {
+      if (this.closed) return;
+      this.retry += 1;
+      const wait = Math.min(10, this.retry * 2);
+      MT.show(this.banner, `The connection to the 3D view was lost; reconnecting in ${wait} s… (or reload the page)`);
+      setTimeout(() => {
+        this.reloadFrame();
+        this.connect();
+      }, wait * 1000);
+    };
+  }
+  reloadFrame() {
+    this.frame.src = this.frame.src;
+  }
+  send(msg) {
+    const text = JSON.stringify(msg);
+    if (msg.type === "job") this.lastJob = msg.job;
+    if (this.ws && this.ws.readyState === WebSocket.OPEN) this.ws.send(text);
+    else if (msg.type !== "time") this.pending.push(text);
+  }
+  // For tests and curious users: the viser scene's node names.
+  sceneNodes() {
+    try {
+      return Object.keys(this.frame.contentWindow.__viserSceneTree.getState());
+    } catch (e) {
+      return [];
+    }
+  }
+};

@@ -1,0 +1,166 @@
+// The Live page: webcam frames -> WS /v1/stream -> predictions on the 3D hand and the force bars.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const state = { ws: null, stream: null, timer: null, inflight: 0, sent: new Map(), fingers: [], predictions: 0,
+  latencies: [], rateWindow: [], running: false, viewer: null, session: MT.newSession(), lastEvents: [] };
+window.mtnet = state; // the browser tests read this
+const MAX_INFLIGHT = 2; // frames waiting for their answer at most: a slow server gets fewer frames, never a queue
+
+function fail(text) {
+  MT.show($("error"), text);
+}
+
+async function start() {
+  MT.hide($("error"));
+  if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
+    return fail(window.isSecureContext
+      ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or upload a video on the Predict page."
+      : "The camera only works on a secure page (https:// or http://localhost). Open the demo over HTTPS, or upload a video on the Predict page.");
+  }
+  try {
+    state.stream = await navigator.mediaDevices.getUserMedia({ video: { width: { ideal: 640 }, height: { ideal: 480 } }, audio: false });
+  } catch (e) {
+    if (e.name === "NotAllowedError" || e.name === "SecurityError") {
+      return fail("Camera permission was refused. Allow the camera for this site (the icon in the address bar) and press Start again — or upload a video on the Predict page.");
+    }
+    if (e.name === "NotFoundError" || e.name === "OverconstrainedError") {
+      return fail("No camera was found. Plug one in and press Start again — or upload a video on the Predict page.");
+    }
+    return fail(`The camera could not be opened (${e.name}): ${e.message}. Close other programs using it and try again.`);
+  }
+  $("camera").srcObject = state.stream;
+  connect();
+}
+
+function connect() {
+  const ws = (state.ws = new WebSocket(MT.wsURL(`/v1/stream?viewer=${state.session}`)));
+  ws.binaryType = "arraybuffer";
+  $("status").textContent = "connecting…";
+  ws.onopen = () => {
+    state.running = true;
+    state.inflight = 0;
+    state.sent.clear();
+    frameNo = 0;
+    state.t0 = performance.now();
+    $("start").disabled = true;
+    $("stop").disabled = false;
+    $("status").textContent = "streaming";
+    schedule();
+  };
+  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+  ws.onclose = (ev) => {
+    const wasRunning = state.running;
+    stopFrames();
+    if (ev.code === 1008) return fail("The server refused the stream: its access token is missing or wrong. Open the share link printed by `mtnet demo`.");
+    if (wasRunning && state.stream) {
+      fail("The connection to the server was lost. Press Start to try again (is `mtnet demo` still running?).");
+    } else if (state.stream) {
+      fail("The server cannot be reached for the live stream. Is `mtnet demo` still running? Press Start to try again.");
+    }
+    $("start").disabled = false;
+    $("stop").disabled = true;
+    $("status").textContent = "disconnected";
+  };
+}
+
+function onMessage(m) {
+  if (m.type === "hello") {
+    state.fingers = m.fingers;
+    $("threshold").textContent = m.threshold;
+    buildBars(m.fingers);
+    return;
+  }
+  if (m.type === "error") {
+    state.inflight = Math.max(0, state.inflight - 1);
+    $("status").textContent = "frame refused: " + m.detail;
+    return;
+  }
+  if (m.type !== "prediction") return;
+  state.inflight = Math.max(0, state.inflight - 1);
+  const sentAt = state.sent.get(m.frame);
+  state.sent.delete(m.frame);
+  const now = performance.now();
+  if (sentAt !== undefined) {
+    state.latencies.push(now - sentAt);
+    if (state.latencies.length > 30) state.latencies.shift();
+    const sorted = [...state.latencies].sort((a, b) => a - b);
+    $("latency").textContent = `${Math.round(sorted[sorted.length >> 1])} ms`;
+  }
+  state.rateWindow.push(now);
+  while (state.rateWindow.length && now - state.rateWindow[0] > 2000) state.rateWindow.shift();
+  $("rate").textContent = (state.rateWindow.length / 2).toFixed(1);
+  if (!m.ready) {
+    $("status").textContent = `warming up (${m.frame + 1} frames)`;
+    return;
+  }
+  state.predictions += 1;
+  $("status").textContent = "streaming";
+  for (const e of m.events) {
+    state.lastEvents.push({ ...e, at: now });
+    const tr = $("events").tBodies[0].insertRow(0);
+    for (const v of [e.t.toFixed(2), e.finger, e.force.toFixed(3)]) tr.insertCell().textContent = v;
+  }
+  state.lastEvents = state.lastEvents.filter((e) => now - e.at < 400);
+  for (const f of state.fingers) {
+    const v = m.finger_max[f];
+    const fill = document.getElementById(`bar-${f}`);
+    fill.style.width = `${Math.min(100, (v / 0.5) * 100)}%`;
+    fill.classList.toggle("flick", state.lastEvents.some((e) => e.finger === f));
+    document.getElementById(`val-${f}`).textContent = `${v.toFixed(3)} N`;
+  }
+}
+
+function buildBars(fingers) {
+  const box = $("bars");
+  box.innerHTML = "";
+  for (const f of fingers) {
+    box.insertAdjacentHTML("beforeend", `<span>${f}</span><div class="track"><div class="fill" id="bar-${f}"></div></div><span class="stat" id="val-${f}">–</span>`);
+  }
+}
+
+// One frame: the camera image as JPEG with its time (the reflex's reset time is measured on it, and a
+// webcam does not run at 30 Hz). Frame numbers count from 0 per stream, as the server's do.
+let frameNo = 0;
+const canvas = document.createElement("canvas");
+function schedule() {
+  clearInterval(state.timer);
+  state.timer = setInterval(sendFrame, 1000 / parseInt($("fps").value, 10));
+}
+function sendFrame() {
+  const v = $("camera");
+  if (!state.running || state.ws.readyState !== WebSocket.OPEN || !v.videoWidth || state.inflight >= MAX_INFLIGHT) return;
+  const scale = Math.min(1, 320 / v.videoWidth); // the model reads 160 x 120: no need to send more
+  canvas.width = Math.round(v.videoWidth * scale);
+  canvas.height = Math.round(v.videoHeight * scale);
+  canvas.getContext("2d").drawImage(v, 0, 0, canvas.width, canvas.height);
+  state.inflight += 1;
+  const n = frameNo++;
+  const t = (performance.now() - state.t0) / 1000;
+  const image = canvas.toDataURL("image/jpeg", 0.8).split(",")[1];
+  state.sent.set(n, performance.now());
+  state.ws.send(JSON.stringify({ type: "frame", image, t }));
+}
+
+function stopFrames() {
+  state.running = false;
+  clearInterval(state.timer);
+}
+
+function stop() {
+  stopFrames();
+  if (state.ws) state.ws.close();
+  if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
+  state.stream = null;
+  $("camera").srcObject = null;
+  $("start").disabled = false;
+  $("stop").disabled = true;
+  $("status").textContent = "camera off";
+}
+
+$("start").onclick = start;
+$("stop").onclick = stop;
+$("fps").onchange = () => state.running && schedule();
+state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), state.session, (m) => {
+  if (m.type === "error") MT.show($("viewer-banner"), "3D view: " + m.detail);
+});

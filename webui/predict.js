@@ -1,0 +1,320 @@
+// The Predict page: upload (or a sample) -> job progress -> the result, in sync with the video.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const VIDEO_EXT = /\.(mp4|m4v|mov|webm|mkv|avi|mpe?g|ogv|wmv|flv|3gp|ts)$/i;
+const FINGER_COLOURS = ["#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
+const FPS = 30;
+
+const state = { job: null, result: null, plot: null, viewer: null, useClock: false, clockT: 0, clockPlaying: false,
+  lastSent: null, duration: 0, events: null };
+window.mtnet = state; // the browser tests read this
+
+function fail(text) {
+  MT.show($("error"), text);
+}
+function clearError() {
+  MT.hide($("error"));
+}
+
+// ------------------------------------------------------------------ choosing
+function setupChoose() {
+  const drop = $("drop"), input = $("file");
+  drop.onclick = () => input.click();
+  drop.onkeydown = (e) => { if (e.key === "Enter" || e.key === " ") input.click(); };
+  input.onchange = () => input.files[0] && choose(input.files[0], input.files[0].name);
+  drop.ondragover = (e) => { e.preventDefault(); drop.classList.add("over"); };
+  drop.ondragleave = () => drop.classList.remove("over");
+  drop.ondrop = (e) => {
+    e.preventDefault();
+    drop.classList.remove("over");
+    const f = e.dataTransfer.files[0];
+    if (f) choose(f, f.name);
+  };
+  MT.getJSON("/static/samples/samples.json").then((s) => {
+    for (const clip of s.clips) {
+      const b = document.createElement("button");
+      b.className = "secondary";
+      b.textContent = `${clip.title} (${clip.duration_s} s)`;
+      b.onclick = async () => {
+        clearError();
+        const resp = await fetch("/static/samples/" + clip.file);
+        if (!resp.ok) return fail("The sample clip is missing from the server's files.");
+        choose(await resp.blob(), clip.file);
+      };
+      $("samples").appendChild(b);
+    }
+  }).catch((e) => fail(e.message));
+}
+
+function choose(file, name) {
+  clearError();
+  const looksLikeVideo = (file.type && file.type.startsWith("video/")) || VIDEO_EXT.test(name || "");
+  if (!looksLikeVideo) {
+    return fail(`“${name}” is not a video (${file.type || "unknown type"}). Choose a video file: MP4, WebM, MOV, MKV or AVI.`);
+  }
+  upload(file, name);
+}
+
+function upload(file, name) {
+  $("upload-box").classList.remove("hidden");
+  $("upload-name").textContent = name;
+  $("upload-progress").value = 0;
+  $("job-line").classList.add("hidden");
+  $("job-progress").classList.add("hidden");
+  const form = new FormData();
+  form.append("file", file, name);
+  const th = $("threshold").value;
+  if (th !== "") form.append("reflex_threshold", th);
+  const xhr = new XMLHttpRequest();
+  xhr.open("POST", "/v1/videos");
+  xhr.upload.onprogress = (e) => { if (e.lengthComputable) $("upload-progress").value = e.loaded / e.total; };
+  xhr.onerror = () => fail("The upload failed: the server cannot be reached. Is `mtnet demo` still running? Try again.");
+  xhr.onload = async () => {
+    $("upload-progress").value = 1;
+    if (xhr.status !== 202) {
+      const resp = new Response(xhr.responseText, { status: xhr.status, statusText: xhr.statusText });
+      return fail(`The server did not take “${name}”: ${await MT.apiError(resp)}`);
+    }
+    follow(JSON.parse(xhr.responseText).id);
+  };
+  xhr.send(form);
+}
+
+// ------------------------------------------------------------------ progress
+function follow(jobId) {
+  $("job-line").classList.remove("hidden");
+  $("job-progress").classList.remove("hidden");
+  const es = new EventSource(`/v1/jobs/${jobId}/events`);
+  let finished = false;
+  const update = (ev) => {
+    const d = JSON.parse(ev.data);
+    if (d.progress !== undefined) $("job-progress").value = d.progress;
+    $("job-stage").textContent = d.stage || d.state || ev.type;
+    if (d.frames_done !== undefined) $("job-stage").textContent += ` (${d.frames_done} of ${d.frames} frames)`;
+  };
+  for (const t of ["queued", "running", "progress", "requeued"]) es.addEventListener(t, update);
+  es.addEventListener("done", (ev) => { finished = true; update(ev); es.close(); openJob(jobId); });
+  es.addEventListener("failed", (ev) => {
+    finished = true;
+    es.close();
+    fail("Processing failed: " + (JSON.parse(ev.data).error || "no reason given") + ". Try another video.");
+    listJobs();
+  });
+  es.addEventListener("deleted", () => { finished = true; es.close(); fail("The job was deleted before it finished."); });
+  es.onerror = () => {
+    if (finished) return;
+    // EventSource reconnects by itself (resuming after the last event); say so meanwhile
+    $("job-stage").textContent = "connection lost, reconnecting…";
+  };
+  listJobs();
+}
+
+// ------------------------------------------------------------------ results
+async function openJob(jobId) {
+  clearError();
+  let job;
+  try {
+    job = await MT.getJSON(`/v1/jobs/${jobId}`);
+  } catch (e) {
+    return fail(`That result cannot be shown: ${e.message}`);
+  }
+  if (job.state === "failed") return fail(`That job failed: ${job.error}. Try another video.`);
+  if (job.state !== "done") return follow(jobId);
+  let result;
+  try {
+    result = await MT.getJSON(`/v1/jobs/${jobId}/result?format=json`);
+  } catch (e) {
+    return fail(`The result cannot be read: ${e.message}`);
+  }
+  state.job = job;
+  state.result = result;
+  state.duration = result.meta.duration_s;
+  history.replaceState(null, "", `/?job=${jobId}`);
+  $("results").classList.remove("hidden");
+  $("result-title").textContent = `Result: ${job.filename || jobId} (${result.meta.frames} frames, ${result.meta.duration_s.toFixed(1)} s)`;
+  setupVideo(jobId);
+  if (!state.viewer) {
+    state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), MT.newSession(), (m) => {
+      if (m.type === "job") $("scale-max").textContent = `${m.scale_max} N`;
+      if (m.type === "error") MT.show($("viewer-banner"), "3D view: " + m.detail);
+    });
+  }
+  state.viewer.send({ type: "job", job: jobId });
+  state.viewer.send({ type: "arrows", mode: $("arrows").value });
+  state.lastSent = null;
+  drawPlot(result);
+  fillEvents(result.events);
+  for (const f of ["json", "npz", "csv"]) $(`dl-${f}`).href = `/v1/jobs/${jobId}/result?format=${f}`;
+  $("dl-html").href = `/v1/jobs/${jobId}/replay.html`;
+  $("permalink").href = `/?job=${jobId}`;
+  $("seek").max = state.duration;
+  listJobs();
+  $("results").scrollIntoView({ behavior: "smooth" });
+}
+
+function setupVideo(jobId) {
+  const v = $("video");
+  state.useClock = false;
+  MT.hide($("video-error"));
+  v.onerror = () => {
+    // a container or codec this browser does not play: the 3D view and curves still follow the slider
+    state.useClock = true;
+    MT.show($("video-error"), "This browser cannot play this video's format; the 3D view and the curves follow the Play button and the slider.", "info");
+  };
+  v.src = `/v1/jobs/${jobId}/video`;
+  v.load();
+}
+
+function currentTime() {
+  return state.useClock ? state.clockT : $("video").currentTime || 0;
+}
+function isPlaying() {
+  const v = $("video");
+  return state.useClock ? state.clockPlaying : !v.paused && !v.ended;
+}
+function seekTo(t) {
+  t = Math.max(0, Math.min(state.duration, t));
+  if (state.useClock) state.clockT = t;
+  else $("video").currentTime = t;
+}
+
+function setupControls() {
+  $("play").onclick = () => {
+    if (state.useClock) {
+      if (state.clockT >= state.duration) state.clockT = 0;
+      state.clockPlaying = !state.clockPlaying;
+    } else {
+      const v = $("video");
+      v.paused || v.ended ? v.play() : v.pause();
+    }
+  };
+  $("seek").oninput = (e) => seekTo(parseFloat(e.target.value));
+  $("arrows").onchange = (e) => state.viewer && state.viewer.send({ type: "arrows", mode: e.target.value });
+  let last = performance.now();
+  const tick = (now) => {
+    if (state.useClock && state.clockPlaying) {
+      state.clockT = Math.min(state.duration, state.clockT + (now - last) / 1000);
+      if (state.clockT >= state.duration) state.clockPlaying = false;
+    }
+    last = now;
+    if (state.result) {
+      const t = currentTime(), playing = isPlaying();
+      const key = `${Math.round(t * FPS)}:${playing}`;
+      if (key !== state.lastSent && state.viewer) {
+        state.viewer.send({ type: "time", t, playing });
+        state.lastSent = key;
+      }
+      $("clock").textContent = `${t.toFixed(2)} s`;
+      if (document.activeElement !== $("seek")) $("seek").value = t;
+      $("play").textContent = playing ? "Pause" : "Play";
+      moveCursor(t);
+    }
+    requestAnimationFrame(tick);
+  };
+  requestAnimationFrame(tick);
+}
+
+// ------------------------------------------------------------------ plot (uPlot)
+function drawPlot(r) {
+  const fingers = r.meta.fingers;
+  const data = [r.times, ...fingers.map((f) => r.finger_max[f]), r.motion];
+  const threshold = r.meta.reflex.threshold;
+  const events = r.events;
+  const series = [
+    { label: "time (s)", value: (u, v) => (v == null ? "" : v.toFixed(2)) },
+    ...fingers.map((f, i) => ({ label: f, stroke: FINGER_COLOURS[i % FINGER_COLOURS.length], width: 1.6, scale: "N",
+      value: (u, v) => (v == null ? "–" : v.toFixed(3) + " N") })),
+    { label: "motion", stroke: "#9aa3ad", width: 1, scale: "grey", value: (u, v) => (v == null ? "" : v.toFixed(1)) },
+  ];
+  const wrap = $("plotwrap");
+  if (state.plot) state.plot.destroy();
+  const opts = {
+    width: wrap.clientWidth || 800,
+    height: 260,
+    series,
+    scales: { x: { time: false }, N: { range: (u, lo, hi) => [0, Math.max(hi, threshold * 1.25)] }, grey: { range: (u, lo, hi) => [0, Math.max(hi, 1)] } },
+    axes: [
+      { label: "time (s)" },
+      { scale: "N", label: "force (N)" },
+      { scale: "grey", side: 1, label: "motion", grid: { show: false } },
+    ],
+    hooks: {
+      draw: [(u) => {
+        const ctx = u.ctx;
+        ctx.save();
+        // the reflex threshold
+        const y = u.valToPos(threshold, "N", true);
+        ctx.setLineDash([6, 4]);
+        ctx.strokeStyle = "#888";
+        ctx.beginPath(); ctx.moveTo(u.bbox.left, y); ctx.lineTo(u.bbox.left + u.bbox.width, y); ctx.stroke();
+        ctx.setLineDash([]);
+        // reflex events: a red tick at the top, labelled with the finger
+        ctx.fillStyle = "#d12"; ctx.strokeStyle = "#d12"; ctx.font = `${11 * devicePixelRatio}px sans-serif`;
+        for (const e of events) {
+          const x = u.valToPos(e.t, "x", true);
+          ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.globalAlpha = 0.35; ctx.stroke();
+          ctx.globalAlpha = 1; ctx.fillText(e.finger, x + 3, u.bbox.top + 12 * devicePixelRatio);
+        }
+        ctx.restore();
+      }],
+    },
+  };
+  state.plot = new uPlot(opts, data, $("plot"));
+  state.plot.over.addEventListener("click", (e) => {
+    const t = state.plot.posToVal(e.offsetX, "x");
+    seekTo(t);
+  });
+  window.onresize = () => state.plot && state.plot.setSize({ width: wrap.clientWidth, height: 260 });
+}
+
+function moveCursor(t) {
+  const u = state.plot;
+  if (!u) return;
+  const c = $("cursor");
+  const x = u.valToPos(t, "x");
+  c.style.left = `${u.over.offsetLeft + x}px`;
+  c.style.top = `${u.over.offsetTop}px`;
+  c.style.height = `${u.over.clientHeight}px`;
+}
+
+function fillEvents(events) {
+  const body = $("events").tBodies[0];
+  body.innerHTML = "";
+  $("no-events").classList.toggle("hidden", events.length > 0);
+  for (const e of events) {
+    const tr = body.insertRow();
+    for (const v of [e.t.toFixed(2), e.finger, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
+    tr.onclick = () => seekTo(Math.max(0, e.t - 0.3));
+  }
+}
+
+// ------------------------------------------------------------------ jobs
+async function listJobs() {
+  let list;
+  try {
+    list = await MT.getJSON("/v1/jobs?limit=15");
+  } catch (e) {
+    return; // the page's own error box speaks for the important failures
+  }
+  const body = $("jobs").tBodies[0];
+  body.innerHTML = "";
+  $("no-jobs").classList.toggle("hidden", list.jobs.length > 0);
+  for (const j of list.jobs) {
+    const tr = body.insertRow();
+    tr.insertCell().textContent = new Date(j.created * 1000).toLocaleString();
+    tr.insertCell().textContent = j.filename || j.id.slice(0, 8);
+    tr.insertCell().textContent = j.state === "failed" ? `failed: ${j.error}` : j.state === "running" ? `running ${Math.round(j.progress * 100)}%` : j.state;
+    const a = document.createElement("a");
+    a.href = `/?job=${j.id}`;
+    a.textContent = j.state === "done" ? "open" : "";
+    tr.insertCell().appendChild(a);
+    tr.onclick = (ev) => { if (j.state === "done") { ev.preventDefault(); openJob(j.id); } };
+  }
+}
+
+setupChoose();
+setupControls();
+listJobs();
+const wanted = new URLSearchParams(location.search).get("job");
+if (wanted) openJob(wanted);
