@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from mtnet.checkpoint import save_checkpoint
+from mtnet.data.augment import AugmentConfig, augment_run
 from mtnet.losses import AUX_LOSSES, LOSS_NAMES, LossConfig, mtnet_losses
 from mtnet.models.mtnet import MTNet, MTNetConfig
 
@@ -44,11 +45,13 @@ class TrainConfig:
     threads: int | None = None
     model: MTNetConfig = field(default_factory=MTNetConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)  # of training runs (mtnet/data/augment.py)
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["model"] = self.model.to_dict()
         d["loss"] = self.loss.to_dict()
+        d["augment"] = self.augment.to_dict()
         return d
 
     @classmethod
@@ -56,7 +59,8 @@ class TrainConfig:
         d = dict(d)
         model = MTNetConfig.from_dict(d.pop("model", {}))
         loss = LossConfig(**d.pop("loss", {}))
-        return cls(model=model, loss=loss, **d)
+        augment = AugmentConfig(**d.pop("augment", {}))
+        return cls(model=model, loss=loss, augment=augment, **d)
 
 
 def preset(name: str) -> TrainConfig:
@@ -88,8 +92,9 @@ def seed_everything(seed: int) -> None:
 class RunSampler:
     """Draws runs of consecutive windows from a :class:`WindowDataset`."""
 
-    def __init__(self, dataset, run_length: int, contact_fraction: float, seed: int):
+    def __init__(self, dataset, run_length: int, contact_fraction: float, seed: int, augment: AugmentConfig | None = None):
         self.ds = dataset
+        self.augment = augment if augment is not None and augment.enabled else None
         self.length = run_length
         self.starts = dataset.run_starts(run_length)
         if len(self.starts) == 0:
@@ -105,7 +110,8 @@ class RunSampler:
         runs = []
         for _ in range(n_runs):
             pool = self.contact_starts if self.rng.random() < self.contact_fraction else self.starts
-            runs.append(self.ds.run(int(pool[self.rng.integers(len(pool))]), self.length))
+            run = self.ds.run(int(pool[self.rng.integers(len(pool))]), self.length)
+            runs.append(augment_run(run, self.rng, self.augment) if self.augment else run)
         return {k: torch.stack([r[k] for r in runs]) for k in runs[0]}
 
 
@@ -203,7 +209,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
     model = MTNet(hand, cfg.model)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank)
+    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
     start = 0
     if resume and (out / "state.pt").exists():
         start = load_training_state(out, model, optimiser, sampler)
