@@ -26,7 +26,7 @@ LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-C
 def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.metrics import MetricAccumulator
+    from mtnet.metrics import MetricAccumulator, contact_errors, sensor_contact
     from mtnet.predict import Predictor
 
     data = Path(data)
@@ -39,6 +39,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         raise ValueError(f"{data}: no episodes in split {split!r}")
     threshold = 0.05
     acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
+    errors: dict[str, int] = {}
     shown = []
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
@@ -49,6 +50,8 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         acc["all"].add_episode(pred.forces, true)
         acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
         acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
+        found = contact_errors(*(sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true)))
+        errors = {key: errors.get(key, 0) + v for key, v in found.items()}
         if figures is not None and len(shown) < n_figures and ep.contact.any():
             shown.append((e, ep, pred))
     overall = acc["all"].result()
@@ -61,6 +64,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "overall": overall,
         "seen_objects": acc["seen"].result(),
         "unseen_objects": acc["unseen"].result(),
+        "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
         "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
@@ -96,6 +100,16 @@ def markdown_table(result: dict) -> str:
         rows.append(f"| {name} | {r.get('episodes', '')} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
     rows.append("| paper, aligned MTNet (its real data) | | " + " | ".join(fmt_v(PAPER_ALIGNED[m]) for m in METRICS) + " |")
     lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`.", "", *rows, ""]
+    err = result.get("contact_errors")
+    if err and err.get("segments"):
+        lines += [
+            f"Touches found: {err['segments_detected']} of {err['segments']} true contact segments "
+            f"({100 * err['detection_rate']:.0f} %) overlap a predicted contact of the same sensor. "
+            f"False-positive sensor-frames: {err['fp_timing']} timing (right sensor, within 3 frames), "
+            f"{err['fp_wrong_sensor']} wrong sensor (during another sensor's touch), {err['fp_no_touch']} with no touch near; "
+            f"{err['tp_frames']} sensor-frames right, {err['fn_frames']} missed.",
+            "",
+        ]
     lines += ["Per sensor:", "", "| sensor | " + " | ".join(LABELS[m] for m in METRICS) + " |", "|---|" + "---|" * len(METRICS)]
     for name, r in result["per_sensor"].items():
         lines.append(f"| {name} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")

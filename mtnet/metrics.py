@@ -438,6 +438,43 @@ def w_f1(pred_forces, true_forces, taxel_sensor, threshold=DEFAULT_THRESHOLD, to
 # ----------------------------------------------------------------------------
 
 
+def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance: int = DEFAULT_TOLERANCE) -> dict[str, int]:
+    """Where one episode's contact errors are (a diagnostic, not one of the five metrics).
+
+    ``pred_contact``, ``true_contact``: ``(T, S)`` bool. Returns counts:
+    ``segments`` (runs of true contact of one sensor) and ``segments_detected``
+    (those that any predicted contact of the same sensor overlaps);
+    ``tp_frames`` (sensor-frames right); the false-positive sensor-frames split
+    three ways: ``fp_timing`` (the right sensor within ``tolerance`` frames of a
+    true contact: a boundary off), ``fp_wrong_sensor`` (while another sensor is
+    touched, within ``tolerance``: the touch seen, the sensor wrong) and
+    ``fp_no_touch`` (no sensor touched near that frame); ``fn_frames``.
+    """
+    from scipy import ndimage
+
+    pc, gc = np.asarray(pred_contact, bool), np.asarray(true_contact, bool)
+    if pc.shape != gc.shape or pc.ndim != 2:
+        raise ValueError(f"contact maps must be the same (T, S) shape; got {pc.shape} and {gc.shape}")
+    segments = detected = 0
+    for s in range(gc.shape[1]):
+        labels, n = ndimage.label(gc[:, s])
+        segments += n
+        detected += len(np.setdiff1d(np.unique(labels[pc[:, s]]), [0]))
+    span = np.ones((2 * tolerance + 1, 1), bool)
+    near_same = ndimage.binary_dilation(gc, structure=span) if gc.any() else np.zeros_like(gc)
+    near_any = np.repeat(near_same.any(axis=1, keepdims=True), gc.shape[1], axis=1)
+    fp = pc & ~gc
+    return {
+        "segments": int(segments),
+        "segments_detected": int(detected),
+        "tp_frames": int((pc & gc).sum()),
+        "fp_timing": int((fp & near_same).sum()),
+        "fp_wrong_sensor": int((fp & ~near_same & near_any).sum()),
+        "fp_no_touch": int((fp & ~near_any).sum()),
+        "fn_frames": int((gc & ~pc).sum()),
+    }
+
+
 class MetricAccumulator:
     """Accumulate the five section-7 metrics over a split, one episode at a time.
 

@@ -363,3 +363,20 @@ def test_shape_checks():
         acc.add_episode(np.zeros((3, 4, 3)), np.zeros((4, 4, 3)))
     with pytest.raises(ValueError):
         MetricAccumulator(TS, window=4)
+
+
+def test_contact_errors_sorts_false_positives_by_kind():
+    from mtnet.metrics import contact_errors
+
+    g = np.zeros((20, 3), bool)
+    g[5:10, 0] = True  # one touch of sensor 0
+    g[15:17, 1] = True  # a second touch, of sensor 1, never predicted
+    p = np.zeros_like(g)
+    p[7:12, 0] = True  # sensor 0 found, ends 2 frames late: 2 timing FPs
+    p[6:8, 2] = True  # sensor 2 during sensor 0's touch: 2 wrong-sensor FPs
+    p[0:2, 1] = True  # nothing touched near frames 0-1: 2 no-touch FPs
+    e = contact_errors(p, g, tolerance=3)
+    assert e == {"segments": 2, "segments_detected": 1, "tp_frames": 3, "fp_timing": 2,
+                 "fp_wrong_sensor": 2, "fp_no_touch": 2, "fn_frames": 4}
+    with pytest.raises(ValueError, match="same"):
+        contact_errors(p[:, :2], g)

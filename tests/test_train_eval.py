@@ -10,8 +10,10 @@ import pytest
 import torch
 
 from mtnet.checkpoint import load_checkpoint, read_info
+from mtnet.data import format as fmt
 from mtnet.evaluate import METRICS, evaluate, markdown_table
 from mtnet.losses import LOSS_NAMES
+from mtnet.metrics import sensor_contact
 from mtnet.models.mtnet import MTNetConfig
 from mtnet.train import TrainConfig, train
 
@@ -81,8 +83,17 @@ def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
         assert m in result and m in result["overall"]
     assert set(result["per_sensor"]) == set(json.loads((small_dataset / "dataset.json").read_text())["hand"]["sensor_names"])
     assert result["figures"] and all(os.path.exists(p) for p in result["figures"])
+    err = result["contact_errors"]
+    assert err["segments"] > 0 and 0 <= err["segments_detected"] <= err["segments"]
+    hand = fmt.load_hand(small_dataset)
+    true_contact_frames = 0
+    for e in fmt.read_manifest(small_dataset)["episodes"]:
+        if e["split"] == "train":
+            forces = fmt.read_episode(small_dataset / e["file"], fmt.hand_sizes(hand)).forces[4:]
+            true_contact_frames += int(sensor_contact(forces, hand.taxel_sensor, 0.05, hand.n_sensors).sum())
+    assert err["tp_frames"] + err["fn_frames"] == true_contact_frames
     table = markdown_table(result)
-    assert "T-IoU" in table and "paper" in table
+    assert "T-IoU" in table and "paper" in table and "Touches found" in table
 
 
 def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
