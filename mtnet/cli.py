@@ -264,10 +264,12 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
 
 
 @main.command("demo")
-@click.option("--host", default="127.0.0.1", show_default=True, help="Interface to bind; off loopback a token is made (or give --token).")
-@click.option("--port", default=8000, show_default=True, type=int)
-@click.option("--token", default=None, help="Access token [default: none on loopback; off loopback one kept in DATA/demo-token].")
-@click.option("--data-dir", default=Path("server-data"), show_default=True, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database.")
+# No option defaults here: unset, the server's settings decide (MTNET_HOST, MTNET_TOKEN, ... then
+# the defaults), as for `mtnet serve`; the container configures the demo that way.
+@click.option("--host", default=None, help="Interface to bind [default: MTNET_HOST, or 127.0.0.1]; off loopback a token is made (or give --token).")
+@click.option("--port", default=None, type=int, help="Port [default: MTNET_PORT, or 8000].")
+@click.option("--token", default=None, help="Access token [default: MTNET_TOKEN; else none on loopback, and off loopback one kept in DATA/demo-token].")
+@click.option("--data-dir", default=None, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database [default: MTNET_DATA_DIR, or ./server-data].")
 @click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="MTNet run directory [default: the shipped demo model].")
 @click.option("--open/--no-browser", "open_browser", default=None, help="Open the page in a browser [default: only when a display is present].")
 @click.option("--log-level", default="warning", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
@@ -282,9 +284,10 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
         from server.settings import is_loopback, load_settings
     except ImportError as exc:
         raise click.ClickException(f"the demo needs the server's dependencies ({exc.name} is missing): pip install -e .") from None
-    if token is None and not is_loopback(host):
-        token = demo_token(data_dir)  # the same token after a restart: shared links keep working
     settings = load_settings(None, host=host, port=port, token=token, data_dir=data_dir, checkpoint=checkpoint)
+    if settings.token is None and not is_loopback(settings.host):
+        # the same token after a restart: shared links keep working
+        settings = settings.model_copy(update={"token": demo_token(settings.data_dir)})
     if settings.checkpoint is None:
         from mtnet.predict import demo_checkpoint
 
