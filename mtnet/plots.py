@@ -8,13 +8,14 @@ import numpy as np
 
 
 def plot_losses(csv_path: str | Path, png_path: str | Path, title: str = "MTNet training losses", smooth: int = 25) -> Path:
-    """The paper's Fig. S4: one panel per loss, raw (faint) and smoothed."""
+    """The paper's Fig. S4: one panel per loss, raw (faint) and smoothed;
+    then the auxiliary losses (not the paper's) and the weighted total."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mtnet.losses import GROUPS, LOSS_NAMES
+    from mtnet.losses import AUX_LOSSES, GROUPS, LOSS_NAMES
 
     import csv
 
@@ -23,10 +24,17 @@ def plot_losses(csv_path: str | Path, png_path: str | Path, title: str = "MTNet 
     steps = np.array([int(r["step"]) for r in rows])
     group_of = {n: g for g, names in GROUPS.items() for n in names}
     colours = {"reconstruction": "tab:blue", "distribution": "tab:purple", "representational": "tab:green", "relational": "tab:orange"}
-    fig, axes = plt.subplots(3, 4, figsize=(16, 9.5))
-    for ax, name in zip(axes.flat, (*LOSS_NAMES, "total")):
+    panels = (*LOSS_NAMES, *AUX_LOSSES, "total")
+    cols = 5
+    fig, axes = plt.subplots(-(-len(panels) // cols), cols, figsize=(19, 9.5))
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, panels):
         values = np.array([float(r[name]) if r.get(name) not in (None, "") else np.nan for r in rows])
-        ax.set_title(f"{LOSS_NAMES.index(name) + 1}. {name}" if name in LOSS_NAMES else "weighted total", fontsize=10)
+        if name in LOSS_NAMES:
+            ax.set_title(f"{LOSS_NAMES.index(name) + 1}. {name}", fontsize=10)
+        else:
+            ax.set_title("weighted total" if name == "total" else f"auxiliary: {name}", fontsize=10)
         if np.isfinite(values).any():
             colour = colours.get(group_of.get(name, ""), "black")
             ax.plot(steps, values, color=colour, alpha=0.25, lw=0.8)
