@@ -5,6 +5,7 @@ const $ = (id) => document.getElementById(id);
 const state = { ws: null, stream: null, timer: null, inflight: 0, sent: new Map(), fingers: [], predictions: 0,
   latencies: [], rateWindow: [], running: false, viewer: null, session: MT.newSession(), lastEvents: [] };
 window.mtnet = state; // the browser tests read this
+const LIVE_SCALE_N = 0.25; // the bars' and the 3D colour scale's top (server/viewer/bridge.py)
 const MAX_INFLIGHT = 2; // frames waiting for their answer at most: a slow server gets fewer frames, never a queue
 
 function fail(text) {
@@ -13,6 +14,7 @@ function fail(text) {
 
 async function start() {
   MT.hide($("error"));
+  state.stopping = false;
   if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
     return fail(window.isSecureContext
       ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or upload a video on the Predict page."
@@ -52,6 +54,7 @@ function connect() {
   ws.onclose = (ev) => {
     const wasRunning = state.running;
     stopFrames();
+    if (ws !== state.ws || state.stopping) return; // stopped on purpose, or an older socket
     if (ev.code === 1008) return fail("The server refused the stream: its access token is missing or wrong. Open the share link printed by `mtnet demo`.");
     if (wasRunning && state.stream) {
       fail("The connection to the server was lost. Press Start to try again (is `mtnet demo` still running?).");
@@ -99,14 +102,14 @@ function onMessage(m) {
   for (const e of m.events) {
     state.lastEvents.push({ ...e, at: now });
     const tr = $("events").tBodies[0].insertRow(0);
-    for (const v of [e.t.toFixed(2), e.finger, e.force.toFixed(3)]) tr.insertCell().textContent = v;
+    for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3)]) tr.insertCell().textContent = v;
   }
   state.lastEvents = state.lastEvents.filter((e) => now - e.at < 400);
   for (const f of state.fingers) {
     const v = m.finger_max[f];
     const fill = document.getElementById(`bar-${f}`);
-    fill.style.width = `${Math.min(100, (v / 0.5) * 100)}%`;
-    fill.classList.toggle("flick", state.lastEvents.some((e) => e.finger === f));
+    fill.style.width = `${Math.min(100, (v / LIVE_SCALE_N) * 100)}%`;
+    fill.classList.toggle("flick", state.lastEvents.some((e) => e.finger_name === f));
     document.getElementById(`val-${f}`).textContent = `${v.toFixed(3)} N`;
   }
 }
@@ -149,6 +152,7 @@ function stopFrames() {
 
 function stop() {
   stopFrames();
+  state.stopping = true;
   if (state.ws) state.ws.close();
   if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
   state.stream = null;

@@ -59,6 +59,7 @@ function choose(file, name) {
 function upload(file, name) {
   $("upload-box").classList.remove("hidden");
   $("upload-name").textContent = name;
+  $("upload-verb").textContent = "Uploading";
   $("upload-progress").value = 0;
   $("job-line").classList.add("hidden");
   $("job-progress").classList.add("hidden");
@@ -72,6 +73,7 @@ function upload(file, name) {
   xhr.onerror = () => fail("The upload failed: the server cannot be reached. Is `mtnet demo` still running? Try again.");
   xhr.onload = async () => {
     $("upload-progress").value = 1;
+    $("upload-verb").textContent = "Uploaded";
     if (xhr.status !== 202) {
       const resp = new Response(xhr.responseText, { status: xhr.status, statusText: xhr.statusText });
       return fail(`The server did not take “${name}”: ${await MT.apiError(resp)}`);
@@ -252,9 +254,9 @@ function drawPlot(r) {
         // reflex events: a red tick at the top, labelled with the finger
         ctx.fillStyle = "#d12"; ctx.strokeStyle = "#d12"; ctx.font = `${11 * devicePixelRatio}px sans-serif`;
         for (const e of events) {
-          const x = u.valToPos(e.t, "x", true);
+          const x = u.valToPos(e.time, "x", true);
           ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.globalAlpha = 0.35; ctx.stroke();
-          ctx.globalAlpha = 1; ctx.fillText(e.finger, x + 3, u.bbox.top + 12 * devicePixelRatio);
+          ctx.globalAlpha = 1; ctx.fillText(e.finger_name, x + 3, u.bbox.top + 12 * devicePixelRatio);
         }
         ctx.restore();
       }],
@@ -284,8 +286,8 @@ function fillEvents(events) {
   $("no-events").classList.toggle("hidden", events.length > 0);
   for (const e of events) {
     const tr = body.insertRow();
-    for (const v of [e.t.toFixed(2), e.finger, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
-    tr.onclick = () => seekTo(Math.max(0, e.t - 0.3));
+    for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
+    tr.onclick = () => seekTo(Math.max(0, e.time - 0.3));
   }
 }
 

@@ -32,7 +32,7 @@ log = logging.getLogger("server.viewer")
 FPS = 30.0
 MAX_SESSIONS = 256
 CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (float16 forces: ~7 kB a frame)
-LIVE_SCALE_N = 0.5
+LIVE_SCALE_N = 0.25  # the colour scale's top on the Live page (the page's bars use the same)
 EXPORT_MAX_FRAMES = 900  # a standalone replay holds at most this many frames (~8 kB each); longer results are strided
 ARROW_MODES = ("off", "top", "all")
 
@@ -238,7 +238,7 @@ class Viewer:
         if s is None or s.view is None:
             return
         s.job = None
-        s.live_events = [e for e in s.live_events + list(events) if t - float(e["t"]) < 1.0]
+        s.live_events = [e for e in s.live_events + list(events) if t - float(e["time"]) < 1.0]
         n = self.geom.hand.n_taxels
         mag = np.full(n, np.nan, np.float32) if forces is None else np.linalg.norm(forces, axis=-1)
         s.view.show(mag, flick_amounts(s.live_events, self.geom.hand.fingers, t), forces,

@@ -28,18 +28,17 @@ CENTRE = np.array([0.0, 0.1, 0.0])  # metres, hand frame: about the middle of th
 FLICK_S = 0.35  # a flick: the finger curls and comes back within this time
 # joint angle (rad) added at the peak of a flick, by the joint's segment
 FLICK_RAD = {"proximal": 0.9, "middle": 0.7, "distal": 0.5}
-COLORMAP = "inferno"
+COLORMAP = "YlOrRd"  # pale yellow (no force) to dark red: untouched taxels still show on the dark pads
 ARROWS_TOP = 24  # while playing, arrows for this many strongest taxels (all of them cost ~9x a colour update)
 ARROW_MIN_N = 0.02  # no arrow below this force
 ARROW_LEN_PER_N = 0.25  # scene units per newton
 
 
 def colour_lut(name: str = COLORMAP) -> np.ndarray:
-    """(256, 3) uint8, from matplotlib's colour map (dark: no force)."""
+    """(256, 3) uint8, from matplotlib's colour map (index 0: no force)."""
     from matplotlib import colormaps
 
-    # start a little above black so an untouched taxel still shows on the dark hand
-    return (colormaps[name](np.linspace(0.08, 1.0, 256))[:, :3] * 255).round().astype(np.uint8)
+    return (colormaps[name](np.linspace(0.0, 1.0, 256))[:, :3] * 255).round().astype(np.uint8)
 
 
 LUT = colour_lut()
@@ -52,11 +51,11 @@ def colours(magnitude: np.ndarray, scale_max: float) -> np.ndarray:
     out = LUT[idx]
     if np.isnan(m).any():
         out = out.copy()
-        out[np.isnan(m)] = (90, 90, 90)
+        out[np.isnan(m)] = (150, 150, 150)
     return out
 
 
-def nice_scale(peak: float, floor: float = 0.5) -> float:
+def nice_scale(peak: float, floor: float = 0.1) -> float:
     """The colour scale's top: the peak rounded up to 1, 2 or 5 x 10^k, at least ``floor`` N."""
     peak = max(float(peak), floor)
     e = 10 ** math.floor(math.log10(peak))
@@ -66,19 +65,21 @@ def nice_scale(peak: float, floor: float = 0.5) -> float:
     return 10 * e
 
 
-def colourbar_image(scale_max: float, height: int = 256, width: int = 150) -> np.ndarray:
+def colourbar_image(scale_max: float, height: int = 480, width: int = 250) -> np.ndarray:
     """An RGB image of the colour scale with its ticks in newtons (drawn with OpenCV)."""
     import cv2
 
-    img = np.full((height + 40, width, 3), 255, np.uint8)
+    top = 50
+    img = np.full((height + top + 20, width, 3), 255, np.uint8)
     bar = LUT[np.linspace(255, 0, height).astype(int)]  # top = strongest
-    img[20 : 20 + height, 10:40] = bar[:, None, :]
+    img[top : top + height, 16:70] = bar[:, None, :]
+    cv2.rectangle(img, (16, top), (70, top + height - 1), (90, 90, 90), 1)
     for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
-        y = int(20 + (1 - frac) * (height - 1))
-        cv2.line(img, (40, y), (48, y), (0, 0, 0), 1)
-        cv2.putText(img, f"{frac * scale_max:.2g} N", (52, y + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, "|force|", (8, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    return img
+        y = int(top + (1 - frac) * (height - 1))
+        cv2.line(img, (70, y), (84, y), (0, 0, 0), 2)
+        cv2.putText(img, f"{frac * scale_max:.2g} N", (90, y + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 0, 0), 2, cv2.LINE_AA)
+    cv2.putText(img, "force", (14, 34), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (0, 0, 0), 2, cv2.LINE_AA)
+    return np.ascontiguousarray(img[::-1])  # viser draws an image's first row at the bottom of its plane (with +y up)
 
 
 @dataclass
@@ -139,11 +140,11 @@ def flick_amounts(events: list[dict], fingers: list[str], t: float) -> np.ndarra
 
     A flick is a half sine over ``FLICK_S`` from the event's time."""
     out = np.zeros(len(fingers))
-    index = {f: i for i, f in enumerate(fingers)}
-    for e in events:
-        dt = t - float(e["t"])
-        if 0.0 <= dt < FLICK_S and e["finger"] in index:
-            out[index[e["finger"]]] = max(out[index[e["finger"]]], math.sin(math.pi * dt / FLICK_S))
+    for e in events:  # FlickEvent.to_dict(): time, frame, finger (index), finger_name, force, peak
+        dt = t - float(e["time"])
+        f = int(e["finger"])
+        if 0.0 <= dt < FLICK_S and 0 <= f < len(out):
+            out[f] = max(out[f], math.sin(math.pi * dt / FLICK_S))
     return out
 
 
@@ -160,7 +161,7 @@ class HandView:
     frame; it sends only what changed (a colour update is ~3.6 kB for 1,140 taxels).
     """
 
-    def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.012):
+    def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.008):
         self.scene, self.geom, self.scale_max = scene, geom, scale_max
         n_f = geom.hand.n_fingers
         self._flick = np.zeros(n_f)
@@ -178,8 +179,8 @@ class HandView:
             point_size=point_size, point_shape="circle", point_shading="flat", precision="float32",
         )  # fmt: skip
         self.arrows = None
-        self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.55, render_height=1.06,
-                                      format="png", position=(-1.3, 0.3, 0.0))  # fmt: skip
+        self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.5, render_height=1.1,
+                                      format="png", position=(-1.3, 0.2, 0.0))  # fmt: skip
         self._last_colours: np.ndarray | None = None
 
     def set_scale(self, scale_max: float) -> None:

@@ -1,0 +1,160 @@
+"""The demo's server side without a browser: pages and static files, the token cookie, the viewer's
+control protocol, the viser proxy's handshake, the standalone replay, and the scene's colours and flicks."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import numpy as np
+import pytest
+import websockets.sync.client as ws_client
+from helpers import write_mp4
+from server_helpers import Server, frames, make_checkpoint, wait_for
+
+TOKEN = "webui-token-1"
+
+
+@pytest.fixture(scope="module")
+def checkpoint(robot_hand, tmp_path_factory):
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "run", robot_hand)
+
+
+@pytest.fixture(scope="module")
+def server(checkpoint, tmp_path_factory):
+    s = Server(tmp_path_factory.mktemp("webui") / "data", checkpoint, token=TOKEN).start()
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def done_job(client, tmp_path_factory):
+    video = write_mp4(tmp_path_factory.mktemp("v") / "clip.mp4", frames(40), fps=30, lossless=True)
+    with open(video, "rb") as fh:
+        r = client.post("/v1/videos", files={"file": ("clip.mp4", fh, "video/mp4")}, data={"reflex_threshold": "0.01"})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    wait_for(lambda: client.get(f"/v1/jobs/{job_id}").json()["state"] in ("done", "failed"), "the job finishes")
+    assert client.get(f"/v1/jobs/{job_id}").json()["state"] == "done"
+    return job_id
+
+
+def _ws(server, path, **kw):
+    return ws_client.connect(server.url.replace("http", "ws") + path, open_timeout=30, **kw)
+
+
+# ----------------------------------------------------------------------------- pages and the token
+def test_pages_need_the_token_and_a_browser_gets_it_as_a_cookie(server):
+    bare = httpx.Client(base_url=server.url, timeout=30)
+    r = bare.get("/", headers={"Accept": "text/html"})
+    assert r.status_code == 401 and r.headers["content-type"].startswith("text/html")
+    assert "needs its access token" in r.text and "mtnet demo" in r.text
+    assert bare.get("/v1/jobs").json()["detail"].startswith("this server requires a token")
+    assert "The token in this link is wrong" in bare.get("/?token=nope", headers={"Accept": "text/html"}).text
+    r = bare.get(f"/?token={TOKEN}")
+    assert r.status_code == 200 and "<title>Mirror Touch: predict</title>" in r.text
+    cookie = r.headers["set-cookie"]
+    assert cookie.startswith(f"mtnet_token={TOKEN};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    # the cookie alone opens everything a page asks for: sub-requests, the Live page, the viser client
+    jar = httpx.Client(base_url=server.url, timeout=30, cookies={"mtnet_token": TOKEN})
+    for path in ("/live", "/static/predict.js", "/static/vendor/uPlot.iife.min.js", "/static/samples/samples.json",
+                 "/v1/jobs", "/viewer/s/abcdefgh12/"):  # fmt: skip
+        assert jar.get(path).status_code == 200, path
+    assert "set-cookie" not in jar.get("/live").headers  # set only from ?token=
+    assert httpx.get(server.url + "/live", cookies={"mtnet_token": "wrong"}).status_code == 401
+
+
+def test_the_samples_listed_are_there(server):
+    c = httpx.Client(base_url=server.url, headers=server.headers, timeout=30)
+    clips = c.get("/static/samples/samples.json").json()["clips"]
+    assert len(clips) >= 1
+    for clip in clips:
+        r = c.get("/static/samples/" + clip["file"])
+        assert r.status_code == 200 and r.content[4:8] == b"ftyp" and len(r.content) < 200_000
+
+
+def test_websockets_without_the_token_are_refused(server):
+    for path in ("/viewer/control/abcdefgh12", "/viewer/s/abcdefgh12", "/v1/stream"):
+        with _ws(server, path) as w:
+            assert json.loads(w.recv())["status"] == 401
+            with pytest.raises(Exception):  # noqa: B017 - closed with 1008
+                w.recv()
+
+
+def test_the_viser_proxy_speaks_viser_and_needs_its_subprotocol(server):
+    import viser
+
+    cookie = {"Cookie": f"mtnet_token={TOKEN}"}
+    with _ws(server, "/viewer/s/abcdefgh12", additional_headers=cookie, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as w:
+        assert w.subprotocol == f"viser-v{viser.__version__}"
+        assert len(w.recv(timeout=30)) > 0  # viser's first messages (the scene) arrive through the proxy
+    with _ws(server, "/viewer/s/abcdefgh12", additional_headers=cookie, subprotocols=["viser-v0.0.0"]) as w:
+        with pytest.raises(Exception):  # noqa: B017 - viser closes a version mismatch (1002)
+            while True:
+                w.recv(timeout=30)
+
+
+# ----------------------------------------------------------------------------- playback control
+def test_control_messages_and_their_errors(server, done_job):
+    with _ws(server, "/viewer/control/abcdefgh34", additional_headers={"Authorization": f"Bearer {TOKEN}"}) as w:
+        w.send(json.dumps({"type": "job", "job": done_job}))
+        m = json.loads(w.recv(timeout=60))
+        assert m["type"] == "job" and m["frames"] == 40 and m["scale_max"] > 0
+        w.send(json.dumps({"type": "time", "t": 0.5, "playing": True}))  # no answer: a fire-and-forget update
+        w.send(json.dumps({"type": "arrows", "mode": "top"}))
+        assert json.loads(w.recv(timeout=30)) == {"type": "arrows", "mode": "top"}
+        for bad, words in [({"type": "job", "job": "nope"}, "no job"), ({"type": "time", "t": -1}, "seconds"),
+                           ({"type": "arrows", "mode": "sideways"}, "arrows must be"), ({"type": "dance"}, "unknown"),
+                           ("not json", "JSON")]:  # fmt: skip
+            w.send(bad if isinstance(bad, str) else json.dumps(bad))
+            m = json.loads(w.recv(timeout=30))
+            assert m["type"] == "error" and words in m["detail"], m
+
+
+def test_job_video_and_standalone_replay(server, done_job):
+    c = httpx.Client(base_url=server.url, headers=server.headers, timeout=120)
+    v = c.get(f"/v1/jobs/{done_job}/video")
+    assert v.status_code == 200 and v.headers["content-type"] == "video/mp4"
+    part = c.get(f"/v1/jobs/{done_job}/video", headers={"Range": "bytes=0-99"})
+    assert part.status_code == 206 and len(part.content) == 100  # the browser can seek
+    r = c.get(f"/v1/jobs/{done_job}/replay.html")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert "attachment" in r.headers["content-disposition"]
+    html = r.text
+    assert html.lstrip().lower().startswith("<!doctype html") and len(html) > 500_000  # viser's client + the recording
+    assert 'src="http' not in html and "href=\"http" not in html  # no script or style to fetch at play time
+    assert c.get("/v1/jobs/nope/replay.html").status_code == 404
+    assert c.get("/v1/jobs/nope/video").status_code == 404
+
+
+# ----------------------------------------------------------------------------- the scene itself
+def test_colours_scale_and_flicks(robot_hand):
+    from server.viewer.scene import LUT, HandGeometry, colours, flick_amounts, nice_scale, world_forces
+
+    c = colours(np.array([0.0, 0.25, 0.5, 2.0, np.nan]), 0.5)
+    assert (c[0] == LUT[0]).all() and (c[2] == LUT[255]).all() and (c[3] == LUT[255]).all()
+    assert (c[4] == 150).all()  # no prediction: grey
+    assert LUT[0].sum() > LUT[255].sum()  # pale for no force, dark red for the most
+    assert [nice_scale(x) for x in (0.0, 0.11, 0.3, 0.7, 3.2)] == [0.1, 0.2, 0.5, 1.0, 5.0]
+    ev = [{"time": 1.0, "finger": 2, "finger_name": "ring", "force": 0.3, "peak": 0.4}]
+    assert flick_amounts(ev, robot_hand.fingers, 0.9).tolist() == [0, 0, 0, 0]
+    mid = flick_amounts(ev, robot_hand.fingers, 1.0 + 0.35 / 2)
+    assert mid[2] == pytest.approx(1.0) and mid[[0, 1, 3]].tolist() == [0, 0, 0]
+    geom = HandGeometry(robot_hand)
+    rest = geom.link_poses(geom.pose(np.zeros(4)))
+    flicked = geom.link_poses(geom.pose(mid))
+    moved = {k for k in rest if not np.allclose(rest[k][1], flicked[k][1]) or not np.allclose(rest[k][0], flicked[k][0])}
+    assert moved and all(k.startswith("ring_") for k in moved)  # only the ring finger moves
+    f = world_forces(np.array([[1.0, 0.0, 0.0]]), robot_hand.taxel_normal[:1], robot_hand.taxel_shear_u[:1])
+    assert np.allclose(f, robot_hand.taxel_normal[:1])
+
+
+def test_demo_token_is_kept_and_urls_carry_it(tmp_path):
+    from server.demo import demo_token, demo_urls
+
+    t1 = demo_token(tmp_path)
+    assert len(t1) >= 32 and demo_token(tmp_path) == t1
+    assert (tmp_path / "demo-token").stat().st_mode & 0o777 == 0o600
+    assert demo_urls("127.0.0.1", 8000, None) == [("Predict", "http://127.0.0.1:8000/"), ("Live", "http://127.0.0.1:8000/live")]
+    urls = dict(demo_urls("0.0.0.0", 8000, t1))
+    assert urls["Predict"] == f"http://127.0.0.1:8000/?token={t1}" and urls["Live"].endswith(f"/live?token={t1}")

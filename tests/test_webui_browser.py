@@ -1,0 +1,197 @@
+"""The demo pages in a real browser: ``mtnet demo`` with the shipped model, Debian's Chromium driven by
+Playwright (software WebGL: slow, so few and focused tests). Screenshots go to test-output/screenshots."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import numpy as np
+import pytest
+import websockets.sync.client as ws_client
+from browser_helpers import CHROMIUM, CHROMIUM_ARGS, Demo, dismiss_webgl_notice, shot
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
+THRESHOLD = 0.02  # N: the shipped model under-predicts force; a low reflex threshold makes sure events fire
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from pathlib import Path
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: run scripts/bootstrap.sh as root (it installs Debian's chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    d = Demo(tmp_path_factory.mktemp("demo") / "data").start()
+    yield d
+    d.stop()
+
+
+@pytest.fixture(scope="module")
+def sample_video(small_dataset, tmp_path_factory):
+    """A video the generator makes here: the small dataset's episodes one after the other."""
+    from mtnet.data import format as fmt
+    from mtnet.data.preview import write_mp4
+
+    manifest = fmt.read_manifest(small_dataset)
+    frames = np.concatenate([fmt.read_episode(small_dataset / e["file"]).frames for e in manifest["episodes"]])
+    path = tmp_path_factory.mktemp("video") / "generated.mp4"
+    write_mp4(path, frames)
+    return path
+
+
+def _page(browser, **kw):
+    # tall enough that the whole page is on screen: Chromium does not draw an off-screen WebGL iframe
+    page = browser.new_page(viewport={"width": 1280, "height": 2000}, **kw)
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    return page, errors
+
+
+TAXEL_COLOURS = """() => {
+  const w = document.getElementById('viewer').contentWindow;
+  const node = w.__viserSceneTree && w.__viserSceneTree.getState()['/taxels'];
+  if (!node) return null;
+  const c = node.message.props.colors;
+  let h = 0;
+  for (let i = 0; i < c.length; i++) h = (h * 31 + c[i]) % 1000000007;
+  return h;
+}"""
+
+
+def test_predict_page_upload_result_and_seek(browser, demo, sample_video):
+    page, errors = _page(browser)
+    page.goto(demo.urls["Predict"])
+    page.fill("#threshold", str(THRESHOLD))
+    page.set_input_files("#file", str(sample_video))
+    page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
+    # the scene holds the hand and its taxels (viser's scene-tree hook, inside the iframe)
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    nodes = page.evaluate("() => window.mtnet.viewer.sceneNodes()")
+    assert "/hand/palm" in nodes and "/legend" in nodes
+    assert sum(n.startswith("/hand/") for n in nodes) >= 10  # palm and every finger segment
+    n_points = page.evaluate("() => document.getElementById('viewer').contentWindow.__viserSceneTree.getState()['/taxels'].message.props.points.length")
+    assert n_points == 1140 * 3  # x, y, z of every taxel
+    # the plot: four finger curves and the motion curve
+    labels = page.evaluate("() => window.mtnet.plot.series.map(s => s.label)")
+    assert labels[1:] == ["index", "middle", "ring", "thumb", "motion"]
+    # the reflex events table fills, as the result says
+    result = page.evaluate("() => window.mtnet.result")
+    assert result["meta"]["reflex"]["threshold"] == THRESHOLD
+    assert len(result["events"]) > 0
+    assert page.locator("#events tbody tr").count() == len(result["events"])
+    # seeking the video changes the taxel colours: from a frame without prediction to the strongest one
+    fm = np.array([[0.0 if v is None else v for v in result["finger_max"][f]] for f in result["meta"]["fingers"]])
+    t_peak = float(result["times"][int(np.argmax(fm.max(axis=0)))])
+    page.evaluate("() => { const v = document.getElementById('video'); v.pause(); v.currentTime = 0; }")
+    page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== null", timeout=60_000)
+    page.wait_for_timeout(1500)
+    before = page.evaluate(TAXEL_COLOURS)
+    page.evaluate(f"() => {{ document.getElementById('video').currentTime = {t_peak}; }}")
+    page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== {before}", timeout=60_000)
+    # the link to the result, the downloads and the standalone replay
+    job = result["meta"]["job"]
+    assert page.get_attribute("#permalink", "href") == f"/?job={job}"
+    assert page.url.endswith(f"/?job={job}")
+    c = httpx.Client(base_url=demo.base, timeout=120)
+    assert c.get(page.get_attribute("#dl-csv", "href")).status_code == 200
+    html = c.get(page.get_attribute("#dl-html", "href"))
+    assert html.status_code == 200 and html.headers["content-type"].startswith("text/html")
+    page.wait_for_timeout(1500)
+    dismiss_webgl_notice(page)
+    shot(page, "predict-result")
+    assert errors == []
+    page.close()
+    # the standalone replay plays in the browser without the server: its scene holds the hand and the taxels
+    replay = sample_video.parent / "replay.html"
+    replay.write_bytes(html.content)
+    page, errors = _page(browser)
+    page.goto(replay.as_uri())
+    page.wait_for_function("() => window.__viserSceneTree && Object.keys(window.__viserSceneTree.getState()).includes('/taxels')", timeout=120_000)
+    assert "/hand/palm" in page.evaluate("() => Object.keys(window.__viserSceneTree.getState())")
+    page.wait_for_timeout(2000)
+    shot(page, "replay-export")
+    page.close()
+
+
+def test_predict_page_refuses_a_file_that_is_not_a_video(browser, demo, tmp_path):
+    page, _ = _page(browser)
+    page.goto(demo.urls["Predict"])
+    notes = tmp_path / "notes.txt"
+    notes.write_text("not a video")
+    page.set_input_files("#file", str(notes))
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "is not a video" in page.inner_text("#error")
+    # a file that claims to be a video but is not: the server's reason, in words
+    fake = tmp_path / "fake.mp4"
+    fake.write_bytes(b"\x00" * 5000)
+    page.set_input_files("#file", str(fake))
+    page.wait_for_function("() => document.getElementById('error').textContent.includes('did not take')", timeout=60_000)
+    text = page.inner_text("#error")
+    assert "fake.mp4" in text and "Traceback" not in text
+    page.goto(demo.urls["Predict"].split("?")[0] + "?job=does-not-exist")
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "cannot be shown" in page.inner_text("#error")
+    page.close()
+
+
+def test_live_page_with_a_fake_camera(browser, demo):
+    page, errors = _page(browser)
+    page.goto(demo.urls["Live"])
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    page.click("#start")
+    page.wait_for_function("() => window.mtnet.predictions >= 8", timeout=180_000)
+    assert page.inner_text("#latency").endswith("ms")
+    assert page.inner_text("#val-index").endswith("N")
+    page.wait_for_timeout(1000)
+    dismiss_webgl_notice(page)
+    shot(page, "live")
+    page.click("#stop")
+    assert page.inner_text("#status") == "camera off"
+    assert errors == []
+    page.close()
+
+
+def test_live_page_without_a_camera_says_so(browser, demo):
+    # no fake device and no auto-granted permission: getUserMedia fails, the page explains what to do
+    page, _ = _page(browser)
+    page.add_init_script("navigator.mediaDevices.getUserMedia = () => Promise.reject(new DOMException('denied', 'NotAllowedError'));")
+    page.goto(demo.urls["Live"])
+    page.click("#start")
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "permission was refused" in page.inner_text("#error")
+    page.close()
+
+
+def test_remote_demo_needs_its_token(browser, tmp_path):
+    d = Demo(tmp_path / "data", host="0.0.0.0").start()
+    try:
+        assert d.token and "Share (carries the token)" in d.urls
+        assert d.token == (tmp_path / "data" / "demo-token").read_text().strip()
+        # without the token: refused, in words for a person and as JSON for a program
+        page, _ = _page(browser)
+        r = page.goto(d.base + "/")
+        assert r.status == 401 and "needs its access token" in page.inner_text("body")
+        assert httpx.get(d.base + "/v1/jobs").status_code == 401
+        with pytest.raises(Exception):  # noqa: B017 - closed with 1008 after the error message
+            with ws_client.connect(d.base.replace("http", "ws") + "/viewer/control/abcdefgh12") as w:
+                assert json.loads(w.recv())["status"] == 401
+                w.recv()
+        # with the printed link: the page, its sub-requests and its 3D view (cookie) work
+        page.goto(d.urls["Predict"])
+        page.wait_for_selector("#samples button")
+        assert page.locator("#samples button").count() == 3
+        page.goto(d.base + "/live")  # no token in the URL: the cookie carries it, to the viser iframe too
+        page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+        page.close()
+    finally:
+        d.stop()
