@@ -65,7 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
         pool = WorkerPool(queue, {}, settings.workers)
         pool.handlers["video"] = partial(_video_handler, predictor=predictor, queue=queue, settings=settings)
-        batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue)
+        batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue,
+                          settings.predict_throttle_s)
         app.state.ctx = Context(settings, predictor, queue, pool, batcher, checkpoint=str(ckpt))
         # the 3D view: viser on loopback, reached only through /viewer (behind the token middleware)
         app.state.viewer = Viewer(predictor.hand, partial(load_result, data))
@@ -154,7 +155,8 @@ def _lock_data_dir(data):
 
 
 def _video_handler(job, pool, predictor, queue, settings):
-    return run_video_job(job, pool, predictor, queue, settings.data_dir, settings.job_chunk_frames, settings.job_throttle_s)
+    return run_video_job(job, pool, predictor, queue, settings.data_dir, settings.job_chunk_frames, settings.job_throttle_s,
+                         settings.job_threads)
 
 
 def _jsonable(errors):

@@ -37,9 +37,10 @@ class BatchResult:
 
 
 class Batcher:
-    def __init__(self, predictor: Predictor, max_batch: int = 8, max_wait_s: float = 0.005, capacity: int = 64):
+    def __init__(self, predictor: Predictor, max_batch: int = 8, max_wait_s: float = 0.005, capacity: int = 64, throttle_s: float = 0.0):
         self.p = predictor
         self.max_batch, self.max_wait_s = max_batch, max_wait_s
+        self.throttle_s = throttle_s  # a pause after each batch: lets a test fill the queue
         self._q: queue.Queue = queue.Queue(maxsize=capacity)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="predict-batcher", daemon=True)
@@ -94,6 +95,8 @@ class Batcher:
                 except queue.Empty:
                     break
             self._run(items)
+            if self.throttle_s:
+                self._stop.wait(self.throttle_s)
 
     def _run(self, items) -> None:
         with self._lock:

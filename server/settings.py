@@ -33,6 +33,7 @@ class Settings(BaseSettings):
     max_batch: int = Field(8, ge=1, description="Largest batch of /v1/predict requests run together (1: no batching).")
     max_batch_wait_ms: float = Field(5.0, ge=0, description="How long the first request of a batch waits for others.")
     predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
+    predict_throttle_s: float = Field(0.0, ge=0, description="Pause after each predict batch (tests and demos only).")
     max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1, description="Largest body of any other request but a video upload.")
 
@@ -44,6 +45,7 @@ class Settings(BaseSettings):
     max_width: int = Field(1920, ge=16, description="Largest frame width (of the longer side).")
     max_height: int = Field(1080, ge=16, description="Largest frame height (of the shorter side).")
     job_chunk_frames: int = Field(64, ge=1, description="Frames encoded per progress step of a job.")
+    job_threads: int = Field(2, ge=1, description="Threads encoding a job's chunks at the same time (each uses torch_threads).")
     job_max_attempts: int = Field(2, ge=1, description="Starts of a job (restarts included) before it is failed.")
     job_throttle_s: float = Field(0.0, ge=0, description="Pause after each chunk of a job (tests and demos only).")
     retry_after_s: int = Field(5, ge=1, description="The Retry-After of a 429/503.")

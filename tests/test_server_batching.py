@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from server_helpers import K5, Server, frames, make_checkpoint, png
+from server_helpers import K5, Server, frames, make_checkpoint, png, wait_for
 
 torch = pytest.importorskip("torch")
 
@@ -52,6 +52,33 @@ def test_concurrent_predictions_are_batched(checkpoint, tmp_path):
             mag = np.linalg.norm(p.predict_window(windows[i]).forces[0], axis=-1)
             for j, f in enumerate(h.fingers):
                 assert out[i]["finger_max"][f] == pytest.approx(mag[h.taxel_finger == j].max(), abs=1e-5)
+    finally:
+        s.stop()
+
+
+def test_a_full_predict_queue_answers_429_with_retry_after(checkpoint, tmp_path):
+    """Over HTTP: one place in the queue, and a pause after each batch (predict_throttle_s) so
+    that the place stays taken while the next request arrives; no clock is judged."""
+    s = Server(tmp_path / "data", checkpoint, max_batch=1, predict_queue=1, predict_throttle_s=5, retry_after_s=9).start()
+    files = [("frames", (f"{j}.png", png(im), "image/png")) for j, im in enumerate(frames(K5))]
+    try:
+        with s.client() as c:
+            assert c.post("/v1/predict", files=files).status_code == 200  # A: answered, then the batcher pauses
+            waiting: dict = {}
+
+            def call_b():
+                with s.client() as cb:
+                    waiting["r"] = cb.post("/v1/predict", files=files)
+
+            b = threading.Thread(target=call_b)
+            b.start()  # B: takes the one place and waits there
+            wait_for(lambda: c.get("/v1/metrics").json()["predict"]["waiting"] == 1, "B waiting in the queue")
+            r = c.post("/v1/predict", files=files)  # C: no place left
+            assert r.status_code == 429 and r.headers["retry-after"] == "9"
+            assert "1 predictions are waiting" in r.json()["detail"]
+            b.join(120)
+            assert waiting["r"].status_code == 200  # B is answered once the pause is over: refused, never hung
+            assert c.get("/v1/metrics").json()["predict"]["requests"] == 2
     finally:
         s.stop()
 

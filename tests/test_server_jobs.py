@@ -130,6 +130,51 @@ def test_video_job_end_to_end_at_30_hz(client, tmp_path, predictor, robot_hand):
     assert rows[K5]["index_distal_contact"] in ("0", "1")
 
 
+def test_job_equals_mtnet_predict_on_the_same_video(client, tmp_path, checkpoint, robot_hand):
+    """Chunks encoded by several threads (45 frames, chunks of 8, job_threads 2) give what
+    ``mtnet predict`` (one pass over the decoded video) writes for the same file."""
+    from mtnet.cli import main as cli
+
+    video = write_mp4(tmp_path / "clip.mp4", frames(45, seed=4), fps=30, lossless=True)
+    job = _done(client, _upload(client, video).json()["id"])
+    assert job["state"] == "done", job
+    z = np.load(io.BytesIO(client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content), allow_pickle=False)
+    out = tmp_path / "predict.npz"
+    from click.testing import CliRunner
+
+    res = CliRunner().invoke(cli, ["predict", str(video), "--checkpoint", str(checkpoint), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    ref = np.load(out, allow_pickle=False)
+    assert z["forces"].shape == ref["forces"].shape == (45, robot_hand.n_taxels, 3)
+    assert np.isnan(z["forces"][: K5 - 1]).all() and np.isnan(ref["forces"][: K5 - 1]).all()
+    assert np.abs(z["forces"][K5 - 1 :] - ref["forces"][K5 - 1 :]).max() <= 1e-6
+    assert np.abs(z["contact_prob"][K5 - 1 :] - ref["contact_prob"][K5 - 1 :]).max() <= 1e-6
+    assert np.array_equal(z["contact"][K5 - 1 :], ref["contact"][K5 - 1 :])
+    assert np.allclose(z["times"], ref["timestamps"], atol=1e-9)
+
+
+def test_csv_with_per_taxel_forces(client, tmp_path, robot_hand):
+    video = write_mp4(tmp_path / "clip.mp4", frames(12, seed=5), fps=30)
+    job = _done(client, _upload(client, video).json()["id"])
+    z = np.load(io.BytesIO(client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content), allow_pickle=False)
+    plain = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv"})
+    r = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv", "forces": "true"})
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    assert f'{job["id"]}-forces.csv' in r.headers["content-disposition"]
+    rows = list(csv.reader(io.StringIO(r.text)))
+    header, body = rows[0], rows[1:]
+    n = robot_hand.n_taxels
+    base = next(csv.reader(io.StringIO(plain.text)))
+    assert header[: len(base)] == base  # the per-frame columns first, as without forces
+    assert header[len(base) :][:3] == ["taxel0_normal_N", "taxel0_shear_u_N", "taxel0_shear_v_N"]
+    assert header[-1] == f"taxel{n - 1}_shear_v_N" and len(header) == len(base) + 3 * n
+    assert len(body) == 12 and all(len(row) == len(header) for row in body)
+    assert [row[: len(base)] for row in body] == list(csv.reader(io.StringIO(plain.text)))[1:]
+    assert body[K5 - 2][len(base) :] == [""] * (3 * n)  # no prediction yet: empty cells
+    got = np.array([[float(x) for x in row[len(base) :]] for row in body[K5 - 1 :]]).reshape(-1, n, 3)
+    assert np.allclose(got, z["forces"][K5 - 1 :], rtol=1e-5, atol=1e-9)
+
+
 def test_other_frame_rates_are_resampled_and_said_so(client, tmp_path):
     video = write_mp4(tmp_path / "slow.mp4", frames(15, seed=2), fps=10)
     job = _done(client, _upload(client, video).json()["id"])

@@ -7,6 +7,19 @@ hold NaN) and ``meta`` (JSON):
 ``forces`` (T, N, 3) N, ``contact_prob`` (T, S), ``contact`` (T, S) bool,
 ``finger_max`` (T, F) N, ``motion`` (T,) grey levels, ``times`` (T,) s,
 ``source_frame`` (T,) index of the decoded frame each one is.
+
+The NPZ is stored uncompressed: predicted forces are dense float32 noise to
+zlib (it saved 5 % of the size and cost a second per minute of video).
+
+Where the time went (cProfile, a 60 s video, one thread): 80 % in the frame
+encoder, 10 % in compressing the NPZ, the rest decoding, resizing and the motion
+curve. So the job thread decodes, resamples and computes the motion curve
+while ``threads`` encoder threads encode whole chunks, each PyTorch call on
+``torch_threads`` threads (inter-op parallelism rather than OpenMP inside each
+convolution: on 2 shared cores an OpenMP team stalls whenever one of its
+threads is descheduled, and the setting would change every other thread's
+PyTorch too). Chunks are encoded independently and collected in order, so the
+result equals a single-threaded pass.
 """
 
 from __future__ import annotations
@@ -14,6 +27,8 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +50,11 @@ def job_dir(data_dir: Path, job_id: str) -> Path:
     return Path(data_dir) / "jobs" / job_id
 
 
-def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, chunk: int, throttle_s: float = 0.0) -> dict:
-    """Frames are decoded, resampled and encoded a chunk at a time: memory holds one chunk of
-    frames, the per-frame features and the predictions, never the whole decoded video."""
+def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, chunk: int, throttle_s: float = 0.0,
+                  threads: int = 2) -> dict:
+    """Frames are decoded, resampled and encoded a chunk at a time: memory holds at most
+    ``threads + 1`` chunks of frames, the per-frame features and the predictions, never the
+    whole decoded video."""
     t0 = time.time()
     d = job_dir(data_dir, job.id)
     video = d / job.params["file"]
@@ -54,25 +71,33 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     forces: list[np.ndarray] = []
     probs: list[np.ndarray] = []
     pending: list[np.ndarray] = []
+    encoding: deque[tuple[Future, int]] = deque()  # (features of a chunk, frames done once it is in), in order
 
-    def flush() -> None:
+    def encode(frames: np.ndarray) -> torch.Tensor:
+        return predictor.features(preprocess(frames, predictor.height, predictor.width))
+
+    def collect() -> None:
+        """The oldest chunk's features -> its predictions (needs the K-1 frames before it)."""
         nonlocal tail
-        if not pending:
-            return
-        x = preprocess(np.stack(pending), predictor.height, predictor.width)
-        pending.clear()
-        feats = predictor.features(x)
+        fut, done = encoding.popleft()
+        feats = fut.result()
         feats = feats if tail is None else torch.cat([tail, feats])
         if len(feats) >= k:
             pred = predictor.from_features(feats)
             forces.append(pred.forces)
             probs.append(pred.contact_prob)
         tail = feats[-(k - 1) :] if k > 1 else feats[:0]
-        done = len(source)
         queue.progress(job.id, round(min(0.95, 0.95 * done / expected), 4), "predicting", {"frames_done": done, "frames": expected})
         if throttle_s:
             time.sleep(throttle_s)
         pool.check()
+
+    def flush() -> None:
+        if pending:
+            encoding.append((encoder.submit(encode, np.stack(pending)), len(source)))
+            pending.clear()
+        while len(encoding) > threads:  # bounded: at most `threads` chunks in the encoders, one more being decoded
+            collect()
 
     def take(pairs) -> None:
         for i, frame in pairs:
@@ -82,10 +107,17 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
             if len(pending) >= chunk:
                 flush()
 
-    for t, frame in iter_frames(video, (predictor.width, predictor.height)):
-        take(resampler.push(t, frame))
-    take(resampler.finish())
-    flush()
+    with ThreadPoolExecutor(max(1, threads), thread_name_prefix=f"job-{job.id[:8]}-encode") as encoder:
+        try:
+            for t, frame in iter_frames(video, (predictor.width, predictor.height)):
+                take(resampler.push(t, frame))
+            take(resampler.finish())
+            flush()
+            while encoding:
+                collect()
+        finally:  # a failure or a stop: drop the chunks not started yet
+            for fut, _ in encoding:
+                fut.cancel()
     t = len(source)
     if t < k:
         raise PredictionInputError(f"the video has {t} frame(s) at 30 Hz; a prediction needs at least {k}")
@@ -130,7 +162,7 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     }
     meta["processing_s"] = round(time.time() - t0, 3)
     with atomic_path(d / RESULT) as tmp, open(tmp, "wb") as fh:
-        np.savez_compressed(
+        np.savez(
             fh, forces=forces, contact_prob=prob, contact=contact, finger_max=fmax, motion=motion_arr.astype(np.float32),
             times=times.astype(np.float64), source_frame=source_arr, meta=np.array(json.dumps(meta)),
         )  # fmt: skip

@@ -125,7 +125,9 @@ def _nan_to_none(a: np.ndarray):
         "JSON: meta (fps, resampling, fingers, sensors, reflex settings and events), per-frame `times`, "
         "`finger_max` (per finger), `contact_prob` and `contact` (per sensor), `motion`; per-taxel `forces` only "
         "with `forces=true` (large). NPZ: every array, forces included (see server/jobs/video.py). CSV: one row per "
-        "frame: time, source frame, motion, per-finger maxima, per-sensor contact probabilities and contacts. The "
+        "frame: time, source frame, motion, per-finger maxima, per-sensor contact probabilities and contacts; with "
+        "`forces=true` also three columns per taxel, `taxel{i}_normal_N`, `taxel{i}_shear_u_N`, `taxel{i}_shear_v_N` "
+        "(i: the taxel's index in the hand description and the NPZ). The reflex events are in JSON and NPZ only. The "
         "first K-1 frames have no prediction (null / NaN / empty)."
     ),
     responses={
@@ -160,19 +162,43 @@ def job_result(job_id: str, ctx: Ctx, format: Literal["json", "npz", "csv"] = "j
         if forces:
             out["forces"] = _nan_to_none(r["forces"])
         return Response(json.dumps(out), media_type="application/json")
-    buf = io.StringIO()
-    w = csv.writer(buf)
+    name = f"{job_id}-forces.csv" if forces else f"{job_id}.csv"
+    return StreamingResponse(_csv_rows(r, forces), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+CSV_ROWS_PER_CHUNK = 64
+
+
+def _csv_rows(r: dict, forces: bool):
+    """The CSV result, streamed a few rows at a time: one row per frame; with ``forces`` also
+    three columns per taxel (``taxel{i}_normal_N``, ``_shear_u_N``, ``_shear_v_N``, i as in the
+    hand description and the NPZ), which makes a 60 s video's file about 60 MB."""
+    meta = r["meta"]
     fingers, sensors = meta["fingers"], meta["sensors"]
-    w.writerow(["frame", "time_s", "source_frame", "motion", *[f"{f}_max_N" for f in fingers],
-                *[f"{s}_contact_prob" for s in sensors], *[f"{s}_contact" for s in sensors]])  # fmt: skip
+    n_taxels = r["forces"].shape[1] if forces else 0
+    header = ["frame", "time_s", "source_frame", "motion", *[f"{f}_max_N" for f in fingers],
+              *[f"{s}_contact_prob" for s in sensors], *[f"{s}_contact" for s in sensors]]  # fmt: skip
+    for i in range(n_taxels):
+        header += [f"taxel{i}_normal_N", f"taxel{i}_shear_u_N", f"taxel{i}_shear_v_N"]
+    buf = io.StringIO()
+    csv.writer(buf).writerow(header)  # names quoted where they need it; every other cell is a number or empty
+    yield buf.getvalue()
+    taxel_fmt = ",%.6g" * (3 * n_taxels)  # one % for a whole row: far faster than a cell at a time
+    taxel_empty = "," * (3 * n_taxels)
 
     def cell(x):
         return "" if np.isnan(x) else f"{x:.6g}"
 
     first = meta["first_predicted_frame"]
+    rows: list[str] = []
     for i in range(len(r["times"])):
         has = i >= first
-        w.writerow([i, f"{r['times'][i]:.6f}", int(r["source_frame"][i]), f"{r['motion'][i]:.6g}",
-                    *[cell(x) for x in r["finger_max"][i]], *[cell(x) for x in r["contact_prob"][i]],
-                    *[(int(x) if has else "") for x in r["contact"][i]]])  # fmt: skip
-    return Response(buf.getvalue(), media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{job_id}.csv"'})
+        cells = [str(i), f"{r['times'][i]:.6f}", str(int(r["source_frame"][i])), f"{r['motion'][i]:.6g}",
+                 *[cell(x) for x in r["finger_max"][i]], *[cell(x) for x in r["contact_prob"][i]],
+                 *[(str(int(x)) if has else "") for x in r["contact"][i]]]  # fmt: skip
+        taxels = (taxel_fmt % tuple(r["forces"][i].ravel().tolist()) if has else taxel_empty) if n_taxels else ""
+        rows.append(",".join(cells) + taxels + "\r\n")
+        if len(rows) == CSV_ROWS_PER_CHUNK:
+            yield "".join(rows)
+            rows.clear()
+    yield "".join(rows)
