@@ -1,4 +1,4 @@
-"""``python -m benchmarks [generate|loader|all] [options]``: run, print, write docs/benchmarks.md."""
+"""``python -m benchmarks [generate|loader|model|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from benchmarks import DOC, write_doc
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
-    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "all"])
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "viewer", "all"])
     p.add_argument("--quick", action="store_true", help="generate: 50 episodes + 10 sequences instead of 500 + 100, and extrapolate the full time")
     p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
@@ -43,6 +43,13 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks import bench_model
 
         results.append(bench_model.run(checkpoint=args.checkpoint, repeats=args.repeats or 200, data=args.data or args.keep))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("viewer", "all"):
+        from benchmarks import bench_viewer
+
+        results.append(bench_viewer.run(quick=args.quick))
         print(results[-1].markdown(), flush=True)
         if not args.no_write:
             write_doc(results[-1:])

@@ -31,6 +31,7 @@ log = logging.getLogger("server.viewer")
 
 FPS = 30.0
 MAX_SESSIONS = 256
+IDLE_S = 60.0  # a session without any open socket is forgotten after this
 CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (float16 forces: ~7 kB a frame)
 LIVE_SCALE_N = 0.25  # the colour scale's top on the Live page (the page's bars use the same)
 EXPORT_MAX_FRAMES = 900  # a standalone replay holds at most this many frames (~8 kB each); longer results are strided
@@ -140,7 +141,10 @@ class Viewer:
             return s
 
     def _forget_idle(self) -> None:
-        for sid in [k for k, s in self.sessions.items() if s.client_id is None and s.controls == 0]:
+        # a session with neither its 3D view nor its control socket open for a while is gone
+        # (the grace period covers a tab whose two sockets are still connecting, or reconnecting)
+        old = time.monotonic() - IDLE_S
+        for sid in [k for k, s in self.sessions.items() if s.client_id is None and s.controls == 0 and s.touched < old]:
             del self.sessions[sid]
 
     def _session_of_client(self, client) -> str | None:
@@ -159,12 +163,14 @@ class Viewer:
             s = self.session(sid)
         except ViewerError:
             return
+        with self.lock:
+            s.client_id = client.client_id
         # the page has its own controls: viser's panel starts minimised
         client.gui.configure_theme(show_logo=False, show_share_button=False)
         client.gui.main_panel.minimize()
         view = HandView(client.scene, self.geom, s.job.scale_max if s.job else LIVE_SCALE_N)
         with self.lock:
-            s.view, s.client_id = view, client.client_id
+            s.view = view
         self.render(s)
 
     def _disconnected(self, client) -> None:
