@@ -1,4 +1,4 @@
-"""``python -m benchmarks [generate|loader|model|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
+"""``python -m benchmarks [generate|loader|model|server|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from benchmarks import DOC, write_doc
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
-    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "viewer", "all"])
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "server", "viewer", "all"])
     p.add_argument("--quick", action="store_true", help="generate: 50 episodes + 10 sequences instead of 500 + 100, and extrapolate the full time")
     p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
@@ -18,6 +18,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", metavar="DIR", default=None, help="loader: use this dataset instead of generating one")
     p.add_argument("--episodes", type=int, default=100, help="loader: episodes to generate when --data is not given (default 100)")
     p.add_argument("--checkpoint", metavar="RUN", default=None, help="model: the checkpoint to time (default: the shipped demo model)")
+    p.add_argument("--soak", type=float, default=None, help="server: seconds of the memory soak, 0 for none (default 600; 20 with --quick)")
     p.add_argument("--no-write", action="store_true", help=f"print only; do not update {DOC.relative_to(DOC.parent.parent)}")
     args = p.parse_args(argv)
 
@@ -43,6 +44,13 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks import bench_model
 
         results.append(bench_model.run(checkpoint=args.checkpoint, repeats=args.repeats or 200, data=args.data or args.keep))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("server", "all"):
+        from benchmarks import bench_server
+
+        results.append(bench_server.run_cli(checkpoint=args.checkpoint, quick=args.quick, soak=args.soak, repeats=args.repeats or 3, write=not args.no_write))
         print(results[-1].markdown(), flush=True)
         if not args.no_write:
             write_doc(results[-1:])

@@ -1,24 +1,30 @@
-"""Is the inference server fast enough? ``python -m benchmarks.bench_server [--quick] [--soak S] [--no-write]``.
+"""Is the inference server fast enough, and does its memory stay flat? ``python -m benchmarks server`` or
+``python -m benchmarks.bench_server [--quick] [--soak S] [--repeats N] [--no-write]``.
 
-Measured against a real ``mtnet serve`` on loopback (a subprocess), with httpx clients in threads:
+Measured against a real ``mtnet serve`` on loopback (a subprocess), with httpx clients in threads,
+first with batching off and one encoder thread per video job, then with the defaults (batching on,
+2 encoder threads), side by side:
 
 * ``/v1/predict``: predictions per second and p50/p99 latency at 1, 4 and 16 concurrent
-  clients, with batching off (``max_batch=1``) and on (``max_batch=8``, 5 ms bounded wait),
-  side by side; each client sends its next request when the last one is answered;
-* a video job: a 60 s, 30 Hz video (160x120, synthetic) from upload to ``done``, against
-  real time (goal: >= 10x faster than real time on 2 cores);
-* with ``--soak S``: the server's resident memory while 4 clients predict for S seconds
-  (the issue asks for 600 s: no growth).
+  clients (``max_batch=1`` against ``max_batch=8`` with a 5 ms bounded wait); each client
+  sends its next request when the last one is answered;
+* a video job: a 60 s, 30 Hz video (160x120, synthetic), ``--repeats`` jobs per setting,
+  the median job time against real time (goal: >= 10x faster than real time on 2 cores);
+* the memory soak (``--soak S``, default 600 s; 0 for none), on the defaults' server: 2
+  clients predicting, a WebSocket stream at 30 frames/s and a 10 s video job every minute,
+  the server's RSS every 5 s: start, median, end, and the slope after the first minute
+  (the plot goes to docs/images/server_soak.png).
 
 The model is ``--checkpoint RUN``, else the shipped demo model, else an *untrained* MTNet
-of the demo preset's size (same compute, so the same speed). ``--quick`` uses a tiny model
-and few requests: it checks the benchmark runs, its figures mean nothing.
-The section of docs/benchmarks.md is ``server``.
+of the demo preset's size (same compute, so the same speed). ``--quick`` uses a tiny model,
+few requests, a 3 s video and a 20 s soak: it checks the benchmark runs, its figures mean
+nothing. The section of docs/benchmarks.md is ``server`` (``server-quick``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
@@ -30,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import REPO, Result, load, machine, now, write_doc
+from benchmarks import REPO, Result, load, machine, median, now, write_doc
 
 GOAL_VIDEO_SPEEDUP = 10.0
 
@@ -100,6 +106,11 @@ class _Server:
                 return int(line.split()[1]) * 1024
         return 0
 
+    def cpu(self) -> float:
+        """CPU seconds the server process has used (user + system, all its threads)."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def stop(self):
         self.proc.terminate()
         try:
@@ -158,11 +169,10 @@ def _load(url: str, files, clients: int, per_client: int) -> dict:
     }
 
 
-def _video_job(url: str, seconds: float, tmp: Path) -> dict:
+def _make_video(path: Path, seconds: float) -> Path:
+    """A synthetic 30 Hz, 160x120 H.264 video: a bright bar moving over noise."""
     import av
-    import httpx
 
-    path = tmp / "bench.mp4"
     n = int(seconds * 30)
     rng = np.random.default_rng(0)
     with av.open(str(path), "w") as container:
@@ -178,10 +188,19 @@ def _video_job(url: str, seconds: float, tmp: Path) -> dict:
                 container.mux(p)
         for p in stream.encode():
             container.mux(p)
-    with httpx.Client(base_url=url, timeout=600) as c:
+    return path
+
+
+def _video_job(server: _Server, path: Path) -> dict:
+    """Upload ``path``, follow its events to the end -> the job's own run time, upload-to-done,
+    and the server's CPU seconds from upload to done (validation and the job)."""
+    import httpx
+
+    cpu0 = server.cpu()
+    with httpx.Client(base_url=server.url, timeout=600) as c:
         t0 = time.perf_counter()
         with open(path, "rb") as fh:
-            job = c.post("/v1/videos", files={"file": ("bench.mp4", fh, "video/mp4")}).raise_for_status().json()
+            job = c.post("/v1/videos", files={"file": (path.name, fh, "video/mp4")}).raise_for_status().json()
         with c.stream("GET", f"/v1/jobs/{job['id']}/events") as r:
             for _ in r.iter_lines():
                 pass
@@ -189,36 +208,106 @@ def _video_job(url: str, seconds: float, tmp: Path) -> dict:
         info = c.get(f"/v1/jobs/{job['id']}").json()
     if info["state"] != "done":
         raise RuntimeError(f"the benchmark job ended {info['state']}: {info.get('error')}")
-    run = info["finished"] - info["started"]
-    return {"frames": n, "seconds": seconds, "upload_to_done": total, "job": run}
+    return {"frames": info["result"]["frames"], "job": info["finished"] - info["started"], "upload_to_done": total, "cpu": server.cpu() - cpu0}
 
 
-def _soak(server: _Server, files, seconds: float) -> list[int]:
-    """4 clients predicting for ``seconds``; the server's RSS every 10 s."""
-    rss = [server.rss()]
+# ------------------------------------------------------------------ the memory soak
+SOAK_SAMPLE_S = 5.0
+SOAK_JOB_EVERY_S = 60.0
+SOAK_WARMUP_S = 60.0
+SOAK_FLAT_MIB_PER_MIN = 0.5  # the rule, fixed before the run: "no growth" when the slope after the warm-up is below this
+
+
+def _soak(server: _Server, files, frame_png: bytes, seconds: float, tmp: Path) -> dict:
+    """Mixed load for ``seconds``: 2 clients predicting back to back, one WebSocket stream at
+    30 frames/s, and a 10 s video job every minute; the server's RSS every 5 s."""
+    import httpx
+    from websockets.sync.client import connect
+
     stop = threading.Event()
+    counts = {"predict": 0, "predict_errors": 0, "stream": 0, "stream_errors": 0, "jobs": 0}
+    job_times: list[float] = []
+    lock = threading.Lock()
+    video = _make_video(tmp / "soak.mp4", 10.0)
+    t_start = time.monotonic()
 
-    def sample():
-        while not stop.wait(10):
-            rss.append(server.rss())
+    def predictor():
+        with httpx.Client(base_url=server.url, timeout=300) as c:
+            while not stop.is_set():
+                r = c.post("/v1/predict", files=files, data={"include_forces": "false"})
+                with lock:
+                    counts["predict" if r.status_code == 200 else "predict_errors"] += 1
 
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        _load(server.url, files, 4, 10)
+    def streamer():
+        with connect(server.url.replace("http", "ws", 1) + "/v1/stream", max_size=None) as ws:
+            ws.recv()  # hello
+            next_t = time.monotonic()
+            while not stop.is_set():
+                ws.send(frame_png)
+                reply = json.loads(ws.recv())
+                with lock:
+                    counts["stream" if reply.get("type") == "prediction" else "stream_errors"] += 1
+                next_t += 1 / 30
+                time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def jobs():
+        while not stop.wait(0 if not job_times else SOAK_JOB_EVERY_S):
+            job_times.append(time.monotonic() - t_start)
+            _video_job(server, video)
+            with lock:
+                counts["jobs"] += 1
+
+    samples = [(0.0, server.rss())]
+    workers = [threading.Thread(target=f, daemon=True) for f in (predictor, predictor, streamer, jobs)]
+    for w in workers:
+        w.start()
+    while time.monotonic() - t_start < seconds:
+        time.sleep(SOAK_SAMPLE_S)
+        samples.append((time.monotonic() - t_start, server.rss()))
     stop.set()
-    sampler.join()
-    rss.append(server.rss())
-    return rss
+    for w in workers:
+        w.join(600)
+    t = np.array([a for a, _ in samples])
+    mib = np.array([b for _, b in samples]) / 2**20
+    after = t >= min(SOAK_WARMUP_S, t[-1] / 2)
+    slope = float(np.polyfit(t[after] / 60, mib[after], 1)[0]) if after.sum() >= 3 else float("nan")
+    half = t >= t[-1] / 2
+    slope_half = float(np.polyfit(t[half] / 60, mib[half], 1)[0]) if half.sum() >= 3 else float("nan")
+    return {"seconds": seconds, "t": t, "mib": mib, "slope": slope, "slope_half": slope_half, "counts": counts,
+            "job_times": job_times, "flat": bool(slope < SOAK_FLAT_MIB_PER_MIN)}  # fmt: skip
 
 
-def run(checkpoint: str | None = None, quick: bool = False, soak: float = 0.0, video_s: float | None = None) -> Result:
+def _soak_plot(soak: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 2.6), dpi=110)
+    ax.plot(soak["t"] / 60, soak["mib"], lw=1.2, color="#3465a4", label="server RSS")
+    for i, jt in enumerate(soak["job_times"]):
+        ax.axvline(jt / 60, color="#cc6600", lw=0.6, alpha=0.6, label="a video job starts" if i == 0 else None)
+    ax.set_xlabel("minutes")
+    ax.set_ylabel("MiB")
+    ax.set_title(f"Server memory under mixed load: slope {soak['slope']:+.2f} MiB/min after the first minute", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+# ------------------------------------------------------------------ the run
+def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0, video_s: float | None = None,
+        repeats: int = 3, plot: Path | None = None) -> Result:  # fmt: skip
     m = machine()
     per_client = 5 if quick else 50
     video_s = video_s if video_s is not None else (3.0 if quick else 60.0)
     rows: list[list[str]] = []
     notes: list[str] = []
+    loads = [load()]
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         ckpt, what = _checkpoint(checkpoint, quick, tmp)
@@ -226,42 +315,73 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 0.0, v
 
         cfg = read_info(ckpt)["model_config"]
         files = _window_files(cfg["k"], cfg["image_height"], cfg["image_width"])
-        results = {}
-        for label, settings in (("off", {"max_batch": 1}), ("on", {"max_batch": 8, "max_batch_wait_ms": 5})):
+        video = _make_video(tmp / "bench.mp4", video_s)
+        results, jobs, soaked = {}, {}, None
+        # batching off and one encoder thread per job, then the defaults (batching on, 2 encoder threads)
+        for label, settings in (("off", {"max_batch": 1, "job_threads": 1}), ("on", {"max_batch": 8, "max_batch_wait_ms": 5, "job_threads": 2})):
             s = _Server(tmp / f"data-{label}", ckpt, **settings)
             try:
                 _load(s.url, files, 1, 2)  # warm-up
                 for clients in (1, 4, 16):
                     results[(label, clients)] = _load(s.url, files, clients, per_client)
-                if label == "on":
-                    v = _video_job(s.url, video_s, tmp)
-                    if soak:
-                        rss = _soak(s, files, soak)
-                        notes.append(
-                            f"Soak: {soak:.0f} s of 4 clients predicting; server RSS {rss[0] / 2**20:.0f} MiB at the start, "
-                            f"{rss[-1] / 2**20:.0f} MiB at the end, {max(rss) / 2**20:.0f} MiB at most ({len(rss)} samples)."
-                        )
+                    loads.append(load())
+                jobs[label] = [_video_job(s, video) for _ in range(repeats)]
+                loads.append(load())
+                if label == "on" and soak:
+                    soaked = _soak(s, files, files[0][1][1], soak, tmp)
+                    loads.append(load())
             finally:
                 s.stop()
         for clients in (1, 4, 16):
             off, on = results[("off", clients)], results[("on", clients)]
-            rows.append([str(clients), f"{off['rate']:.1f}", f"{off['p50']:.0f} / {off['p99']:.0f}",
-                         f"{on['rate']:.1f}", f"{on['p50']:.0f} / {on['p99']:.0f}", f"{on['mean_batch']:.1f}"])  # fmt: skip
-        speed = v["seconds"] / v["job"] if v["job"] else float("inf")
+            rows.append([f"/v1/predict, {clients} client{'s' if clients > 1 else ''}",
+                         f"{off['rate']:.1f} pred/s; p50 / p99 {off['p50']:.0f} / {off['p99']:.0f} ms",
+                         f"{on['rate']:.1f} pred/s; p50 / p99 {on['p50']:.0f} / {on['p99']:.0f} ms (mean batch {on['mean_batch']:.1f})",
+                         f"{on['rate'] / off['rate']:.2f}x" if off["rate"] else "-"])  # fmt: skip
+        speeds = {k: [video_s / j["job"] for j in v] for k, v in jobs.items()}
+        med = {k: median(j["job"] for j in v) for k, v in jobs.items()}
+        rows.append([f"{video_s:.0f} s video job ({jobs['on'][0]['frames']} frames at 30 Hz), job time",
+                     f"{med['off']:.2f} s = {video_s / med['off']:.1f}x real time (1 encoder thread)",
+                     f"{med['on']:.2f} s = {video_s / med['on']:.1f}x real time (2 encoder threads)",
+                     f"{med['off'] / med['on']:.2f}x"])  # fmt: skip
+        goal = video_s / med["on"] >= GOAL_VIDEO_SPEEDUP
         notes.insert(0, f"Model: {what}; K = {cfg['k']} frames of {cfg['image_width']}x{cfg['image_height']}; "
-                        f"{per_client} requests per client (PNG frames, forces not returned), after a warm-up.")  # fmt: skip
+                        f"{per_client} requests per client (PNG frames, forces not returned), after a warm-up; each client "
+                        f"sends its next request when the last one is answered.")  # fmt: skip
         notes.append(
-            f"Video job: a {v['seconds']:.0f} s, 30 Hz video ({v['frames']} frames, 160x120) ran in {v['job']:.2f} s "
-            f"({speed:.1f}x real time; goal >= {GOAL_VIDEO_SPEEDUP:.0f}x); {v['upload_to_done']:.2f} s from upload to the last event."
+            f"Video job: a synthetic {video_s:.0f} s, 30 Hz, 160x120 H.264 video, {repeats} jobs per setting, median of the job's own "
+            f"run time (started to finished; the upload and its validation come before); real time / job time per run: "
+            f"1 thread {', '.join(f'{x:.1f}x' for x in speeds['off'])}; 2 threads {', '.join(f'{x:.1f}x' for x in speeds['on'])}. "
+            f"Goal >= {GOAL_VIDEO_SPEEDUP:.0f}x with the defaults: {'meets it' if goal else 'MISSES it'} (measured). "
+            f"Upload to the last event (2 threads): {median(j['upload_to_done'] for j in jobs['on']):.2f} s. The server's CPU "
+            f"time from upload to done: {median(j['cpu'] for j in jobs['off']):.2f} s (1 thread), {median(j['cpu'] for j in jobs['on']):.2f} s "
+            f"(2 threads): on 2 free cores a job cannot take less than half of that."
         )
         errs = sum(r["errors"] for r in results.values())
         if errs:
             notes.append(f"{errs} requests were refused (429/5xx) and are not in the figures.")
+        if soaked:
+            mib, c = soaked["mib"], soaked["counts"]
+            length = f"{soaked['seconds'] / 60:.0f} min" if soaked["seconds"] >= 120 else f"{soaked['seconds']:.0f} s"
+            rows.append([f"memory soak, {length} of mixed load: server RSS",
+                         f"start {mib[0]:.0f} MiB, median {np.median(mib):.0f} MiB, end {mib[-1]:.0f} MiB, max {mib.max():.0f} MiB",
+                         f"slope {soaked['slope']:+.2f} MiB/min after the first minute ({soaked['slope_half']:+.2f} over the second half)",
+                         "no growth" if soaked["flat"] else "GROWS"])  # fmt: skip
+            notes.append(
+                f"Soak: 2 clients predicting back to back ({c['predict']} answered, {c['predict_errors']} refused), one WebSocket "
+                f"stream at 30 frames/s ({c['stream']} frames), a 10 s video job every minute ({c['jobs']} jobs); RSS from "
+                f"/proc every {SOAK_SAMPLE_S:.0f} s ({len(mib)} samples). The rule, fixed before the run: no growth when the "
+                f"least-squares slope after the first minute is below {SOAK_FLAT_MIB_PER_MIN} MiB/min."
+                + (f" Plot: `{plot.relative_to(REPO)}`." if plot else "")
+            )
+            if plot:
+                _soak_plot(soaked, plot)
+        notes.append(f"Load average (1 min) during the run: {', '.join(loads)}; other work on these cores slows every figure.")
     m["load_after"] = load()
     return Result(
         key="server" if not quick else "server-quick",
-        title="Inference server: /v1/predict throughput and latency, video job speed" + (" (quick check)" if quick else ""),
-        header=["clients", "no batching: predictions/s", "p50 / p99 ms", "batching (max 8, 5 ms): predictions/s", "p50 / p99 ms", "mean batch"],
+        title="Inference server: /v1/predict throughput and latency, video job speed, memory soak" + (" (quick check)" if quick else ""),
+        header=["measure", "batching off (max_batch 1), 1 encoder thread per job", "defaults: batching on (max 8, 5 ms), 2 encoder threads", "ratio"],
         rows=rows, notes=notes, machine=m, date=now(),
     )  # fmt: skip
 
@@ -269,16 +389,24 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 0.0, v
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_server", description=__doc__.split("\n")[0])
     p.add_argument("--checkpoint", default=None, help="run directory [default: the demo model, else an untrained demo-size model]")
-    p.add_argument("--quick", action="store_true", help="tiny model, few requests, 3 s video: checks that it runs")
-    p.add_argument("--soak", type=float, default=0.0, help="seconds of the memory soak (the issue asks for 600) [default: none]")
+    p.add_argument("--quick", action="store_true", help="tiny model, few requests, 3 s video, 20 s soak: checks that it runs")
+    p.add_argument("--soak", type=float, default=None, help="seconds of the memory soak, 0 for none [default 600; 20 with --quick]")
     p.add_argument("--video-seconds", type=float, default=None, help="length of the benchmark video [default 60; 3 with --quick]")
+    p.add_argument("--repeats", type=int, default=3, help="video jobs per setting [default 3]")
     p.add_argument("--no-write", action="store_true", help="print only; do not update docs/benchmarks.md")
     args = p.parse_args(argv)
-    result = run(args.checkpoint, args.quick, args.soak, args.video_seconds)
+    result = run_cli(args.checkpoint, args.quick, args.soak, args.video_seconds, args.repeats, write=not args.no_write)
     print(result.markdown(), flush=True)
     if not args.no_write:
         write_doc([result])
     return 0
+
+
+def run_cli(checkpoint=None, quick=False, soak=None, video_s=None, repeats=3, write=True) -> Result:
+    """What ``python -m benchmarks server`` and this module's ``main`` run."""
+    soak = soak if soak is not None else (20.0 if quick else 600.0)
+    plot = REPO / "docs" / "images" / "server_soak.png" if (write and soak and not quick) else None
+    return run(checkpoint, quick, soak, video_s, repeats, plot)
 
 
 if __name__ == "__main__":
