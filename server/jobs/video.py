@@ -129,12 +129,8 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     times = np.arange(t) / TARGET_FPS
     motion_arr = np.asarray(motion_values)
     hand = predictor.hand
-    forces_arr = np.full((t, hand.n_taxels, 3), np.nan, np.float32)
-    forces_arr[k - 1 :] = np.concatenate(forces)
-    del forces
-    prob = np.full((t, hand.n_sensors), np.nan, np.float32)
-    prob[k - 1 :] = np.concatenate(probs)
-    forces = forces_arr
+    forces = _assemble(forces, t, k, (hand.n_taxels, 3))
+    prob = _assemble(probs, t, k, (hand.n_sensors,))
     mag = np.linalg.norm(forces, axis=-1)
     peak = np.zeros((t, hand.n_sensors))
     peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
@@ -180,6 +176,22 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
         "events": len(events),
         "processing_s": meta["processing_s"],
     }
+
+
+def _assemble(chunks: list[np.ndarray], t: int, k: int, shape: tuple) -> np.ndarray:
+    """The chunks' predictions as one (T, *shape) array, NaN for the first K-1 frames; each chunk
+    is let go once copied, so memory holds the predictions about once, not twice."""
+    out = np.empty((t, *shape), np.float32)
+    out[: k - 1] = np.nan
+    i = k - 1
+    chunks.reverse()
+    while chunks:
+        c = chunks.pop()
+        out[i : i + len(c)] = c
+        i += len(c)
+    if i != t:  # every frame from K-1 on has exactly one prediction
+        raise RuntimeError(f"internal error: {i - (k - 1)} predictions for {t - (k - 1)} frames")
+    return out
 
 
 def load_result(data_dir: Path, job_id: str) -> dict:
