@@ -18,6 +18,7 @@ help:
 	@echo "make run        bootstrap, generate a small synthetic dataset in $(QUICKSTART), show info and preview"
 	@echo "make test       bootstrap, run the test suite (PYTEST_ARGS='...' passes options to pytest)"
 	@echo "make bench      bootstrap, run the benchmarks (python -m benchmarks)"
+	@echo "make docker-test  as root: build docker/Dockerfile and run it here, behind nginx and Caddy (docs/deploy.md)"
 	@echo "make clean      remove build outputs, caches and $(QUICKSTART)"
 	@echo "make distclean  clean, and remove $(VENV)"
 
@@ -37,6 +38,11 @@ test: bootstrap
 
 bench: bootstrap
 	$(PY) -m benchmarks
+
+# Not part of `make test` / CI: it needs root, several GB of disk and minutes (docs/deploy.md).
+.PHONY: docker-test
+docker-test: bootstrap
+	bash scripts/test_docker.sh
 
 clean:
 	rm -rf build dist .pytest_cache .hypothesis $(QUICKSTART)
