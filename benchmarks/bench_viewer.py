@@ -13,7 +13,7 @@ browser tab of the Predict page is, without the browser:
 
 For N viewers at once the benchmark reports the updates each viewer received per second
 (median and 10th percentile), the bytes per viewer per second, and the server process's CPU
-(% of one core, from /proc). A count of viewers is *held* when the median viewer gets at
+(% of one core, from /proc) and the simulated viewers' own. A count of viewers is *held* when the median viewer gets at
 least 95 % of 30 updates/s and the 10th percentile at least 90 %. The viewers all run in this
 process's one asyncio loop, on the same 2 cores as the server: the driver's own send rate is
 reported too. The section of docs/benchmarks.md is ``viewer``.
@@ -167,9 +167,11 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
         try:
             job, times = _job(s.url)
             for n in counts:
-                c0, w0 = s.cpu_seconds(), time.monotonic()
+                c0, w0, p0 = s.cpu_seconds(), time.monotonic(), time.process_time()
                 stats = asyncio.run(_round(s.url, job, times, n, warm, seconds))
-                cpu = (s.cpu_seconds() - c0) / (time.monotonic() - w0) * 100
+                wall = time.monotonic() - w0
+                cpu = (s.cpu_seconds() - c0) / wall * 100
+                client_cpu = (time.process_time() - p0) / wall * 100
                 rates = np.array([st["frames"] / seconds for st in stats])
                 sent = np.array([st["sent"] / seconds for st in stats])
                 bps = np.array([st["bytes"] / seconds for st in stats])
@@ -178,24 +180,24 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
                     held = n
                 rows.append([str(n), f"{np.median(sent):.1f}", f"{np.median(rates):.1f}", f"{np.percentile(rates, 10):.1f}",
                              f"{np.median(bps) / 1024:.0f}", f"{np.median(bps) / max(np.median(rates), 1e-9) / 1024:.2f}",
-                             f"{cpu:.0f}", "yes" if ok else "no"])  # fmt: skip
+                             f"{cpu:.0f}", f"{client_cpu:.0f}", "yes" if ok else "no"])  # fmt: skip
                 print(" | ".join(rows[-1]), flush=True)
         finally:
             s.stop()
     m["load_after"] = load()
     notes = [
-        f"Each viewer: a raw viser WebSocket through the server's proxy plus a control WebSocket sending the playback time at "
-        f"{RATE:.0f} Hz over the {len(times)} frames of the sample clip whose colours change; {seconds:.0f} s measured after "
-        f"{warm:.0f} s of connecting and warming up. CPU is the server process only (including its viser thread); the "
-        "viewers run in the benchmark's own process on the same cores.",
-        f"Viewers held at {RATE:.0f} Hz (median >= 95 %, 10th percentile >= 90 % of {RATE:.0f} updates/s): **{held}** of the "
-        f"counts tried (goal >= {GOAL_VIEWERS}).",
+        (f"Each viewer: a raw viser WebSocket through the server's proxy plus a control WebSocket sending the playback time at "
+         f"{RATE:.0f} Hz over the {len(times)} frames of the sample clip whose colours change; {seconds:.0f} s measured after "
+         f"{warm:.0f} s of connecting and warming up. CPU is the server process only (including its viser thread); the "
+         "viewers run in the benchmark's own process on the same cores."),
+        (f"Viewers held at {RATE:.0f} Hz (median >= 95 %, 10th percentile >= 90 % of {RATE:.0f} updates/s): **{held}** of the "
+         f"counts tried (goal >= {GOAL_VIEWERS})."),
     ]
     return Result(
         key="viewer" if not quick else "viewer-quick",
         title="3D viewer: updates per second and bytes per viewer at 30 Hz" + (" (quick check)" if quick else ""),
         header=["viewers", "time messages sent/s (median)", "updates received/s (median)", "10th percentile", "KiB/s per viewer",
-                "KiB per update", "server CPU (% of a core)", "held at 30 Hz"],
+                "KiB per update", "server CPU (% of a core)", "viewers' CPU (% of a core)", "held at 30 Hz"],
         rows=rows, notes=notes, machine=m, date=now(),
     )  # fmt: skip
 

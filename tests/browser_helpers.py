@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -49,7 +50,7 @@ class Demo:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"mtnet demo exited with {self.proc.returncode}:\n{self.log.read_text()[-3000:]}")
             text = self.log.read_text(errors="replace")
-            self.urls = dict(re.findall(r"^  ([A-Za-z][^:]*): (http\S+)$", text, re.M))
+            self.urls = dict(re.findall(r"^  ([A-Za-z][^:]*): (http\S+)$", text, re.MULTILINE))
             token = self.token
             try:
                 r = httpx.get(self.base + "/v1/ready", headers={"Authorization": f"Bearer {token}"} if token else {}, timeout=2)
@@ -88,8 +89,7 @@ def shot(page, name: str) -> Path:
 
 def dismiss_webgl_notice(page) -> None:
     """viser warns about software WebGL (SwiftShader, as here): close that notice for the screenshot."""
-    try:
-        frame = page.frame_locator("#viewer")
-        frame.locator(".mantine-Notification-closeButton").first.click(timeout=3000)
-    except Exception:  # noqa: BLE001 - a cosmetic step; the notice may not be there
-        pass
+    from playwright.sync_api import Error
+
+    with contextlib.suppress(Error):  # a cosmetic step; the notice may not be there
+        page.frame_locator("#viewer").locator(".mantine-Notification-closeButton").first.click(timeout=3000)

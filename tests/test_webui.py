@@ -88,10 +88,10 @@ def test_the_viser_proxy_speaks_viser_and_needs_its_subprotocol(server):
     with _ws(server, "/viewer/s/abcdefgh12", additional_headers=cookie, subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as w:
         assert w.subprotocol == f"viser-v{viser.__version__}"
         assert len(w.recv(timeout=30)) > 0  # viser's first messages (the scene) arrive through the proxy
-    with _ws(server, "/viewer/s/abcdefgh12", additional_headers=cookie, subprotocols=["viser-v0.0.0"]) as w:
-        with pytest.raises(Exception):  # noqa: B017 - viser closes a version mismatch (1002)
-            while True:
-                w.recv(timeout=30)
+    with _ws(server, "/viewer/s/abcdefgh12", additional_headers=cookie, subprotocols=["viser-v0.0.0"]) as w, \
+            pytest.raises(Exception):  # noqa: B017 - viser closes a version mismatch (1002)
+        while True:
+            w.recv(timeout=30)
 
 
 # ----------------------------------------------------------------------------- playback control
@@ -129,23 +129,23 @@ def test_job_video_and_standalone_replay(server, done_job):
 
 # ----------------------------------------------------------------------------- the scene itself
 def test_colours_scale_and_flicks(robot_hand):
-    from server.viewer.scene import LUT, HandGeometry, colours, flick_amounts, nice_scale, world_forces
+    from server.viewer import scene as sc
 
-    c = colours(np.array([0.0, 0.25, 0.5, 2.0, np.nan]), 0.5)
-    assert (c[0] == LUT[0]).all() and (c[2] == LUT[255]).all() and (c[3] == LUT[255]).all()
+    c = sc.colours(np.array([0.0, 0.25, 0.5, 2.0, np.nan]), 0.5)
+    assert (c[0] == sc.LUT[0]).all() and (c[2] == sc.LUT[255]).all() and (c[3] == sc.LUT[255]).all()
     assert (c[4] == 150).all()  # no prediction: grey
-    assert LUT[0].sum() > LUT[255].sum()  # pale for no force, dark red for the most
-    assert [nice_scale(x) for x in (0.0, 0.11, 0.3, 0.7, 3.2)] == [0.1, 0.2, 0.5, 1.0, 5.0]
+    assert sc.LUT[0].sum() > sc.LUT[255].sum()  # pale for no force, dark red for the most
+    assert [sc.nice_scale(x) for x in (0.0, 0.11, 0.3, 0.7, 3.2)] == [0.1, 0.2, 0.5, 1.0, 5.0]
     ev = [{"time": 1.0, "finger": 2, "finger_name": "ring", "force": 0.3, "peak": 0.4}]
-    assert flick_amounts(ev, robot_hand.fingers, 0.9).tolist() == [0, 0, 0, 0]
-    mid = flick_amounts(ev, robot_hand.fingers, 1.0 + 0.35 / 2)
+    assert sc.flick_amounts(ev, robot_hand.fingers, 0.9).tolist() == [0, 0, 0, 0]
+    mid = sc.flick_amounts(ev, robot_hand.fingers, 1.0 + 0.35 / 2)
     assert mid[2] == pytest.approx(1.0) and mid[[0, 1, 3]].tolist() == [0, 0, 0]
-    geom = HandGeometry(robot_hand)
+    geom = sc.HandGeometry(robot_hand)
     rest = geom.link_poses(geom.pose(np.zeros(4)))
     flicked = geom.link_poses(geom.pose(mid))
     moved = {k for k in rest if not np.allclose(rest[k][1], flicked[k][1]) or not np.allclose(rest[k][0], flicked[k][0])}
     assert moved and all(k.startswith("ring_") for k in moved)  # only the ring finger moves
-    f = world_forces(np.array([[1.0, 0.0, 0.0]]), robot_hand.taxel_normal[:1], robot_hand.taxel_shear_u[:1])
+    f = sc.world_forces(np.array([[1.0, 0.0, 0.0]]), robot_hand.taxel_normal[:1], robot_hand.taxel_shear_u[:1])
     assert np.allclose(f, robot_hand.taxel_normal[:1])
 
 

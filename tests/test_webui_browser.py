@@ -182,10 +182,9 @@ def test_remote_demo_needs_its_token(browser, tmp_path):
         r = page.goto(d.base + "/")
         assert r.status == 401 and "needs its access token" in page.inner_text("body")
         assert httpx.get(d.base + "/v1/jobs").status_code == 401
-        with pytest.raises(Exception):  # noqa: B017 - closed with 1008 after the error message
-            with ws_client.connect(d.base.replace("http", "ws") + "/viewer/control/abcdefgh12") as w:
-                assert json.loads(w.recv())["status"] == 401
-                w.recv()
+        with pytest.raises(Exception), ws_client.connect(d.base.replace("http", "ws") + "/viewer/control/abcdefgh12") as w:  # noqa: B017 - closed with 1008 after the error message
+            assert json.loads(w.recv())["status"] == 401
+            w.recv()
         # with the printed link: the page, its sub-requests and its 3D view (cookie) work
         page.goto(d.urls["Predict"])
         page.wait_for_selector("#samples button")

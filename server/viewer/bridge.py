@@ -94,6 +94,7 @@ class Session:
     live_events: list[dict] = field(default_factory=list)
     updates: int = 0
     touched: float = field(default_factory=time.monotonic)
+    lock: threading.Lock = field(default_factory=threading.Lock)  # one frame drawn at a time
 
 
 class Viewer:
@@ -108,6 +109,13 @@ class Viewer:
         self.lock = threading.RLock()
         self.export_lock = threading.Lock()
         self._export_server = None
+        # playback frames are drawn by one thread: a control message only records the time and
+        # marks its session; a session marked again before it is drawn is drawn once, at its
+        # latest time, so a server that falls behind drops stale frames instead of queueing them
+        self._dirty: set[str] = set()
+        self._wake = threading.Event()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -117,12 +125,37 @@ class Viewer:
         self.server = _quiet_viser(viser, self.host)
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
+        self._stopping = False
+        self._thread = threading.Thread(target=self._draw_loop, name="viewer-draw", daemon=True)
+        self._thread.start()
+
+    def _draw_loop(self) -> None:
+        while not self._stopping:
+            self._wake.wait(0.5)
+            with self.lock:
+                self._wake.clear()
+                batch, self._dirty = self._dirty, set()
+                sessions = [self.sessions[sid] for sid in batch if sid in self.sessions]
+            for s in sessions:
+                try:
+                    self.render(s)
+                except Exception:  # one tab's failure must not stop the others' drawing
+                    log.exception("drawing the 3D view of session %s failed", s.id)
+
+    def request_render(self, s: Session) -> None:
+        with self.lock:
+            self._dirty.add(s.id)
+        self._wake.set()
 
     @property
     def port(self) -> int:
         return self.server.get_port()
 
     def stop(self) -> None:
+        self._stopping = True
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(5)
         for s in (self.server, self._export_server):
             if s is not None:
                 s.stop()
@@ -171,7 +204,7 @@ class Viewer:
         view = HandView(client.scene, self.geom, s.job.scale_max if s.job else LIVE_SCALE_N)
         with self.lock:
             s.view = view
-        self.render(s)
+        self.request_render(s)
 
     def _disconnected(self, client) -> None:
         with self.lock:
@@ -211,31 +244,33 @@ class Viewer:
         jf = self.job_frames(job_id)
         s.job, s.t, s.live_events = jf, 0.0, []
         if s.view is not None:
-            s.view.set_scale(jf.scale_max)
-        self.render(s)
+            with s.lock:
+                s.view.set_scale(jf.scale_max)
+        self.request_render(s)
         return jf
 
     def seek(self, s: Session, t: float, playing: bool) -> None:
         s.t, s.playing = float(t), bool(playing)
-        self.render(s)
+        self.request_render(s)
 
     def set_arrows(self, s: Session, mode: str) -> None:
         if mode not in ARROW_MODES:
             raise ViewerError(f"arrows must be one of {', '.join(ARROW_MODES)}")
         s.arrows = mode
-        self.render(s)
+        self.request_render(s)
 
     def render(self, s: Session) -> None:
-        view, jf = s.view, s.job
-        if view is None or jf is None:
-            return
-        i = jf.frame(s.t)
-        mode = s.arrows
-        if mode == "top" and not s.playing:
-            mode = "all"  # paused: every taxel's arrow (too costly at 30 Hz)
-        view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, s.t),
-                  jf.forces[i].astype(np.float32), mode)  # fmt: skip
-        s.updates += 1
+        with s.lock:
+            view, jf, t = s.view, s.job, s.t
+            if view is None or jf is None:
+                return
+            i = jf.frame(t)
+            mode = s.arrows
+            if mode == "top" and not s.playing:
+                mode = "all"  # paused: every taxel's arrow (too costly at 30 Hz)
+            view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, t),
+                      jf.forces[i].astype(np.float32), mode)  # fmt: skip
+            s.updates += 1
 
     def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float) -> None:
         """One frame of a live stream (``forces`` None before the first full window)."""
@@ -247,9 +282,12 @@ class Viewer:
         s.live_events = [e for e in s.live_events + list(events) if t - float(e["time"]) < 1.0]
         n = self.geom.hand.n_taxels
         mag = np.full(n, np.nan, np.float32) if forces is None else np.linalg.norm(forces, axis=-1)
-        s.view.show(mag, flick_amounts(s.live_events, self.geom.hand.fingers, t), forces,
-                    "top" if s.arrows != "off" else "off")  # fmt: skip
-        s.updates += 1
+        with s.lock:
+            if s.view is None:
+                return
+            s.view.show(mag, flick_amounts(s.live_events, self.geom.hand.fingers, t), forces,
+                        "top" if s.arrows != "off" else "off")  # fmt: skip
+            s.updates += 1
 
     # ------------------------------------------------------------ export
     def export_html(self, job_id: str, out: Path) -> Path:

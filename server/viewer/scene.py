@@ -26,6 +26,7 @@ from mtnet.hand.kinematics import Kinematics, geom_mesh
 SCALE = 10.0
 CENTRE = np.array([0.0, 0.1, 0.0])  # metres, hand frame: about the middle of the palm and fingers
 FLICK_S = 0.35  # a flick: the finger curls and comes back within this time
+FLICK_LEVELS = 12  # a flick's poses are precomputed at this many steps (per finger), so a frame costs a look-up
 # joint angle (rad) added at the peak of a flick, by the joint's segment
 FLICK_RAD = {"proximal": 0.9, "middle": 0.7, "distal": 0.5}
 COLORMAP = "YlOrRd"  # pale yellow (no force) to dark red: untouched taxels still show on the dark pads
@@ -84,34 +85,68 @@ def colourbar_image(scale_max: float, height: int = 480, width: int = 250) -> np
 
 @dataclass
 class HandGeometry:
-    """What drawing needs from a hand description, computed once per hand."""
+    """What drawing needs from a hand description, computed once per hand.
+
+    The hand's meshes are a tree that follows the kinematic chain: one node per link,
+    named by its path from the root (``/hand/palm/index_knuckle/index_proximal/...``),
+    holding the link's transform relative to its parent and its mesh. A flick then sends
+    only the few flexing links' rotations (and the moved taxel positions).
+    """
 
     hand: HandDescription
     kin: Kinematics = field(init=False)
-    meshes: dict[str, trimesh.Trimesh] = field(init=False)  # per link, in the link's own frame (scene units)
-    flick_joints: list[tuple[int, float]] = field(init=False)  # per finger: [(joint index, peak angle)]
+    paths: list[str] = field(init=False)  # per link, its scene node
+    meshes: dict[int, trimesh.Trimesh] = field(init=False)  # per link with geometry, in its frame (scene units)
+    flick_joints: list[list[tuple[int, float]]] = field(init=False)  # per finger: [(joint index, peak angle)]
 
     def __post_init__(self):
         h = self.hand
         self.kin = Kinematics(h)
-        self.meshes = {}
+        self.paths = []
         for link in h.links:
+            parent = self.paths[h.link_index(link.parent)] if link.parent else "/hand"
+            self.paths.append(f"{parent}/{link.name}")
+        self.meshes = {}
+        for i, link in enumerate(h.links):
             parts = [geom_mesh(g) for g in link.geoms]
             if parts:
                 m = trimesh.util.concatenate(parts)
                 m.apply_scale(SCALE)
-                self.meshes[link.name] = m
+                self.meshes[i] = m
+        self.joint_link = {}
+        j = 0
+        for i, link in enumerate(h.links):
+            if link.joint is not None:
+                self.joint_link[j] = i
+                j += 1
         names = h.joint_names
         self.flick_joints = []
         for finger in h.fingers:
             js = []
             for j, name in enumerate(names):
-                if name.startswith(finger + "_"):
-                    seg = name[len(finger) + 1 :]
-                    if seg in FLICK_RAD:
-                        js.append((j, FLICK_RAD[seg]))
+                if name.startswith(finger + "_") and name[len(finger) + 1 :] in FLICK_RAD:
+                    js.append((j, FLICK_RAD[name[len(finger) + 1 :]]))
             self.flick_joints.append(js)
         self.rest_q = np.clip(np.zeros(h.n_joints), h.joint_limits[:, 0], h.joint_limits[:, 1])
+        self._flick_cache()
+
+    def _flick_cache(self) -> None:
+        """Per finger and flick level: its flexing links' local poses and its taxels' points."""
+        h = self.hand
+        self.finger_taxels = [np.flatnonzero(h.taxel_finger == f) for f in range(h.n_fingers)]
+        self.flick_links = [[self.joint_link[j] for j, _ in js] for js in self.flick_joints]
+        self.flick_poses, self.flick_points = [], []
+        for f in range(h.n_fingers):
+            poses, points = [], []
+            for level in range(FLICK_LEVELS + 1):
+                amount = np.zeros(h.n_fingers)
+                amount[f] = level / FLICK_LEVELS
+                q = self.pose(amount)
+                poses.append(self.local_poses(q, self.flick_links[f]))
+                pos, normal, _ = self.taxel_frames(q)
+                points.append((pos + normal * 0.004)[self.finger_taxels[f]].astype(np.float32))
+            self.flick_poses.append(poses)
+            self.flick_points.append(points)
 
     def pose(self, flick: np.ndarray) -> np.ndarray:
         """Joint angles for per-finger flick amounts in [0, 1]."""
@@ -121,14 +156,27 @@ class HandGeometry:
                 q[j] += float(flick[f]) * peak
         return self.kin.clip(q)
 
-    def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Per drawn link: (wxyz, position in scene units)."""
+    def local_poses(self, q: np.ndarray, links=None) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Per link (or the given ones): (wxyz, position) relative to its parent node, scene units.
+        The root is placed so that the hand's middle (``CENTRE``) is at the origin."""
         t = self.kin.link_transforms(q)
         out = {}
-        for i, link in enumerate(self.hand.links):
-            if link.name in self.meshes:
-                out[link.name] = (np.asarray(matrix_to_quat(t[i, :3, :3])), (t[i, :3, 3] - CENTRE) * SCALE)
+        for i in range(len(self.hand.links)) if links is None else links:
+            link = self.hand.links[i]
+            if link.parent:
+                rel = np.linalg.inv(t[self.hand.link_index(link.parent)]) @ t[i]
+                pos = rel[:3, 3] * SCALE
+            else:
+                rel = t[i]
+                pos = (rel[:3, 3] - CENTRE) * SCALE
+            out[i] = (np.asarray(matrix_to_quat(rel[:3, :3])), pos)
         return out
+
+    def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per drawn link: its world (wxyz, position in scene units)."""
+        t = self.kin.link_transforms(q)
+        return {self.hand.links[i].name: (np.asarray(matrix_to_quat(t[i, :3, :3])), (t[i, :3, 3] - CENTRE) * SCALE)
+                for i in self.meshes}  # fmt: skip
 
     def taxel_frames(self, q: np.ndarray):
         pos, normal, shear_u = self.kin.taxel_frames(q)
@@ -157,73 +205,78 @@ def world_forces(forces: np.ndarray, normal: np.ndarray, shear_u: np.ndarray) ->
 class HandView:
     """The hand in one viser scene (``client.scene`` for a browser tab, ``server.scene`` for a recording).
 
-    ``show(magnitude, flick, forces)`` sets the colours, the pose and the arrows of one
-    frame; it sends only what changed (a colour update is ~3.6 kB for 1,140 taxels).
+    ``show(magnitude, flick, forces, arrows)`` draws one frame and sends only what changed:
+    the colours (~3.5 kB for 1,140 taxels) when they changed, the rotations of the links a
+    flick moves and the taxels' new positions, the arrows when asked for.
     """
 
     def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.008):
         self.scene, self.geom, self.scale_max = scene, geom, scale_max
-        n_f = geom.hand.n_fingers
-        self._flick = np.zeros(n_f)
-        q = geom.pose(self._flick)
+        self._levels = np.zeros(geom.hand.n_fingers, dtype=int)  # each finger's flick level
+        self._q = geom.pose(np.zeros(geom.hand.n_fingers))
         scene.set_up_direction("+y")
-        self.links = {}
-        for name, (wxyz, pos) in geom.link_poses(q).items():
-            self.links[name] = scene.add_mesh_trimesh(f"/hand/{name}", geom.meshes[name], wxyz=wxyz, position=pos)
-        pos, self._normal, self._shear_u = geom.taxel_frames(q)
-        self._pos = pos
-        n = geom.hand.n_taxels
-        # lift the points just off the pad along their normals so the pads never hide them
+        self.nodes = []
+        for i, (wxyz, pos) in sorted(geom.local_poses(self._q).items()):
+            self.nodes.append(scene.add_frame(geom.paths[i], show_axes=False, wxyz=wxyz, position=pos))
+            if i in geom.meshes:
+                scene.add_mesh_trimesh(geom.paths[i] + "/mesh", geom.meshes[i])
+        # one point cloud for all taxels: one message per colour update (each message has a fixed
+        # cost of ~0.15 ms in viser, more than the 3.4 kB of colours); during a flick its points move
+        pos, normal, _ = geom.taxel_frames(self._q)
+        self._points = (pos + normal * 0.004).astype(np.float32)
         self.taxels = scene.add_point_cloud(
-            "/taxels", points=(pos + self._normal * 0.004).astype(np.float32), colors=colours(np.zeros(n), scale_max),
+            "/taxels", points=self._points, colors=colours(np.zeros(geom.hand.n_taxels), scale_max),
             point_size=point_size, point_shape="circle", point_shading="flat", precision="float32",
         )  # fmt: skip
+        self._last: np.ndarray | None = None
         self.arrows = None
         self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.5, render_height=1.1,
                                       format="png", position=(-1.3, 0.2, 0.0))  # fmt: skip
-        self._last_colours: np.ndarray | None = None
 
     def set_scale(self, scale_max: float) -> None:
         if scale_max != self.scale_max:
             self.scale_max = scale_max
             self.legend.image = colourbar_image(scale_max)
-            self._last_colours = None
+            self._last = None
 
     def show(self, magnitude: np.ndarray, flick: np.ndarray | None = None, forces: np.ndarray | None = None,
              arrows: str = "off") -> None:  # fmt: skip
         """One frame. ``arrows``: "off", "top" (the strongest taxels) or "all" (every taxel over ARROW_MIN_N)."""
-        if flick is not None and not np.allclose(flick, self._flick, atol=1e-3):
-            self._flick = np.asarray(flick, float).copy()
-            q = self.geom.pose(self._flick)
-            for name, (wxyz, pos) in self.geom.link_poses(q).items():
-                self.links[name].wxyz, self.links[name].position = wxyz, pos
-            self._pos, self._normal, self._shear_u = self.geom.taxel_frames(q)
-            self.taxels.points = (self._pos + self._normal * 0.004).astype(np.float32)
+        if flick is not None:
+            levels = np.rint(np.clip(flick, 0, 1) * FLICK_LEVELS).astype(int)
+            moved = np.flatnonzero(levels != self._levels)
+            if len(moved):
+                g = self.geom
+                for f in moved:
+                    for i, (wxyz, pos) in g.flick_poses[f][levels[f]].items():
+                        self.nodes[i].wxyz, self.nodes[i].position = wxyz, pos
+                    self._points[g.finger_taxels[f]] = g.flick_points[f][levels[f]]
+                self.taxels.points = self._points.copy()  # a copy: viser keeps the array it is given
+                self._levels = levels
+                self._q = g.pose(levels / FLICK_LEVELS)
         c = colours(magnitude, self.scale_max)
-        if self._last_colours is None or not np.array_equal(c, self._last_colours):
+        if self._last is None or not np.array_equal(c, self._last):
             self.taxels.colors = c
-            self._last_colours = c
+            self._last = c
         self._show_arrows(magnitude, forces, arrows)
 
     def _show_arrows(self, magnitude, forces, mode: str) -> None:
+        if self.arrows is not None:
+            self.arrows.remove()
+            self.arrows = None
         if mode == "off" or forces is None:
-            if self.arrows is not None:
-                self.arrows.remove()
-                self.arrows = None
             return
         m = np.nan_to_num(np.asarray(magnitude, np.float32))
         idx = np.flatnonzero(m > ARROW_MIN_N)
         if mode == "top" and len(idx) > ARROWS_TOP:
             idx = idx[np.argsort(m[idx])[-ARROWS_TOP:]]
-        if self.arrows is not None:
-            self.arrows.remove()
-            self.arrows = None
         if len(idx) == 0:
             return
-        f = world_forces(np.nan_to_num(forces[idx]), self._normal[idx], self._shear_u[idx])
+        pos, normal, shear_u = self.geom.taxel_frames(self._q)
+        f = world_forces(np.nan_to_num(forces[idx]), normal[idx], shear_u[idx])
         # the object presses on the skin: the arrow ends at the taxel and points into it
         # (a pressed taxel's normal component is positive, along its outward normal)
-        end = self._pos[idx] + self._normal[idx] * 0.004
+        end = pos[idx] + normal[idx] * 0.004
         start = end + f * ARROW_LEN_PER_N * SCALE
         self.arrows = self.scene.add_arrows(
             "/arrows", points=np.stack([start, end], axis=1).astype(np.float32), colors=colours(m[idx], self.scale_max),
