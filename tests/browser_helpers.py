@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import signal
@@ -83,13 +82,26 @@ class Demo:
 def shot(page, name: str) -> Path:
     SHOTS.mkdir(parents=True, exist_ok=True)
     path = SHOTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    # the page's content, not the tall viewport's empty rest
+    vw, vh = page.viewport_size["width"], page.viewport_size["height"]
+    h = page.evaluate("() => Math.ceil(document.querySelector('main') ? document.querySelector('main').getBoundingClientRect().bottom + 8 : document.documentElement.scrollHeight)")
+    if h < vh:
+        page.screenshot(path=str(path), clip={"x": 0, "y": 0, "width": vw, "height": h})
+    else:
+        page.screenshot(path=str(path), full_page=True)
     return path
 
 
-def dismiss_webgl_notice(page) -> None:
-    """viser warns about software WebGL (SwiftShader, as here): close that notice for the screenshot."""
-    from playwright.sync_api import Error
-
-    with contextlib.suppress(Error):  # a cosmetic step; the notice may not be there
-        page.frame_locator("#viewer").locator(".mantine-Notification-closeButton").first.click(timeout=3000)
+def dismiss_webgl_notice(page, frame: str = "#viewer") -> None:
+    """viser warns about software WebGL (SwiftShader, as here): hide that notice for the screenshot."""
+    page.evaluate(
+        """(sel) => {
+          const f = sel ? document.querySelector(sel) : null;
+          const doc = f ? f.contentWindow.document : document;
+          const hit = [...doc.querySelectorAll('p, div, span')].find(e => e.childElementCount === 0 && e.textContent.startsWith('Software WebGL'));
+          let el = hit;
+          while (el && !el.querySelector('button')) el = el.parentElement;
+          if (el) el.style.display = 'none';
+        }""",
+        frame,
+    )

@@ -16,20 +16,6 @@ THRESHOLD = 0.02  # N: the shipped model under-predicts force; a low reflex thre
 
 
 @pytest.fixture(scope="module")
-def browser():
-    from pathlib import Path
-
-    if not Path(CHROMIUM).exists():
-        pytest.fail(f"{CHROMIUM} is missing: run scripts/bootstrap.sh as root (it installs Debian's chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     d = Demo(tmp_path_factory.mktemp("demo") / "data").start()
     yield d
@@ -47,6 +33,42 @@ def sample_video(small_dataset, tmp_path_factory):
     path = tmp_path_factory.mktemp("video") / "generated.mp4"
     write_mp4(path, frames)
     return path
+
+
+@pytest.fixture(scope="module")
+def camera_file(sample_video):
+    """The same video as Chromium's fake camera (Y4M, what --use-file-for-fake-video-capture reads; it loops)."""
+    import av
+
+    from mtnet.video import decode_video
+
+    frames = decode_video(sample_video)["frames"]
+    path = sample_video.with_suffix(".y4m")
+    out = av.open(str(path), mode="w", format="yuv4mpegpipe")
+    stream = out.add_stream("rawvideo", rate=30)
+    stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], "yuv420p"
+    for img in frames:
+        for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+            out.mux(packet)
+    for packet in stream.encode():
+        out.mux(packet)
+    out.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser(camera_file):
+    from pathlib import Path
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: run scripts/bootstrap.sh as root (it installs Debian's chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                              args=[*CHROMIUM_ARGS, f"--use-file-for-fake-video-capture={camera_file}"])  # fmt: skip
+        yield b
+        b.close()
 
 
 def _page(browser, **kw):
@@ -119,6 +141,7 @@ def test_predict_page_upload_result_and_seek(browser, demo, sample_video):
     page.wait_for_function("() => window.__viserSceneTree && Object.keys(window.__viserSceneTree.getState()).includes('/taxels')", timeout=120_000)
     assert "/hand/palm" in page.evaluate("() => Object.keys(window.__viserSceneTree.getState())")
     page.wait_for_timeout(2000)
+    dismiss_webgl_notice(page, frame=None)
     shot(page, "replay-export")
     page.close()
 
@@ -145,14 +168,15 @@ def test_predict_page_refuses_a_file_that_is_not_a_video(browser, demo, tmp_path
 
 
 def test_live_page_with_a_fake_camera(browser, demo):
+    # the fake camera plays the generated robot video: the stream predicts touch from it
     page, errors = _page(browser)
     page.goto(demo.urls["Live"])
     page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
     page.click("#start")
-    page.wait_for_function("() => window.mtnet.predictions >= 8", timeout=180_000)
+    page.wait_for_function("() => window.mtnet.predictions >= 30", timeout=180_000)
     assert page.inner_text("#latency").endswith("ms")
     assert page.inner_text("#val-index").endswith("N")
-    page.wait_for_timeout(1000)
+    page.wait_for_timeout(2000)
     dismiss_webgl_notice(page)
     shot(page, "live")
     page.click("#stop")
