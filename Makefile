@@ -1,4 +1,4 @@
-# Mirror Touch — main entry points.  `make run` and `make test` work on a fresh
+# Mirror Touch — main entry points.  `make demo`, `make run` and `make test` work on a fresh
 # Debian 12 machine: both start with scripts/bootstrap.sh (idempotent, fast when
 # nothing changed).
 
@@ -11,10 +11,11 @@ MTNET       := $(VENV)/bin/mtnet
 QUICKSTART  := data/quickstart
 PYTEST_ARGS ?=
 
-.PHONY: bootstrap run test bench clean distclean help
+.PHONY: bootstrap demo run test bench clean distclean help
 .DEFAULT_GOAL := help
 
 help:
+	@echo "make demo       bootstrap, start the browser demo (mtnet demo) on http://127.0.0.1:8000/"
 	@echo "make run        bootstrap, generate a small synthetic dataset in $(QUICKSTART), show info and preview"
 	@echo "make test       bootstrap, run the test suite (PYTEST_ARGS='...' passes options to pytest)"
 	@echo "make bench      bootstrap, run the benchmarks (python -m benchmarks)"
@@ -24,6 +25,9 @@ help:
 
 bootstrap:
 	@bash scripts/bootstrap.sh
+
+demo: bootstrap
+	$(MTNET) demo
 
 run: bootstrap
 	$(MTNET) data generate --out $(QUICKSTART) --episodes 24 --hand-sequences 6 --seed 0
