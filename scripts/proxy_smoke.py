@@ -48,10 +48,12 @@ def main() -> int:
     failures: list[str] = []
 
     with httpx.Client(base_url=args.url, verify=tls, timeout=60) as api:
+        r = api.get("/v1/health")  # before the client holds the cookie
+        check(r.status_code == 401, f"GET /v1/health without a token: {r.status_code}", failures)
         r = api.get("/", params={"token": args.token})
         check(r.status_code == 200 and "mtnet_token" in r.cookies, f"GET /?token= over TLS: {r.status_code}, cookie {sorted(r.cookies)}", failures)
         r = api.get("/v1/health")
-        check(r.status_code == 401, f"GET /v1/health without a token: {r.status_code}", failures)
+        check(r.status_code == 200, f"GET /v1/health with the cookie alone: {r.status_code}", failures)
 
         clips = api.get("/static/samples/samples.json", headers=auth).raise_for_status().json()["clips"]
         video = api.get(f"/static/samples/{clips[0]['file']}", headers=auth).raise_for_status().content
