@@ -199,7 +199,8 @@ size_mb=$(( $("$DOCKER" image inspect -f '{{.Size}}' "$IMAGE") / 1024 / 1024 ))
 log "built $IMAGE in $((SECONDS - t)) s ($size_mb MiB)"
 torch_version="$("$DOCKER" run --rm --label "mtnet.test=$RUN_ID" "$IMAGE" python -c 'import torch; print(torch.__version__)')"
 [[ "$torch_version" == *+cpu ]] || fail "torch in the image is $torch_version, not a CPU build"
-log "torch in the image: $torch_version"
+log "torch in the image: $torch_version; the largest packages (MiB): $("$DOCKER" run --rm --label "mtnet.test=$RUN_ID" "$IMAGE" \
+    sh -c 'cd /opt/venv/lib/python3*/site-packages && du -sm -- * | sort -rn | head -8' | awk '{printf "%s %s, ", $2, $1}')"
 
 # ---- 5. run it -------------------------------------------------------------------
 free_port() { "$PY" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
@@ -258,7 +259,8 @@ log "container up with MTNET_TOKEN (read-only root file system), /v1/health answ
 if out="$(timeout 60 "$DOCKER" run --rm --label "mtnet.test=$RUN_ID" -e MTNET_TOKEN="$TOKEN" -v "$RUN_ID-data:/data" "$IMAGE" 2>&1)"; then
     fail "a second container on the same volume started: $out"
 fi
-log "a second container on the same volume refused: $(grep -m1 -i 'lock\|another' <<<"$out" || tail -1 <<<"$out")"
+grep -q "another server is using the data directory" <<<"$out" || fail "a second container on the volume failed, but not for its lock: $out"
+log "a second container on the same volume refused: $(grep -m1 -o 'another server is using the data directory.*' <<<"$out")"
 "$PY" scripts/docker_smoke.py "$URL" "$TOKEN" --full >"$STATE/smoke-full.log" 2>&1 \
     || { cat "$STATE/smoke-full.log"; "$DOCKER" logs "$CID" 2>&1 | tail -30 >&2; fail "checks against the container"; }
 grep -E "equal|job result" "$STATE/smoke-full.log" | sed 's/^/    /'
