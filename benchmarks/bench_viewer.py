@@ -1,6 +1,6 @@
 """How many 3D viewers does one server hold at 30 Hz? ``python -m benchmarks viewer [--quick] [--no-write]``.
 
-Against a real ``mtnet serve`` on loopback (a subprocess) with the shipped model and a
+Against a real ``mtnet demo`` on loopback (a subprocess) with the shipped model and a
 finished job (the bundled sample clip ``robot-touch-a``). Each simulated viewer is what a
 browser tab of the Predict page is, without the browser:
 
@@ -52,8 +52,8 @@ class _Server:
             self.port = s.getsockname()[1]
         self.url = f"http://127.0.0.1:{self.port}"
         env = {**os.environ, "PYTHONPATH": str(REPO)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "serve", "--port", str(self.port), "--data-dir", str(data),
-                                      "--log-level", "warning"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        self.proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "demo", "--port", str(self.port), "--data-dir", str(data),
+                                      "--no-browser"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -113,8 +113,9 @@ async def _viewer(ws_base: str, job: str, times: list[float], stats: dict, start
     import websockets
 
     sid = secrets.token_hex(8)
+    # compression offered as a browser does (the server declines it)
     async with websockets.connect(f"{ws_base}/viewer/s/{sid}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                                  compression=None, open_timeout=60) as scene:  # fmt: skip
+                                  open_timeout=60) as scene:  # fmt: skip
         await asyncio.wait_for(scene.recv(), 60)  # the shared scene has arrived
         await scene.send(_camera_message())  # viser counts a client as connected at its first camera message
 

@@ -25,14 +25,20 @@ from pathlib import Path
 import numpy as np
 
 from mtnet.hand.description import HandDescription
-from server.viewer.scene import HandGeometry, HandView, flick_amounts, nice_scale
+from server.viewer.scene import (
+    HandGeometry,
+    HandView,
+    colour_index,
+    flick_amounts,
+    nice_scale,
+)
 
 log = logging.getLogger("server.viewer")
 
 FPS = 30.0
 MAX_SESSIONS = 256
 IDLE_S = 60.0  # a session without any open socket is forgotten after this
-CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (float16 forces: ~7 kB a frame)
+CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (~9 kB a frame: colour indices, float16 forces)
 LIVE_SCALE_N = 0.25  # the colour scale's top on the Live page (the page's bars use the same)
 EXPORT_MAX_FRAMES = 900  # a standalone replay holds at most this many frames (~8 kB each); longer results are strided
 ARROW_MODES = ("off", "top", "all")
@@ -57,8 +63,8 @@ class JobFrames:
     """What the viewer needs of a job's result."""
 
     job: str
-    magnitude: np.ndarray  # (T, N) float16, NaN before the first prediction
-    forces: np.ndarray  # (T, N, 3) float16
+    magnitude: np.ndarray  # (T, N) uint16 colour indices (scene.colour_index at scale_max), computed once
+    forces: np.ndarray  # (T, N, 3) float16, for the arrows
     events: list[dict]
     fingers: list[str]
     scale_max: float
@@ -77,8 +83,9 @@ def load_job_frames(job: str, result: dict) -> JobFrames:
     mag = np.linalg.norm(forces, axis=-1)
     meta = result["meta"]
     peak = float(np.nanpercentile(mag, 99.9)) if np.isfinite(mag).any() else 0.0
-    return JobFrames(job, mag.astype(np.float16), forces.astype(np.float16), meta["reflex"]["events"], meta["fingers"],
-                     nice_scale(peak), float(meta["duration_s"]))  # fmt: skip
+    scale = nice_scale(peak)
+    return JobFrames(job, colour_index(mag, scale), forces.astype(np.float16), meta["reflex"]["events"], meta["fingers"],
+                     scale, float(meta["duration_s"]))  # fmt: skip
 
 
 @dataclass
@@ -268,8 +275,8 @@ class Viewer:
             mode = s.arrows
             if mode == "top" and not s.playing:
                 mode = "all"  # paused: every taxel's arrow (too costly at 30 Hz)
-            view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, t),
-                      jf.forces[i].astype(np.float32), mode)  # fmt: skip
+            forces = jf.forces[i].astype(np.float32) if mode != "off" else None
+            view.show(jf.magnitude[i], flick_amounts(jf.events, jf.fingers, t), forces, mode)
             s.updates += 1
 
     def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float) -> None:
@@ -308,7 +315,7 @@ class Viewer:
             rec = srv.get_scene_serializer()
             for i in range(0, t_total, step):
                 t = i / FPS
-                view.show(jf.magnitude[i].astype(np.float32), flick_amounts(jf.events, jf.fingers, t))
+                view.show(jf.magnitude[i], flick_amounts(jf.events, jf.fingers, t))
                 rec.insert_sleep(step / FPS)
             html = rec.as_html()
             srv.scene.reset()

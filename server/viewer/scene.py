@@ -45,15 +45,21 @@ def colour_lut(name: str = COLORMAP) -> np.ndarray:
 LUT = colour_lut()
 
 
+NO_VALUE = 256  # the colour index of a taxel without a prediction (grey)
+LUT_NO_VALUE = np.vstack([LUT, [[150, 150, 150]]]).astype(np.uint8)
+
+
+def colour_index(magnitude: np.ndarray, scale_max: float) -> np.ndarray:
+    """Force magnitudes (N, any shape) -> uint16 indices into ``LUT_NO_VALUE`` (NaN -> ``NO_VALUE``)."""
+    m = np.asarray(magnitude, np.float32)
+    idx = np.clip(np.nan_to_num(m, nan=0.0) / max(scale_max, 1e-9) * 255.0, 0, 255).astype(np.uint16)
+    idx[np.isnan(m)] = NO_VALUE
+    return idx
+
+
 def colours(magnitude: np.ndarray, scale_max: float) -> np.ndarray:
     """Per-taxel force magnitudes (N) -> (N, 3) uint8 colours; NaN (no prediction) is grey."""
-    m = np.asarray(magnitude, np.float32)
-    idx = np.clip(np.nan_to_num(m, nan=0.0) / max(scale_max, 1e-9) * 255.0, 0, 255).astype(np.uint8)
-    out = LUT[idx]
-    if np.isnan(m).any():
-        out = out.copy()
-        out[np.isnan(m)] = (150, 150, 150)
-    return out
+    return LUT_NO_VALUE[colour_index(magnitude, scale_max)]
 
 
 def nice_scale(peak: float, floor: float = 0.1) -> float:
@@ -213,7 +219,7 @@ class HandView:
     def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.008):
         self.scene, self.geom, self.scale_max = scene, geom, scale_max
         self._levels = np.zeros(geom.hand.n_fingers, dtype=int)  # each finger's flick level
-        self._q = geom.pose(np.zeros(geom.hand.n_fingers))
+        self._q = geom.pose(np.zeros(geom.hand.n_fingers))  # the rest pose
         scene.set_up_direction("+y")
         self.nodes = []
         for i, (wxyz, pos) in sorted(geom.local_poses(self._q).items()):
@@ -241,38 +247,42 @@ class HandView:
 
     def show(self, magnitude: np.ndarray, flick: np.ndarray | None = None, forces: np.ndarray | None = None,
              arrows: str = "off") -> None:  # fmt: skip
-        """One frame. ``arrows``: "off", "top" (the strongest taxels) or "all" (every taxel over ARROW_MIN_N)."""
+        """One frame: per-taxel force magnitudes (or their ``colour_index``), per-finger flick amounts, the
+        forces (N, 3) for the arrows. ``arrows``: "off", "top" (the strongest taxels) or "all" (every
+        taxel over ARROW_MIN_N)."""
         if flick is not None:
             levels = np.rint(np.clip(flick, 0, 1) * FLICK_LEVELS).astype(int)
             moved = np.flatnonzero(levels != self._levels)
             if len(moved):
                 g = self.geom
                 for f in moved:
-                    for i, (wxyz, pos) in g.flick_poses[f][levels[f]].items():
-                        self.nodes[i].wxyz, self.nodes[i].position = wxyz, pos
+                    for i, (wxyz, _) in g.flick_poses[f][levels[f]].items():
+                        # a joint turns its link about the link's own origin: only the rotation changes
+                        self.nodes[i].wxyz = wxyz
                     self._points[g.finger_taxels[f]] = g.flick_points[f][levels[f]]
                 self.taxels.points = self._points.copy()  # a copy: viser keeps the array it is given
                 self._levels = levels
-                self._q = g.pose(levels / FLICK_LEVELS)
-        c = colours(magnitude, self.scale_max)
-        if self._last is None or not np.array_equal(c, self._last):
-            self.taxels.colors = c
-            self._last = c
-        self._show_arrows(magnitude, forces, arrows)
+        # ``magnitude`` may come as colour indices already (a job's frames are indexed once, at load)
+        idx = magnitude if magnitude.dtype == np.uint16 else colour_index(magnitude, self.scale_max)
+        if self._last is None or not np.array_equal(idx, self._last):
+            self.taxels.colors = LUT_NO_VALUE[idx]
+            self._last = idx
+        if arrows != "off" or self.arrows is not None:
+            self._show_arrows(forces, arrows)
 
-    def _show_arrows(self, magnitude, forces, mode: str) -> None:
+    def _show_arrows(self, forces, mode: str) -> None:
         if self.arrows is not None:
             self.arrows.remove()
             self.arrows = None
         if mode == "off" or forces is None:
             return
-        m = np.nan_to_num(np.asarray(magnitude, np.float32))
+        m = np.nan_to_num(np.linalg.norm(np.asarray(forces, np.float32), axis=-1))
         idx = np.flatnonzero(m > ARROW_MIN_N)
         if mode == "top" and len(idx) > ARROWS_TOP:
             idx = idx[np.argsort(m[idx])[-ARROWS_TOP:]]
         if len(idx) == 0:
             return
-        pos, normal, shear_u = self.geom.taxel_frames(self._q)
+        pos, normal, shear_u = self.geom.taxel_frames(self.geom.pose(self._levels / FLICK_LEVELS))
         f = world_forces(np.nan_to_num(forces[idx]), normal[idx], shear_u[idx])
         # the object presses on the skin: the arrow ends at the taxel and points into it
         # (a pressed taxel's normal component is positive, along its outward normal)
