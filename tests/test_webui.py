@@ -158,3 +158,44 @@ def test_demo_token_is_kept_and_urls_carry_it(tmp_path):
     assert demo_urls("127.0.0.1", 8000, None) == [("Predict", "http://127.0.0.1:8000/"), ("Live", "http://127.0.0.1:8000/live")]
     urls = dict(demo_urls("0.0.0.0", 8000, t1))
     assert urls["Predict"] == f"http://127.0.0.1:8000/?token={t1}" and urls["Live"].endswith(f"/live?token={t1}")
+
+
+def test_hand_view_sends_only_what_changed_and_draws_arrows(robot_hand):
+    """A HandView on a real (client-less) viser server: colours, flick rotations and arrows."""
+    import contextlib
+    import io
+
+    import viser
+
+    from server.viewer import scene as sc
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        geom = sc.HandGeometry(robot_hand)
+        view = sc.HandView(srv.scene, geom, 0.5)
+        n = robot_hand.n_taxels
+        mag = np.zeros(n, np.float32)
+        mag[:10] = 0.5
+        view.show(mag, np.zeros(4))
+        assert (view.taxels.colors[:10] == sc.LUT[255]).all() and (view.taxels.colors[10:] == sc.LUT[0]).all()
+        before = view.taxels.colors
+        view.show(sc.colour_index(mag, 0.5), np.zeros(4))  # the same frame, as indices: nothing is sent again
+        assert view.taxels.colors is before
+        ring = geom.flick_links[2]
+        rest = {i: np.array(view.nodes[i].wxyz) for i in ring}
+        pts = np.array(view.taxels.points)
+        view.show(mag, np.array([0, 0, 1.0, 0]))
+        assert all(not np.allclose(view.nodes[i].wxyz, rest[i]) for i in ring)
+        moved = np.flatnonzero(np.abs(np.array(view.taxels.points) - pts).max(axis=1) > 1e-6)
+        assert len(moved) and set(robot_hand.taxel_finger[moved]) == {2}  # only the ring finger's taxels moved
+        forces = np.zeros((n, 3), np.float32)
+        forces[:40, 0] = np.linspace(0.05, 0.5, 40)
+        view.show(mag, np.zeros(4), forces, "top")
+        assert view.arrows is not None and len(view.arrows.points) == sc.ARROWS_TOP
+        view.show(mag, np.zeros(4), forces, "all")
+        assert len(view.arrows.points) == 40
+        view.show(mag, np.zeros(4), forces, "off")
+        assert view.arrows is None
+    finally:
+        srv.stop()
