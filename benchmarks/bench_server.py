@@ -273,8 +273,14 @@ def _soak(server: _Server, files, frame_png: bytes, seconds: float, tmp: Path) -
     slope = float(np.polyfit(t[after] / 60, mib[after], 1)[0]) if after.sum() >= 3 else float("nan")
     half = t >= t[-1] / 2
     slope_half = float(np.polyfit(t[half] / 60, mib[half], 1)[0]) if half.sum() >= 3 else float("nan")
+    # between jobs: the least RSS of each whole minute (a sample that catches a job running is
+    # its transient, the activations of a chunk being encoded, not what the server keeps)
+    minutes = np.arange(int(t[-1] // 60))
+    floor = np.array([mib[(t >= 60 * i) & (t < 60 * (i + 1))].min() for i in minutes]) if len(minutes) else np.array([])
+    slope_floor = float(np.polyfit(minutes[1:], floor[1:], 1)[0]) if len(minutes) >= 4 else float("nan")
     return {"seconds": seconds, "t": t, "mib": mib, "slope": slope, "slope_half": slope_half, "counts": counts,
-            "job_times": job_times, "flat": bool(slope < SOAK_FLAT_MIB_PER_MIN)}  # fmt: skip
+            "floor": floor, "slope_floor": slope_floor, "job_times": job_times,
+            "flat": bool(slope < SOAK_FLAT_MIB_PER_MIN)}  # fmt: skip
 
 
 def _soak_plot(soak: dict, path: Path) -> Path:
@@ -285,6 +291,8 @@ def _soak_plot(soak: dict, path: Path) -> Path:
 
     fig, ax = plt.subplots(figsize=(6, 2.6), dpi=110)
     ax.plot(soak["t"] / 60, soak["mib"], lw=1.2, color="#3465a4", label="server RSS")
+    if len(soak["floor"]):
+        ax.plot(np.arange(len(soak["floor"])) + 0.5, soak["floor"], "o", ms=3, color="#4e9a06", label="least RSS of each minute")
     for i, jt in enumerate(soak["job_times"]):
         ax.axvline(jt / 60, color="#cc6600", lw=0.6, alpha=0.6, label="a video job starts" if i == 0 else None)
     ax.set_xlabel("minutes")
@@ -371,7 +379,10 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
                 f"Soak: 2 clients predicting back to back ({c['predict']} answered, {c['predict_errors']} refused), one WebSocket "
                 f"stream at 30 frames/s ({c['stream']} frames), a 10 s video job every minute ({c['jobs']} jobs); RSS from "
                 f"/proc every {SOAK_SAMPLE_S:.0f} s ({len(mib)} samples). The rule, fixed before the run: no growth when the "
-                f"least-squares slope after the first minute is below {SOAK_FLAT_MIB_PER_MIN} MiB/min."
+                f"least-squares slope after the first minute is below {SOAK_FLAT_MIB_PER_MIN} MiB/min. Samples that catch a "
+                f"job running hold its transient (a chunk's activations being encoded); between jobs, the least RSS of "
+                f"each minute: {', '.join(f'{x:.0f}' for x in soaked['floor'])} MiB, slope {soaked['slope_floor']:+.2f} MiB/min "
+                f"from the second minute on."
                 + (f" Plot: `{plot.relative_to(REPO)}`." if plot else "")
             )
             if plot:

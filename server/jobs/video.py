@@ -44,6 +44,7 @@ from server.media import Resampler, iter_frames
 
 TARGET_FPS = 30.0
 RESULT = "result.npz"
+ENCODE_BATCH = 16
 
 
 def job_dir(data_dir: Path, job_id: str) -> Path:
@@ -74,7 +75,9 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     encoding: deque[tuple[Future, int]] = deque()  # (features of a chunk, frames done once it is in), in order
 
     def encode(frames: np.ndarray) -> torch.Tensor:
-        return predictor.features(preprocess(frames, predictor.height, predictor.width))
+        # 16 frames per forward pass: the activations of 64 took ~100 MB per encoder thread;
+        # the features are bitwise the same whatever the batch (checked on the demo model)
+        return predictor.features(preprocess(frames, predictor.height, predictor.width), batch=ENCODE_BATCH)
 
     def collect() -> None:
         """The oldest chunk's features -> its predictions (needs the K-1 frames before it)."""
