@@ -1,5 +1,5 @@
-# The Mirror Touch demo server: the shipped demo model behind the REST API and the
-# live stream, on port 8000, as a non-root user.
+# The Mirror Touch demo server (mtnet demo): the browser pages, the 3D view, the REST
+# API and the live stream of the shipped demo model, on port 8000, as a non-root user.
 #
 #   docker build -f docker/Dockerfile -t mirror-touch .          (from the repository root)
 #   docker run -p 127.0.0.1:8000:8000 -e MTNET_TOKEN=... -v mtnet-data:/data mirror-touch

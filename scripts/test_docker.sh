@@ -89,6 +89,8 @@ cleanup() {
         "$DOCKER" volume rm "$RUN_ID-data" >/dev/null 2>&1
         "$DOCKER" image prune -f >/dev/null 2>&1  # untagged layers of earlier builds
         kill "$DOCKERD_PID" 2>/dev/null && wait "$DOCKERD_PID" 2>/dev/null
+        # dockerd leaves its network namespace mounted; unmounted, .docker-test/ can be deleted
+        umount "$STATE/exec/netns/default" 2>/dev/null
     fi
     for pid in $HTTP_PID $NGINX_PID $CADDY_PID; do kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; done
     if ((rc)); then log "failed (exit $rc); daemon log: $STATE/dockerd.log"; else log "all checks passed"; fi
@@ -259,8 +261,8 @@ log "container up with MTNET_TOKEN (read-only root file system), /v1/health answ
 if out="$(timeout 60 "$DOCKER" run --rm --label "mtnet.test=$RUN_ID" -e MTNET_TOKEN="$TOKEN" -v "$RUN_ID-data:/data" "$IMAGE" 2>&1)"; then
     fail "a second container on the same volume started: $out"
 fi
-grep -q "another server is using the data directory" <<<"$out" || fail "a second container on the volume failed, but not for its lock: $out"
-log "a second container on the same volume refused: $(grep -m1 -o 'another server is using the data directory.*' <<<"$out")"
+grep -q "Error: another server is using the data directory /data" <<<"$out" || fail "a second container on the volume failed, but not for its lock: $out"
+log "a second container on the same volume refused: $(grep -m1 -o 'another server is using the data directory /data.*' <<<"$out")"
 "$PY" scripts/docker_smoke.py "$URL" "$TOKEN" --full >"$STATE/smoke-full.log" 2>&1 \
     || { cat "$STATE/smoke-full.log"; "$DOCKER" logs "$CID" 2>&1 | tail -30 >&2; fail "checks against the container"; }
 grep -E "equal|job result" "$STATE/smoke-full.log" | sed 's/^/    /'
