@@ -6,8 +6,8 @@ import torch
 from mtnet.data.augment import AugmentConfig, augment_run
 from mtnet.data.touch_maps import CELL
 
-NONE = AugmentConfig(brightness=0, contrast=0, channel_gain=0, shift_cells=0)
-SHIFT_ONLY = AugmentConfig(brightness=0, contrast=0, channel_gain=0, shift_cells=1, shift_probability=1.0)
+NONE = AugmentConfig(on=True, brightness=0, contrast=0, channel_gain=0, shift_cells=0)
+SHIFT_ONLY = AugmentConfig(on=True, brightness=0, contrast=0, channel_gain=0, shift_cells=1, shift_probability=1.0)
 
 
 def _run(frames=10, sensors=11, h=120, w=160):
@@ -25,7 +25,8 @@ def _bright_cell(frames: torch.Tensor) -> tuple[int, int]:
     return int(ys.min()) // CELL, int(xs.min()) // CELL
 
 
-def test_disabled_config_is_identity():
+def test_off_by_default_and_a_zero_config_is_identity():
+    assert not AugmentConfig().enabled and AugmentConfig(on=True).enabled
     run = _run()
     out = augment_run(run, np.random.default_rng(0), NONE)
     assert not NONE.enabled
@@ -61,7 +62,7 @@ def test_shift_repeats_the_edge_into_the_gap():
 
 
 def test_photometric_changes_pixels_but_never_targets_or_maps():
-    cfg = AugmentConfig(shift_cells=0)
+    cfg = AugmentConfig(on=True, shift_cells=0)
     run = _run()
     out = augment_run(run, np.random.default_rng(3), cfg)
     assert not torch.equal(out["frames"], run["frames"])
@@ -72,6 +73,19 @@ def test_photometric_changes_pixels_but_never_targets_or_maps():
 
 
 def test_same_seed_same_augmentation():
-    a = augment_run(_run(), np.random.default_rng(7), AugmentConfig(shift_probability=1.0))
-    b = augment_run(_run(), np.random.default_rng(7), AugmentConfig(shift_probability=1.0))
+    a = augment_run(_run(), np.random.default_rng(7), AugmentConfig(on=True, shift_probability=1.0))
+    b = augment_run(_run(), np.random.default_rng(7), AugmentConfig(on=True, shift_probability=1.0))
     assert torch.equal(a["frames"], b["frames"]) and torch.equal(a["touch"], b["touch"])
+
+
+def test_the_training_sampler_augments_only_when_asked(small_dataset):
+    from mtnet.data.windows import WindowDataset
+    from mtnet.train import RunSampler, TrainConfig
+
+    ds = WindowDataset(small_dataset, split="train", k=5, touch_maps=True)
+    # one run: the augmentation's own draws come after the run is chosen
+    plain = RunSampler(ds, 3, 0.6, seed=0, augment=TrainConfig().augment).draw(1)
+    augmented = RunSampler(ds, 3, 0.6, seed=0, augment=AugmentConfig(on=True, shift_probability=1.0)).draw(1)
+    assert not torch.equal(plain["frames"], augmented["frames"])
+    assert torch.equal(plain["forces"], augmented["forces"]) and torch.equal(plain["contact"], augmented["contact"])
+    assert TrainConfig.from_dict({"augment": {"on": True}}).augment.enabled

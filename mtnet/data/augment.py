@@ -28,6 +28,10 @@ from mtnet.data.touch_maps import CELL
 
 @dataclass
 class AugmentConfig:
+    # Off by default: within the demo preset's 3,000 steps it slowed the
+    # visual pathway's learning (docs/model.md, run 9). Turn it on with a
+    # config file: {"augment": {"on": true}}.
+    on: bool = False
     brightness: float = 0.25  # intensity offset drawn from +-brightness (images in [0, 1])
     contrast: float = 0.25  # contrast factor drawn from 1 +- contrast
     channel_gain: float = 0.1  # per-channel factor drawn from 1 +- channel_gain
@@ -39,7 +43,7 @@ class AugmentConfig:
 
     @property
     def enabled(self) -> bool:
-        return bool(self.brightness or self.contrast or self.channel_gain or (self.shift_cells and self.shift_probability))
+        return self.on and bool(self.brightness or self.contrast or self.channel_gain or (self.shift_cells and self.shift_probability))
 
 
 def _shift(x: torch.Tensor, dy: int, dx: int, fill_edge: bool) -> torch.Tensor:
