@@ -71,12 +71,25 @@ def browser(camera_file):
         b.close()
 
 
-def _page(browser, **kw):
-    # tall enough that the whole page is on screen: Chromium does not draw an off-screen WebGL iframe
-    page = browser.new_page(viewport={"width": 1280, "height": 2000}, **kw)
-    errors = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
-    return page, errors
+@pytest.fixture
+def open_page(browser):
+    """``open_page() -> (page, page errors)``; every page is closed after the test, passed or failed
+    (a page left open keeps drawing WebGL in software and slows every later test)."""
+    contexts = []
+
+    def make(**kw):
+        # tall enough for the 3D view to be on screen: Chromium does not draw an off-screen WebGL iframe
+        ctx = browser.new_context(viewport={"width": 1280, "height": 1200}, **kw)
+        ctx.set_default_timeout(90_000)  # software WebGL on shared cores: slow, not stuck
+        contexts.append(ctx)
+        page = ctx.new_page()
+        errors = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        return page, errors
+
+    yield make
+    for ctx in contexts:
+        ctx.close()
 
 
 TAXEL_COLOURS = """() => {
@@ -90,8 +103,8 @@ TAXEL_COLOURS = """() => {
 }"""
 
 
-def test_predict_page_upload_result_and_seek(browser, demo, sample_video):
-    page, errors = _page(browser)
+def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
+    page, errors = open_page()
     page.goto(demo.urls["Predict"])
     page.fill("#threshold", str(THRESHOLD))
     page.set_input_files("#file", str(sample_video))
@@ -136,18 +149,17 @@ def test_predict_page_upload_result_and_seek(browser, demo, sample_video):
     # the standalone replay plays in the browser without the server: its scene holds the hand and the taxels
     replay = sample_video.parent / "replay.html"
     replay.write_bytes(html.content)
-    page, errors = _page(browser)
+    page, errors = open_page()
     page.goto(replay.as_uri())
     page.wait_for_function("() => window.__viserSceneTree && Object.keys(window.__viserSceneTree.getState()).includes('/taxels')", timeout=120_000)
     assert "/hand/palm" in page.evaluate("() => Object.keys(window.__viserSceneTree.getState())")
     page.wait_for_timeout(2000)
     dismiss_webgl_notice(page, frame=None)
     shot(page, "replay-export")
-    page.close()
 
 
-def test_predict_page_refuses_a_file_that_is_not_a_video(browser, demo, tmp_path):
-    page, _ = _page(browser)
+def test_predict_page_refuses_a_file_that_is_not_a_video(open_page, demo, tmp_path):
+    page, _ = open_page()
     page.goto(demo.urls["Predict"])
     notes = tmp_path / "notes.txt"
     notes.write_text("not a video")
@@ -164,12 +176,11 @@ def test_predict_page_refuses_a_file_that_is_not_a_video(browser, demo, tmp_path
     page.goto(demo.urls["Predict"].split("?")[0] + "?job=does-not-exist")
     page.wait_for_selector("#error:not(.hidden)")
     assert "cannot be shown" in page.inner_text("#error")
-    page.close()
 
 
-def test_live_page_with_a_fake_camera(browser, demo):
+def test_live_page_with_a_fake_camera(open_page, demo):
     # the fake camera plays the generated robot video: the stream predicts touch from it
-    page, errors = _page(browser)
+    page, errors = open_page()
     page.goto(demo.urls["Live"])
     page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
     page.click("#start")
@@ -182,27 +193,25 @@ def test_live_page_with_a_fake_camera(browser, demo):
     page.click("#stop")
     assert page.inner_text("#status") == "camera off"
     assert errors == []
-    page.close()
 
 
-def test_live_page_without_a_camera_says_so(browser, demo):
-    # no fake device and no auto-granted permission: getUserMedia fails, the page explains what to do
-    page, _ = _page(browser)
+def test_live_page_without_a_camera_says_so(open_page, demo):
+    # the permission refused: getUserMedia fails, the page explains what to do
+    page, _ = open_page()
     page.add_init_script("navigator.mediaDevices.getUserMedia = () => Promise.reject(new DOMException('denied', 'NotAllowedError'));")
     page.goto(demo.urls["Live"])
     page.click("#start")
     page.wait_for_selector("#error:not(.hidden)")
     assert "permission was refused" in page.inner_text("#error")
-    page.close()
 
 
-def test_remote_demo_needs_its_token(browser, tmp_path):
+def test_remote_demo_needs_its_token(open_page, tmp_path):
     d = Demo(tmp_path / "data", host="0.0.0.0").start()
     try:
         assert d.token and "Share (carries the token)" in d.urls
         assert d.token == (tmp_path / "data" / "demo-token").read_text().strip()
         # without the token: refused, in words for a person and as JSON for a program
-        page, _ = _page(browser)
+        page, _ = open_page()
         r = page.goto(d.base + "/")
         assert r.status == 401 and "needs its access token" in page.inner_text("body")
         assert httpx.get(d.base + "/v1/jobs").status_code == 401
@@ -215,6 +224,5 @@ def test_remote_demo_needs_its_token(browser, tmp_path):
         assert page.locator("#samples button").count() == 3
         page.goto(d.base + "/live")  # no token in the URL: the cookie carries it, to the viser iframe too
         page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
-        page.close()
     finally:
         d.stop()
