@@ -132,6 +132,11 @@ class Viewer:
         self.server = _quiet_viser(viser, self.host)
         self.server.on_client_connect(self._connected)
         self.server.on_client_disconnect(self._disconnected)
+        # the drawing thread, viser's event loop and the server's hand frames to each other: with
+        # Python's default 5 ms GIL switch interval each hand-off can wait that long
+        import sys
+
+        sys.setswitchinterval(0.0005)
         self._stopping = False
         self._thread = threading.Thread(target=self._draw_loop, name="viewer-draw", daemon=True)
         self._thread.start()
