@@ -172,7 +172,7 @@ CSV_ROWS_PER_CHUNK = 64
 def _csv_rows(r: dict, forces: bool):
     """The CSV result, streamed a few rows at a time: one row per frame; with ``forces`` also
     three columns per taxel (``taxel{i}_normal_N``, ``_shear_u_N``, ``_shear_v_N``, i as in the
-    hand description and the NPZ), which makes a 60 s video's file about 60 MB."""
+    hand description and the NPZ): up to 41 KB a row for 1,140 taxels, ~75 MB for a 60 s video."""
     meta = r["meta"]
     fingers, sensors = meta["fingers"], meta["sensors"]
     n_taxels = r["forces"].shape[1] if forces else 0
