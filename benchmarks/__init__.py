@@ -93,6 +93,23 @@ def machine() -> dict:
     }
 
 
+def wait_ready(proc, url: str, timeout: float = 300.0) -> None:
+    """Wait until the server subprocess ``proc`` at ``url`` answers ``/v1/ready``."""
+    import httpx
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the server exited with {proc.returncode}")
+        try:
+            if httpx.get(url + "/v1/ready", timeout=2).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError("the server did not become ready")
+
+
 def now() -> str:
     return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import httpx
-from server_helpers import ROOT, free_port
+from server_helpers import ROOT, free_port, stop_process
 
 CHROMIUM = "/usr/bin/chromium"
 # headless Chromium with software WebGL (SwiftShader); nothing reaches the network
@@ -67,13 +66,7 @@ class Demo:
         return m.group(1) if m else None
 
     def stop(self) -> None:
-        if self.proc and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(30)
+        stop_process(self.proc)
         if getattr(self, "_fh", None):
             self._fh.close()
             self._fh = None
