@@ -21,6 +21,7 @@ from server.deps import Context
 from server.jobs.sqlite import SQLiteJobQueue
 from server.jobs.video import load_result, run_video_job
 from server.jobs.worker import WorkerPool
+from server.memory import limit_arenas
 from server.routes import health, jobs, models, pages, predict, reflex, stream, videos
 from server.security import RedactTokenFilter, TokenMiddleware
 from server.settings import Settings
@@ -51,6 +52,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):
         from mtnet.predict import Predictor, demo_checkpoint
 
+        limit_arenas(settings.malloc_arenas)  # before the server's own threads start
         torch.set_num_threads(settings.torch_threads)
         access = logging.getLogger("uvicorn.access")
         if not any(isinstance(f, RedactTokenFilter) for f in access.filters):

@@ -48,6 +48,8 @@ class Settings(BaseSettings):
     job_threads: int = Field(2, ge=1, description="Threads encoding a job's chunks at the same time (each uses torch_threads).")
     job_max_attempts: int = Field(2, ge=1, description="Starts of a job (restarts included) before it is failed.")
     job_throttle_s: float = Field(0.0, ge=0, description="Pause after each chunk of a job (tests and demos only).")
+    malloc_arenas: int = Field(2, ge=0, description="glibc malloc arenas at most (0: the C library's default of 8 per core); "
+                               "fewer keep the server's resident memory from creeping (server/memory.py).")
     retry_after_s: int = Field(5, ge=1, description="The Retry-After of a 429/503.")
 
     # reflex defaults (a request may set its own)

@@ -9,13 +9,13 @@ queue. A hard kill leaves the job ``running`` in the store, and the next start's
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import threading
 import traceback
 from collections.abc import Callable
 
 from server.jobs.queue import Job, JobGone, JobQueue
+from server.memory import trim_heap
 
 log = logging.getLogger("server.jobs")
 
@@ -79,21 +79,3 @@ class WorkerPool:
             self.queue.complete(job.id, result)
         finally:
             trim_heap()
-
-
-def trim_heap() -> None:
-    """Hand the memory a job freed back to the OS. glibc keeps freed heap memory in the arena of
-    the thread that freed it, and a job frees large arrays from several threads: without this
-    the server's resident memory stepped up with jobs that overlapped other requests (the
-    memory soak in benchmarks/bench_server.py). No-op where the C library is not glibc."""
-    global _malloc_trim
-    if _malloc_trim is None:
-        try:
-            _malloc_trim = ctypes.CDLL("libc.so.6").malloc_trim
-        except (OSError, AttributeError):
-            _malloc_trim = False
-    if _malloc_trim:
-        _malloc_trim(0)
-
-
-_malloc_trim = None
