@@ -16,6 +16,10 @@ services:
       # from the shell. Unset, the demo makes one, keeps it in the volume and
       # prints the share URL that carries it (docker compose logs mtnet).
       - MTNET_TOKEN
+      # The address others reach the demo at (the proxy's https://YOUR-HOST, or
+      # http://YOUR-HOST:PORT): the printed share URL uses it instead of the
+      # container's own address, which other machines cannot reach.
+      - MTNET_PUBLIC_URL
     ports:
       - "${MTNET_BIND:-127.0.0.1}:${MTNET_HOST_PORT:-8000}:8000"
     volumes:

@@ -293,7 +293,7 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
 
         demo_checkpoint()
     app = create_app(settings)
-    urls = demo_urls(settings.host, settings.port, settings.token)
+    urls = demo_urls(settings.host, settings.port, settings.token, settings.public_url)
     click.echo("Mirror Touch demo", err=True)
     for label, url in urls:
         click.echo(f"  {label}: {url}", err=True)

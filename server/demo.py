@@ -41,12 +41,16 @@ def _lan_address() -> str | None:
         return None
 
 
-def demo_urls(host: str, port: int, token: str | None) -> list[tuple[str, str]]:
-    """[(label, url)]: the Predict page here, the Live page, and for a remote demo the share link."""
+def demo_urls(host: str, port: int, token: str | None, public_url: str | None = None) -> list[tuple[str, str]]:
+    """[(label, url)]: the Predict page here, the Live page, and for a remote demo the share link:
+    on ``public_url`` when it is set (a reverse proxy's or a container's published address),
+    else on this machine's address."""
     q = f"?token={quote(token)}" if token else ""
     local = "127.0.0.1" if host in ("0.0.0.0", "::", "") or is_loopback(host) else host
     urls = [("Predict", f"http://{local}:{port}/{q}"), ("Live", f"http://{local}:{port}/live{q}")]
-    if not is_loopback(host):
+    if public_url:
+        urls.append(("Share (carries the token)" if token else "Public", f"{public_url.rstrip('/')}/{q}"))
+    elif not is_loopback(host):
         shared = _lan_address() if host in ("0.0.0.0", "::", "") else host
         if shared:
             urls.append(("Share (carries the token)", f"http://{shared}:{port}/{q}"))

@@ -12,7 +12,9 @@ import ipaddress
 import os
 from pathlib import Path
 
-from pydantic import Field
+from urllib.parse import urlsplit
+
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 LOOPBACK_NAMES = {"localhost", "ip6-localhost", "ip6-loopback"}
@@ -25,6 +27,9 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="Interface to bind. Anything but loopback requires a token.")
     port: int = Field(8000, ge=0, le=65535, description="TCP port.")
     token: str | None = Field(None, description="Bearer token; when set, every route requires it.")
+    public_url: str | None = Field(None, description="The address users reach this server at, when that is not the one it binds "
+                                   "(behind a reverse proxy, or in a container), e.g. https://demo.example.org: "
+                                   "mtnet demo's share URL uses it.")
     data_dir: Path = Field(Path("server-data"), description="Uploads, results and the job database live here.")
     checkpoint: Path | None = Field(None, description="MTNet run directory [default: the shipped demo model].")
     torch_threads: int = Field(1, ge=1, description="Threads PyTorch uses for each prediction.")
@@ -55,6 +60,16 @@ class Settings(BaseSettings):
     # reflex defaults (a request may set its own)
     reflex_threshold: float = Field(0.2, ge=0, description="Reflex threshold, N (a job, request or stream may set its own).")
     reflex_reset_s: float = Field(0.5, ge=0, description="Seconds at or below the threshold before a finger is ready again.")
+
+    @field_validator("public_url")
+    @classmethod
+    def _public_url(cls, v: str | None) -> str | None:
+        if v is None or not v.strip():
+            return None
+        u = urlsplit(v.strip())
+        if u.scheme not in ("http", "https") or not u.netloc or u.query or u.fragment:
+            raise ValueError(f"public_url must be an http:// or https:// address without a query, like https://demo.example.org (got {v!r})")
+        return v.strip().rstrip("/")
 
     @property
     def max_upload_bytes(self) -> int:
