@@ -6,17 +6,23 @@ browser tab of the Predict page is, without the browser:
 
 * a raw WebSocket to ``/viewer/s/SESSION`` speaking viser's subprotocol through the
   server's proxy: it sends a camera message, as a browser does (viser counts a client as
-  connected from then on), then receives the scene and every update, and counts them, and
-* a control WebSocket to ``/viewer/control/SESSION`` that loads the job and then sends the
-  playback time at 30 Hz, walking the clip's frames (only frames whose taxel colours differ
-  from the previous one, so that every tick asks for a real update: ~3.5 kB of colours).
+  connected from then on), then receives the scene and every update, decodes each (viser's
+  wire format: zstd-compressed msgpack plus binary buffers), and counts the updates that carry
+  taxel colours different from the last ones it received, and
+* a control WebSocket to ``/viewer/control/SESSION`` that loads the job and then plays it as
+  the page does: a ``play`` message, a resync (``play`` at its own clock's time) every second,
+  and a ``seek`` when it loops. The server runs the clock and draws each frame. It plays, in a
+  loop, the clip's longest stretch of frames whose every frame's colours differ from the one
+  before, so that every frame at 30 Hz is a real update (~3.5 kB of colours), the worst
+  case of a video; a whole clip has stretches without change, which cost nothing.
 
-For N viewers at once the benchmark reports the updates each viewer received per second
-(median and 10th percentile), the bytes per viewer per second, and the server process's CPU
-(% of one core, from /proc) and the simulated viewers' own. A count of viewers is *held* when the median viewer gets at
-least 95 % of 30 updates/s and the 10th percentile at least 90 %. The viewers all run in this
-process's one asyncio loop, on the same 2 cores as the server: the driver's own send rate is
-reported too. The section of docs/benchmarks.md is ``viewer``.
+For N viewers at once the benchmark reports the new-colour updates each viewer received per
+second (median and 10th percentile), the bytes per viewer per second, the control messages
+each sent per second, and the server process's CPU (% of one core, from /proc) and the
+simulated viewers' own. A count of viewers is *held* when the median viewer gets at least
+95 % of 30 updates/s and the 10th percentile at least 90 %. The viewers all run in this
+process's one asyncio loop, on the same 2 cores as the server. The section of
+docs/benchmarks.md is ``viewer``.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ import numpy as np
 from benchmarks import REPO, Result, load, machine, now, wait_ready, write_doc
 
 RATE = 30.0
+RESYNC_S = 1.0  # the page resyncs the server's clock this often while playing (webui/predict.js RESYNC_MS)
 GOAL_VIEWERS = 50
 SAMPLE = REPO / "webui" / "samples" / "robot-touch-a.mp4"
 
@@ -66,8 +73,9 @@ class _Server:
             self.proc.kill()
 
 
-def _job(url: str) -> tuple[str, list[float]]:
-    """Run the sample clip as a job; -> its id and the times of the frames whose colours change."""
+def _job(url: str) -> tuple[str, tuple[int, int], int]:
+    """Run the sample clip as a job; -> its id, the longest stretch (first, last frame) whose every
+    frame's colours differ from the frame before, and how many frames of the clip change colour."""
     import httpx
 
     from server.viewer.scene import colours, nice_scale
@@ -82,8 +90,44 @@ def _job(url: str) -> tuple[str, list[float]]:
     mag = np.linalg.norm(f, axis=-1)
     scale = nice_scale(float(np.nanpercentile(mag, 99.9)))  # as the viewer scales this job
     cols = [colours(m, scale) for m in mag]
-    times = [r["times"][i] for i in range(1, len(cols)) if not np.array_equal(cols[i], cols[i - 1])]
-    return job, times
+    changes = [i for i in range(1, len(cols)) if not np.array_equal(cols[i], cols[i - 1])]
+    best, start = (0, 0), None
+    for k, i in enumerate(changes):
+        if start is None or i != changes[k - 1] + 1:
+            start = i
+        if i - start > best[1] - best[0]:
+            best = (start, i)
+    return job, best, len(changes)
+
+
+_ZSTD = None
+
+
+def _colour_digest(msg: bytes) -> int | None:
+    """The hash of the taxel colours a viser message carries, None if it carries none."""
+    global _ZSTD
+    import msgspec
+    import zstandard
+
+    if len(msg) < 16:
+        return None
+    if _ZSTD is None:
+        _ZSTD = zstandard.ZstdDecompressor()
+    size, clen = int.from_bytes(msg[:8], "little"), int.from_bytes(msg[8:16], "little")
+    inner = msgspec.msgpack.decode(_ZSTD.decompress(msg[16 : 16 + clen], max_output_size=size))
+    ref = None
+    for m in inner.get("messages", ()):
+        if m.get("type") == "SceneNodeUpdateMessage" and m.get("name") == "/taxels" and "colors" in m.get("updates", {}):
+            ref = m["updates"]["colors"]  # the last one wins
+    if not isinstance(ref, dict) or "__binary_index" not in ref:
+        return None
+    offset = 16 + clen
+    for k, n in enumerate(inner["binaryBufferLengths"]):
+        offset += (8 - offset % 8) % 8
+        if k == ref["__binary_index"]:
+            return hash(msg[offset : offset + n])
+        offset += n
+    return None
 
 
 def _camera_message() -> bytes:
@@ -96,7 +140,7 @@ def _camera_message() -> bytes:
     return msgspec.msgpack.encode(msg.as_serializable_dict())
 
 
-async def _viewer(ws_base: str, job: str, times: list[float], stats: dict, start_at: float, stop_at: float) -> None:
+async def _viewer(ws_base: str, job: str, stretch: tuple[int, int], stats: dict, start_at: float, stop_at: float) -> None:
     import viser
     import websockets
 
@@ -108,9 +152,14 @@ async def _viewer(ws_base: str, job: str, times: list[float], stats: dict, start
         await scene.send(_camera_message())  # viser counts a client as connected at its first camera message
 
         async def receive():
+            last = None
             async for msg in scene:
+                digest = _colour_digest(msg) if isinstance(msg, bytes) else None
+                fresh = digest is not None and digest != last
+                if digest is not None:
+                    last = digest
                 if start_at <= time.monotonic() < stop_at:
-                    stats["frames"] += 1
+                    stats["frames"] += fresh  # only updates that carry new colours count
                     stats["bytes"] += len(msg)
 
         rx = asyncio.create_task(receive())
@@ -118,19 +167,33 @@ async def _viewer(ws_base: str, job: str, times: list[float], stats: dict, start
             await ctl.send(json.dumps({"type": "job", "job": job}))
             reply = json.loads(await asyncio.wait_for(ctl.recv(), 60))
             assert reply["type"] == "job", reply
-            i = 0
-            nxt = time.monotonic()
-            while time.monotonic() < stop_at:
-                await ctl.send(json.dumps({"type": "time", "t": times[i % len(times)], "playing": True}))
-                if start_at <= time.monotonic():
+            # the page's playback: play, a resync every RESYNC_S, a seek back at the end of the
+            # stretch (one frame early, so that a late seek still lands before the frames that repeat)
+            first, last = stretch
+            t0, length = first / RATE, (last - first) / RATE
+            began = time.monotonic()
+            msg = {"type": "play", "t": t0, "rate": 1.0}
+            loop = 0
+            while True:
+                await ctl.send(json.dumps(msg))
+                if start_at <= time.monotonic() < stop_at:
                     stats["sent"] += 1
-                i += 1
-                nxt += 1 / RATE
-                await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+                now = time.monotonic()
+                next_loop = began + (loop + 1) * length
+                next_resync = now + RESYNC_S
+                wake = min(next_loop, next_resync, stop_at)
+                await asyncio.sleep(max(0.0, wake - time.monotonic()))
+                if time.monotonic() >= stop_at:
+                    break
+                if wake == next_loop:
+                    loop += 1
+                    msg = {"type": "seek", "t": t0}
+                else:
+                    msg = {"type": "play", "t": t0 + (time.monotonic() - began - loop * length), "rate": 1.0}
         rx.cancel()
 
 
-async def _round(url: str, job: str, times: list[float], n: int, warm: float, seconds: float) -> list[dict]:
+async def _round(url: str, job: str, stretch: tuple[int, int], n: int, warm: float, seconds: float) -> list[dict]:
     ws_base = url.replace("http://", "ws://")
     t0 = time.monotonic()
     start_at, stop_at = t0 + warm, t0 + warm + seconds
@@ -138,7 +201,7 @@ async def _round(url: str, job: str, times: list[float], n: int, warm: float, se
     # connect in small groups: n tabs opening at the same instant is not what is measured
     tasks = []
     for k in range(n):
-        tasks.append(asyncio.create_task(_viewer(ws_base, job, times, stats[k], start_at, stop_at)))
+        tasks.append(asyncio.create_task(_viewer(ws_base, job, stretch, stats[k], start_at, stop_at)))
         if k % 10 == 9:
             await asyncio.sleep(0.2)
     await asyncio.gather(*tasks)
@@ -154,10 +217,10 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
     with tempfile.TemporaryDirectory() as tmp:
         s = _Server(Path(tmp) / "data")
         try:
-            job, times = _job(s.url)
+            job, stretch, n_changes = _job(s.url)
             for n in counts:
                 c0, w0, p0 = s.cpu_seconds(), time.monotonic(), time.process_time()
-                stats = asyncio.run(_round(s.url, job, times, n, warm, seconds))
+                stats = asyncio.run(_round(s.url, job, stretch, n, warm, seconds))
                 wall = time.monotonic() - w0
                 cpu = (s.cpu_seconds() - c0) / wall * 100
                 client_cpu = (time.process_time() - p0) / wall * 100
@@ -175,17 +238,19 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
             s.stop()
     m["load_after"] = load()
     notes = [
-        (f"Each viewer: a raw viser WebSocket through the server's proxy plus a control WebSocket sending the playback time at "
-         f"{RATE:.0f} Hz over the {len(times)} frames of the sample clip whose colours change; {seconds:.0f} s measured after "
-         f"{warm:.0f} s of connecting and warming up. CPU is the server process only (including its viser thread); the "
-         "viewers run in the benchmark's own process on the same cores."),
+        (f"Each viewer: a raw viser WebSocket through the server's proxy, counting the updates that carry taxel colours "
+         f"different from the last it received, plus a control WebSocket that plays the job as the page does (the server "
+         f"runs the clock): a play message, a resync every {RESYNC_S:.0f} s and a seek back at each loop over frames "
+         f"{stretch[0]}-{stretch[1]} of the sample clip, its longest stretch whose every frame changes colour ({n_changes} "
+         f"of its frames change colour); {seconds:.0f} s measured after {warm:.0f} s of connecting and warming up. CPU is the "
+         "server process only (including its viser thread); the viewers run in the benchmark's own process on the same cores."),
         (f"Viewers held at {RATE:.0f} Hz (median >= 95 %, 10th percentile >= 90 % of {RATE:.0f} updates/s): **{held}** of the "
          f"counts tried (goal >= {GOAL_VIEWERS})."),
     ]
     return Result(
         key="viewer" if not quick else "viewer-quick",
         title="3D viewer: updates per second and bytes per viewer at 30 Hz" + (" (quick check)" if quick else ""),
-        header=["viewers", "time messages sent/s (median)", "updates received/s (median)", "10th percentile", "KiB/s per viewer",
+        header=["viewers", "control messages sent/s (median)", "new-colour updates received/s (median)", "10th percentile", "KiB/s per viewer",
                 "KiB per update", "server CPU (% of a core)", "viewers' CPU (% of a core)", "held at 30 Hz"],
         rows=rows, notes=notes, machine=m, date=now(),
     )  # fmt: skip

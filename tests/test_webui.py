@@ -4,6 +4,7 @@ control protocol, the viser proxy's handshake, the standalone replay, and the sc
 from __future__ import annotations
 
 import json
+import time
 
 import httpx
 import numpy as np
@@ -109,6 +110,101 @@ def test_control_messages_and_their_errors(server, done_job):
             w.send(bad if isinstance(bad, str) else json.dumps(bad))
             m = json.loads(w.recv(timeout=30))
             assert m["type"] == "error" and words in m["detail"], m
+
+
+def _camera_message() -> bytes:
+    """A browser's first message on the viser socket (viser counts a client as connected from then on)."""
+    import msgspec
+    from viser import _messages
+
+    msg = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 3.0), fov=1.0, near=0.01, far=100.0,
+                                        image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 1.0, 0.0))  # fmt: skip
+    return msgspec.msgpack.encode(msg.as_serializable_dict())
+
+
+class _Tab:
+    """What a browser tab of the Predict page holds: the viser socket (drained in a thread, as a browser
+    reads it) and the control socket, for one session."""
+
+    def __init__(self, server, sid: str, job: str):
+        import threading
+
+        import viser
+
+        self.scene = _ws(server, f"/viewer/s/{sid}", additional_headers={"Cookie": f"mtnet_token={TOKEN}"},
+                         subprotocols=[f"viser-v{viser.__version__}"], max_size=None)  # fmt: skip
+        self.scene.recv(timeout=30)
+        self.scene.send(_camera_message())
+        self.received = 0
+        threading.Thread(target=self._drain, daemon=True).start()
+        self.ctl = _ws(server, f"/viewer/control/{sid}", additional_headers={"Authorization": f"Bearer {TOKEN}"})
+        self.ctl.send(json.dumps({"type": "job", "job": job}))
+        assert json.loads(self.ctl.recv(timeout=60))["type"] == "job"
+        wait_for(lambda: self.state()["frame"] == 0, "the first frame is drawn", limit=60)
+
+    def _drain(self):
+        import contextlib
+
+        with contextlib.suppress(Exception):  # until the socket is closed
+            while True:
+                self.scene.recv()
+                self.received += 1
+
+    def send(self, **msg):
+        self.ctl.send(json.dumps(msg))
+
+    def state(self) -> dict:
+        self.send(type="state")
+        m = json.loads(self.ctl.recv(timeout=30))
+        assert m["type"] == "state", m
+        return m
+
+    def close(self):
+        self.ctl.close()
+        self.scene.close()
+
+
+def test_the_server_runs_each_viewers_playback_clock(server, done_job):
+    """play / pause / seek: a playing session's frame moves on with no message from its page, a paused one
+    stays, each session follows its own clock, the clock stops at the video's end; the older "time" works."""
+    a, b = _Tab(server, "clockA12345", done_job), _Tab(server, "clockB12345", done_job)  # the job: 40 frames, 1.33 s
+    try:
+        b.send(type="pause", t=0.5)
+        wait_for(lambda: b.state()["frame"] == 15, "B shows its paused frame")
+        a.send(type="play", t=0.0, rate=1.0)
+        wait_for(lambda: a.state()["frame"] >= 3, "A's frame moves on by itself")
+        f1 = a.state()["frame"]
+        wait_for(lambda: a.state()["frame"] > f1, "and on", limit=10)
+        assert a.state()["playing"] is True
+        sb = b.state()
+        assert sb["frame"] == 15 and sb["playing"] is False  # B's own clock: paused
+        a.send(type="pause", t=0.2)
+        wait_for(lambda: a.state()["frame"] == 6, "A paused at 0.2 s")
+        time.sleep(0.3)  # the paused frame's own update on its way (viser sends in 1/60 s windows)
+        updates, received = a.state()["updates"], a.received
+        time.sleep(0.5)
+        s = a.state()
+        assert s["frame"] == 6 and s["updates"] == updates and s["playing"] is False  # paused: nothing drawn
+        assert a.received == received  # and nothing sent to the page
+        a.send(type="seek", t=1.0)  # paused as it was
+        wait_for(lambda: a.state()["frame"] == 30, "a seek while paused")
+        assert a.state()["playing"] is False
+        a.send(type="play", t=0.0, rate=2.0)
+        wait_for(lambda: a.state()["playing"] is False, "the clock stops at the end of the video", limit=20)
+        s = a.state()
+        assert s["frame"] == 39 and s["rate"] == 2.0 and s["t"] == pytest.approx(1.3333, abs=0.01)
+        a.send(type="seek", t=0.5)
+        wait_for(lambda: a.state()["frame"] == 15, "a seek after the end")
+        a.send(type="time", t=0.8, playing=False)  # the older form
+        wait_for(lambda: a.state()["frame"] == 24, "a time message sets the clock")
+        for bad, words in [({"type": "play", "t": 0, "rate": 0}, "'rate'"), ({"type": "play", "t": 0, "rate": "x"}, "'rate'"),
+                           ({"type": "pause"}, "seconds"), ({"type": "seek", "t": float("inf")}, "seconds")]:  # fmt: skip
+            a.ctl.send(json.dumps(bad))
+            m = json.loads(a.ctl.recv(timeout=30))
+            assert m["type"] == "error" and words in m["detail"], (bad, m)
+    finally:
+        a.close()
+        b.close()
 
 
 def test_job_video_and_standalone_replay(server, done_job):

@@ -79,7 +79,7 @@ def open_page(browser):
 
     def make(**kw):
         # tall enough for the 3D view to be on screen: Chromium does not draw an off-screen WebGL iframe
-        ctx = browser.new_context(viewport={"width": 1280, "height": 1200}, **kw)
+        ctx = browser.new_context(**{"viewport": {"width": 1280, "height": 1200}, **kw})
         ctx.set_default_timeout(90_000)  # software WebGL on shared cores: slow, not stuck
         contexts.append(ctx)
         page = ctx.new_page()
@@ -131,6 +131,26 @@ def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== null", timeout=60_000)
     page.wait_for_timeout(1500)
     before = page.evaluate(TAXEL_COLOURS)
+    page.evaluate(f"() => {{ document.getElementById('video').currentTime = {t_peak}; }}")
+    page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== {before}", timeout=60_000)
+    # playing: the server runs the scene's clock; the page sends a play message and a resync about
+    # once a second, not the time at every frame, and the colours move on with the video
+    n0 = page.evaluate("() => window.mtnet.syncs")
+    seen = {page.evaluate(TAXEL_COLOURS)}
+    page.evaluate("() => { const v = document.getElementById('video'); v.currentTime = 0; v.play(); }")
+    page.wait_for_function("() => { const v = document.getElementById('video'); return !v.paused && v.currentTime > 0.2; }")
+    t0 = page.evaluate("() => performance.now()")
+    for _ in range(6):
+        page.wait_for_timeout(500)
+        seen.add(page.evaluate(TAXEL_COLOURS))
+    page.evaluate("() => document.getElementById('video').pause()")
+    playing_s = (page.evaluate("() => performance.now()") - t0) / 1000
+    sent = page.evaluate("() => window.mtnet.syncs") - n0
+    assert len(seen) >= 3, "the taxel colours follow the playing video"
+    assert sent <= 4 + 3 * playing_s, f"{sent} clock messages in {playing_s:.1f} s of playing"  # 30/s before
+    # paused again: the scene shows the video's own frame (a seek while paused sets the server's clock)
+    page.evaluate("() => { document.getElementById('video').currentTime = 0; }")
+    page.wait_for_function(f"() => ({TAXEL_COLOURS})() === {before}", timeout=60_000)
     page.evaluate(f"() => {{ document.getElementById('video').currentTime = {t_peak}; }}")
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== {before}", timeout=60_000)
     # the link to the result, the downloads and the standalone replay
@@ -226,3 +246,73 @@ def test_remote_demo_needs_its_token(open_page, tmp_path):
         page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
     finally:
         d.stop()
+
+
+# ----------------------------------------------------------------------------- a phone
+PHONE = {"viewport": {"width": 390, "height": 844}, "device_scale_factor": 2, "is_mobile": True, "has_touch": True}
+LAYOUT = """(ids) => {
+  const out = {scrollWidth: document.scrollingElement.scrollWidth, innerWidth: window.innerWidth, boxes: {}};
+  for (const sel of ids) {
+    const e = document.querySelector(sel);
+    if (!e) { out.boxes[sel] = null; continue; }
+    const b = e.getBoundingClientRect();
+    out.boxes[sel] = {left: b.left, right: b.right, width: b.width, height: b.height};
+  }
+  return out;
+}"""
+
+
+def _check_phone_layout(page, boxes: dict[str, tuple[int, int]], controls: list[str]) -> None:
+    """No sideways scrolling; each element in ``boxes`` inside the screen's width and at least (w, h) px;
+    every control can be tapped (Playwright's actionability checks: visible, stable, not covered); viser's
+    own control sheet, which a narrow frame lays over the hand, is hidden."""
+    page.wait_for_function("() => !!document.getElementById('viewer').contentWindow.document.querySelector('[data-mt-hidden]')")
+    lay = page.evaluate(LAYOUT, list(boxes))
+    assert lay["scrollWidth"] <= lay["innerWidth"] + 1, f"the page scrolls sideways: {lay['scrollWidth']} > {lay['innerWidth']}"
+    for sel, (w, h) in boxes.items():
+        b = lay["boxes"][sel]
+        assert b is not None, sel
+        assert b["left"] >= -1 and b["right"] <= lay["innerWidth"] + 1, (sel, b)
+        assert b["width"] >= w and b["height"] >= h, (sel, b)
+    for sel in controls:
+        page.locator(sel).scroll_into_view_if_needed()
+        page.locator(sel).tap(trial=True, timeout=30_000)
+
+
+def test_predict_page_on_a_phone(open_page, demo, sample_video):
+    # a finished result, opened by its link, on a phone-sized touch screen
+    c = httpx.Client(base_url=demo.base, timeout=120)
+    with open(sample_video, "rb") as fh:
+        r = c.post("/v1/videos", files={"file": ("generated.mp4", fh, "video/mp4")}, data={"reflex_threshold": str(THRESHOLD)})
+    assert r.status_code == 202, r.text
+    job = r.json()["id"]
+    page, errors = open_page(**PHONE)
+    page.goto(f"{demo.base}/?job={job}")
+    page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    page.wait_for_function("() => window.mtnet.plot !== null")
+    _check_phone_layout(page, {"#video": (300, 120), ".viewer": (300, 280), "#plot canvas": (300, 150), "#events": (300, 40),
+                               "#seek": (120, 10), "#jobs": (300, 40)},
+                        ["#play", "#seek", "#arrows", "#dl-json", "#dl-html", "#permalink", "#drop", "#threshold"])  # fmt: skip
+    assert page.locator("#events tbody tr").count() > 0
+    page.locator("#results").scroll_into_view_if_needed()
+    page.wait_for_timeout(1500)
+    dismiss_webgl_notice(page)
+    shot(page, "phone-predict")
+    assert errors == []
+
+
+def test_live_page_on_a_phone(open_page, demo):
+    page, errors = open_page(**PHONE)
+    page.goto(demo.urls["Live"])
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    _check_phone_layout(page, {"#camera": (300, 0), ".viewer": (300, 280), "#events": (300, 20)},
+                        ["#start", "#fps"])  # fmt: skip
+    page.tap("#start")
+    page.wait_for_function("() => window.mtnet.predictions >= 5", timeout=180_000)
+    _check_phone_layout(page, {"#camera": (300, 150), ".viewer": (300, 280), "#bars": (300, 60)}, ["#stop", "#fps"])
+    page.wait_for_timeout(1500)
+    dismiss_webgl_notice(page)
+    shot(page, "phone-live")
+    page.tap("#stop")
+    assert errors == []

@@ -41,6 +41,8 @@ MT.newSession = function () {
   return Array.from(a, (b) => b.toString(16).padStart(2, "0")).join("");
 };
 
+const CLOCK = new Set(["play", "pause", "seek", "time"]); // the playback messages of the control socket
+
 MT.wsURL = function (path) {
   return (location.protocol === "https:" ? "wss://" : "ws://") + location.host + path;
 };
@@ -60,6 +62,38 @@ MT.Viewer = class {
     // a view of the palm side, fingers up (scene units: decimetres, hand centred at the origin)
     frame.src = `/viewer/s/${session}/?hideViserLogo&initialCameraPosition=0.6,-0.4,2.6&initialCameraLookAt=0,0,0&initialCameraUp=0,1,0`;
     this.connect();
+    setInterval(() => this.fitPanel(), 1000);
+  }
+  // In a narrow frame (a phone) viser lays its own control panel out as a sheet over the lower
+  // half of the view, where it hides the hand; this page has its own controls, so the sheet is
+  // hidden there (and shown again if the frame grows wide, e.g. a phone turned sideways).
+  fitPanel() {
+    let win;
+    try {
+      win = this.frame.contentWindow;
+      if (!win || !win.document.body) return;
+    } catch (e) {
+      return;
+    }
+    const doc = win.document;
+    const narrow = this.frame.clientWidth < 600;
+    const hidden = doc.querySelector("[data-mt-hidden]");
+    if (!narrow) {
+      if (hidden) hidden.removeAttribute("data-mt-hidden");
+      return;
+    }
+    if (hidden) return;
+    if (!doc.getElementById("mt-style")) {
+      const st = doc.createElement("style");
+      st.id = "mt-style";
+      st.textContent = "[data-mt-hidden] { display: none !important; }";
+      doc.head.appendChild(st);
+    }
+    // the sheet: the fixed box around viser's connection status
+    const status = [...doc.querySelectorAll("div")].find((e) => e.childElementCount === 0 && /^(Connected|Connecting)/.test(e.textContent.trim()));
+    let el = status;
+    while (el && win.getComputedStyle(el).position !== "fixed") el = el.parentElement;
+    if (el) el.setAttribute("data-mt-hidden", "");
   }
   connect() {
     const ws = (this.ws = new WebSocket(MT.wsURL(`/viewer/control/${this.session}`)));
@@ -88,7 +122,7 @@ MT.Viewer = class {
     const text = JSON.stringify(msg);
     if (msg.type === "job") this.lastJob = msg.job;
     if (this.ws && this.ws.readyState === WebSocket.OPEN) this.ws.send(text);
-    else if (msg.type !== "time") this.pending.push(text);
+    else if (!CLOCK.has(msg.type)) this.pending.push(text); // the page sends its clock again once the job is loaded
   }
   // For tests and curious users: the viser scene's node names.
   sceneNodes() {

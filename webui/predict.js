@@ -6,8 +6,9 @@ const VIDEO_EXT = /\.(mp4|m4v|mov|webm|mkv|avi|mpe?g|ogv|wmv|flv|3gp|ts)$/i;
 const FINGER_COLOURS = ["#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
 const FPS = 30;
 
+const RESYNC_MS = 1000; // while playing, the server's clock for this tab is set again this often
 const state = { job: null, result: null, plot: null, viewer: null, useClock: false, clockT: 0, clockPlaying: false,
-  lastSent: null, duration: 0, events: null };
+  sync: null, syncs: 0, duration: 0, events: null };
 window.mtnet = state; // the browser tests read this
 
 function fail(text) {
@@ -138,13 +139,16 @@ async function openJob(jobId) {
   setupVideo(jobId);
   if (!state.viewer) {
     state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), MT.newSession(), (m) => {
-      if (m.type === "job") $("scale-max").textContent = `${m.scale_max} N`;
+      if (m.type === "job") {
+        $("scale-max").textContent = `${m.scale_max} N`;
+        state.sync = null; // a job loaded (or loaded again after a reconnect) starts paused at 0: send the clock
+      }
       if (m.type === "error") MT.show($("viewer-banner"), "3D view: " + m.detail);
     });
   }
   state.viewer.send({ type: "job", job: jobId });
   state.viewer.send({ type: "arrows", mode: $("arrows").value });
-  state.lastSent = null;
+  state.sync = null;
   drawPlot(result);
   fillEvents(result.events);
   for (const f of ["json", "npz", "csv"]) $(`dl-${f}`).href = `/v1/jobs/${jobId}/result?format=${f}`;
@@ -202,11 +206,7 @@ function setupControls() {
     last = now;
     if (state.result) {
       const t = currentTime(), playing = isPlaying();
-      const key = `${Math.round(t * FPS)}:${playing}`;
-      if (key !== state.lastSent && state.viewer) {
-        state.viewer.send({ type: "time", t, playing });
-        state.lastSent = key;
-      }
+      syncViewer(t, playing, now);
       $("clock").textContent = `${t.toFixed(2)} s`;
       if (document.activeElement !== $("seek")) $("seek").value = t;
       $("play").textContent = playing ? "Pause" : "Play";
@@ -215,6 +215,27 @@ function setupControls() {
     requestAnimationFrame(tick);
   };
   requestAnimationFrame(tick);
+}
+
+// The 3D view's playback clock runs on the server: this tab says play (from a time, at a rate)
+// and pause (at a time); a seek is a play or pause at the new time. While playing it resyncs
+// every RESYNC_MS, and at once when the video drifts from where the server's clock must be
+// by more than a frame (a seek, a stall, the end), so the scene follows this tab's own video.
+function syncViewer(t, playing, now) {
+  if (!state.viewer) return;
+  const rate = state.useClock ? 1 : $("video").playbackRate || 1;
+  const s = state.sync;
+  let due = !s || s.playing !== playing;
+  if (!due && playing) {
+    const expected = s.t + ((now - s.at) / 1000) * s.rate;
+    due = s.rate !== rate || Math.abs(t - expected) > 1 / FPS || now - s.at >= RESYNC_MS;
+  } else if (!due) {
+    due = Math.round(t * FPS) !== Math.round(s.t * FPS); // paused: a seek to another frame
+  }
+  if (!due) return;
+  state.viewer.send(playing ? { type: "play", t, rate } : { type: "pause", t });
+  state.sync = { t, at: now, playing, rate };
+  state.syncs += 1;
 }
 
 // ------------------------------------------------------------------ plot (uPlot)

@@ -5,17 +5,22 @@ A browser tab picks a random *session* id and uses it twice:
 * its viser iframe loads ``/viewer/s/SESSION/``; the proxy (``server/viewer/proxy.py``)
   connects upstream to ``ws://127.0.0.1:VISER/SESSION``, so the upstream request's path
   names the session and the new viser client is tied to it;
-* its control WebSocket ``/viewer/control/SESSION`` says which job it shows and the
-  video's current time, or the live stream (``/v1/stream?viewer=SESSION``) feeds it.
+* its control WebSocket ``/viewer/control/SESSION`` says which job it shows and how its
+  video plays (play at a time and rate, pause at a time, seek), or the live stream
+  (``/v1/stream?viewer=SESSION``) feeds it.
 
 Each session draws into its own ``client.scene``: each viewer's scene follows that
-viewer's own playback. Results are cached per job (magnitudes and forces as float16),
-a few at a time.
+viewer's own playback. The playback clock of a session runs here, on the server: the page
+says play/pause/seek (and resyncs about once a second), not the time 30 times a second,
+and one drawing thread advances every playing session at 30 Hz, drawing a session only when
+what it shows changes (its frame, a finger's flick, the arrows). Results are cached per job
+(magnitudes and forces as float16), a few at a time.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -30,6 +35,7 @@ from server.viewer.scene import (
     HandView,
     colour_index,
     flick_amounts,
+    flick_levels,
     nice_scale,
 )
 
@@ -42,6 +48,7 @@ CACHE_BYTES = 512 * 1024 * 1024  # job results held for the viewers (~9 kB a fra
 LIVE_SCALE_N = 0.25  # the colour scale's top on the Live page (the page's bars use the same)
 EXPORT_MAX_FRAMES = 900  # a standalone replay holds at most this many frames (~8 kB each); longer results are strided
 ARROW_MODES = ("off", "top", "all")
+MAX_RATE = 16.0  # playback rates above this are refused (a browser plays 0.0625-16x)
 
 
 def _quiet_viser(viser, host: str):
@@ -95,13 +102,39 @@ class Session:
     client_id: int | None = None
     controls: int = 0  # open control WebSockets
     job: JobFrames | None = None
-    t: float = 0.0
-    playing: bool = False
+    # the playback clock: at monotonic time ``at`` the video was at ``t`` seconds, and plays on at
+    # ``rate`` if ``playing``. One tuple, replaced whole: the drawing thread reads it without a lock
+    clock: tuple[float, float, bool, float] = (0.0, 0.0, False, 1.0)
     arrows: str = "off"
     live_events: list[dict] = field(default_factory=list)
-    updates: int = 0
+    updates: int = 0  # frames drawn into the scene
+    drawn: tuple | None = None  # what the scene shows: (view, job, frame, flick levels, arrows); None: draw anew
+    frame: int | None = None  # the frame index last drawn
     touched: float = field(default_factory=time.monotonic)
     lock: threading.Lock = field(default_factory=threading.Lock)  # one frame drawn at a time
+
+    @property
+    def t(self) -> float:
+        return self.time_at(time.monotonic())
+
+    @property
+    def playing(self) -> bool:
+        return self.clock[2]
+
+    @property
+    def rate(self) -> float:
+        return self.clock[3]
+
+    def time_at(self, now: float, clock: tuple | None = None) -> float:
+        """The video's time at monotonic time ``now``, by the session's clock (held at the job's end)."""
+        t, at, playing, rate = self.clock if clock is None else clock
+        if playing:
+            t += max(0.0, now - at) * rate
+        jf = self.job
+        return min(t, jf.duration_s) if jf is not None else t
+
+    def set_clock(self, t: float, playing: bool, rate: float | None = None) -> None:
+        self.clock = (float(t), time.monotonic(), bool(playing), self.clock[3] if rate is None else float(rate))
 
 
 class Viewer:
@@ -116,9 +149,10 @@ class Viewer:
         self.lock = threading.RLock()
         self.export_lock = threading.Lock()
         self._export_server = None
-        # playback frames are drawn by one thread: a control message only records the time and
-        # marks its session; a session marked again before it is drawn is drawn once, at its
-        # latest time, so a server that falls behind drops stale frames instead of queueing them
+        # playback frames are drawn by one thread: at each tick of a 30 Hz clock it draws every
+        # playing session whose frame has moved on, and at once any session a control message
+        # marked (a seek, a pause, the arrows); a session marked again before it is drawn is drawn
+        # once, at its latest time, and a thread that falls behind skips ticks instead of queueing
         self._dirty: set[str] = set()
         self._wake = threading.Event()
         self._stopping = False
@@ -142,15 +176,29 @@ class Viewer:
         self._thread.start()
 
     def _draw_loop(self) -> None:
+        tick = 1.0 / FPS
+        next_tick = time.monotonic()
         while not self._stopping:
-            self._wake.wait(0.5)
+            with self.lock:
+                playing = any(s.playing and s.view is not None and s.job is not None for s in self.sessions.values())
+            self._wake.wait(max(0.0, next_tick - time.monotonic()) if playing else 0.5)
+            now = time.monotonic()
+            ticked = playing and now >= next_tick
+            clock = now
+            if ticked:
+                # the tick's own time, on a fixed 30 Hz grid: a playing session at rate 1 moves on by
+                # exactly one frame a tick, however late the thread wakes; ticks it missed are skipped
+                clock = next_tick + math.floor((now - next_tick) / tick) * tick
+                next_tick = clock + tick
+            elif not playing:
+                next_tick = now
             with self.lock:
                 self._wake.clear()
                 batch, self._dirty = self._dirty, set()
-                sessions = [self.sessions[sid] for sid in batch if sid in self.sessions]
+                sessions = [s for sid, s in self.sessions.items() if sid in batch or (ticked and s.playing)]
             for s in sessions:
                 try:
-                    self.render(s)
+                    self.render(s, clock if s.id not in batch else max(clock, now))
                 except Exception:  # one tab's failure must not stop the others' drawing
                     log.exception("drawing the 3D view of session %s failed", s.id)
 
@@ -213,9 +261,9 @@ class Viewer:
         # the page has its own controls: viser's panel starts minimised
         client.gui.configure_theme(show_logo=False, show_share_button=False)
         client.gui.main_panel.minimize()
-        view = HandView(client.scene, self.geom, s.job.scale_max if s.job else LIVE_SCALE_N)
+        view = HandView(client.scene, self.geom, s.job.scale_max if s.job else LIVE_SCALE_N, atomic=client.atomic)
         with self.lock:
-            s.view = view
+            s.view, s.drawn = view, None
         self.request_render(s)
 
     def _disconnected(self, client) -> None:
@@ -254,15 +302,27 @@ class Viewer:
 
     def show_job(self, s: Session, job_id: str) -> JobFrames:
         jf = self.job_frames(job_id)
-        s.job, s.t, s.live_events = jf, 0.0, []
+        s.job, s.live_events, s.drawn = jf, [], None
+        s.set_clock(0.0, False)
         if s.view is not None:
             with s.lock:
                 s.view.set_scale(jf.scale_max)
         self.request_render(s)
         return jf
 
-    def seek(self, s: Session, t: float, playing: bool) -> None:
-        s.t, s.playing = float(t), bool(playing)
+    def seek(self, s: Session, t: float, playing: bool | None = None) -> None:
+        """The video is at ``t``; it plays on (at the session's rate) if ``playing``, None: as it was."""
+        s.set_clock(t, s.playing if playing is None else playing)
+        self.request_render(s)
+
+    def play(self, s: Session, t: float, rate: float = 1.0) -> None:
+        if not (math.isfinite(rate) and 0.0 < rate <= MAX_RATE):
+            raise ViewerError(f"'rate' must be a number above 0 and at most {MAX_RATE:g}")
+        s.set_clock(t, True, rate)
+        self.request_render(s)
+
+    def pause(self, s: Session, t: float) -> None:
+        s.set_clock(t, False)
         self.request_render(s)
 
     def set_arrows(self, s: Session, mode: str) -> None:
@@ -271,18 +331,36 @@ class Viewer:
         s.arrows = mode
         self.request_render(s)
 
-    def render(self, s: Session) -> None:
+    def render(self, s: Session, now: float | None = None) -> None:
+        """Draw the session's frame at monotonic time ``now`` (default: now), unless the scene shows it already."""
         with s.lock:
-            view, jf, t = s.view, s.job, s.t
+            view, jf = s.view, s.job
             if view is None or jf is None:
                 return
+            clock = s.clock
+            t = s.time_at(time.monotonic() if now is None else now, clock)
+            playing = clock[2]
+            if playing and t >= jf.duration_s:  # the clock reached the end: the video has ended
+                if s.clock is clock:  # (unless a control message has just set it)
+                    s.clock = (jf.duration_s, time.monotonic(), False, clock[3])
+                playing = False
             i = jf.frame(t)
             mode = s.arrows
-            if mode == "top" and not s.playing:
+            if mode == "top" and not playing:
                 mode = "all"  # paused: every taxel's arrow (too costly at 30 Hz)
+            flick = flick_amounts(jf.events, jf.fingers, t)
+            key = (id(view), id(jf), i, flick_levels(flick).tobytes(), mode)
+            if key == s.drawn:
+                return  # the same picture: nothing to send
             forces = jf.forces[i].astype(np.float32) if mode != "off" else None
-            view.show(jf.magnitude[i], flick_amounts(jf.events, jf.fingers, t), forces, mode)
+            view.show(jf.magnitude[i], flick, forces, mode)
+            s.drawn, s.frame = key, i
             s.updates += 1
+
+    def state(self, s: Session) -> dict:
+        """Where the session's playback is, and what its scene shows (for tests and diagnostics)."""
+        return {"type": "state", "t": round(s.t, 4), "playing": s.playing, "rate": s.rate, "frame": s.frame,
+                "updates": s.updates, "job": s.job.job if s.job else None, "viewer": s.view is not None}  # fmt: skip
 
     def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float) -> None:
         """One frame of a live stream (``forces`` None before the first full window)."""
@@ -290,7 +368,7 @@ class Viewer:
             s = self.sessions.get(sid)
         if s is None or s.view is None:
             return
-        s.job = None
+        s.job, s.drawn = None, None
         s.live_events = [e for e in s.live_events + list(events) if t - float(e["time"]) < 1.0]
         n = self.geom.hand.n_taxels
         mag = np.full(n, np.nan, np.float32) if forces is None else np.linalg.norm(forces, axis=-1)
@@ -316,7 +394,7 @@ class Viewer:
                 self._export_server = _quiet_viser(viser, "127.0.0.1")
             srv = self._export_server
             srv.scene.reset()
-            view = HandView(srv.scene, self.geom, jf.scale_max)
+            view = HandView(srv.scene, self.geom, jf.scale_max, atomic=srv.atomic)
             rec = srv.get_scene_serializer()
             for i in range(0, t_total, step):
                 t = i / FPS

@@ -4,9 +4,16 @@
 * ``WS /viewer/s/{session}``: the client's WebSocket, relayed to the loopback viser server
   (the subprotocol ``viser-v{version}`` is passed on; frames both ways untouched);
 * ``WS /viewer/control/{session}``: the page's playback messages (JSON):
-  ``{"type": "job", "job": ID}`` -> ``{"type": "job", "frames", "scale_max", "duration_s"}``,
-  ``{"type": "time", "t": seconds, "playing": bool}`` (no answer),
-  ``{"type": "arrows", "mode": "off" | "top" | "all"}``; a bad message gets ``{"type": "error", "detail"}``;
+  ``{"type": "job", "job": ID}`` -> ``{"type": "job", "frames", "scale_max", "duration_s"}``;
+  the session's playback clock, which runs on the server (no answer to these):
+  ``{"type": "play", "t": seconds, "rate": 1.0}`` (the video plays from ``t``; sent again as a
+  resync about once a second, or when the video drifts from the clock by over a frame),
+  ``{"type": "pause", "t": seconds}``, ``{"type": "seek", "t": seconds}`` (playing or paused as it was),
+  ``{"type": "time", "t": seconds, "playing": bool}`` (the older form: the clock is set to ``t``,
+  running at the session's rate if ``playing``; a client may still send it at every frame);
+  ``{"type": "arrows", "mode": "off" | "top" | "all"}`` -> ``{"type": "arrows", "mode"}``;
+  ``{"type": "state"}`` -> ``{"type": "state", "t", "playing", "rate", "frame", "updates", "job", "viewer"}``
+  (where the clock is and what the scene last drew); a bad message gets ``{"type": "error", "detail"}``;
 * ``GET /v1/jobs/{id}/replay.html``: the job's 3D replay as one standalone HTML file.
 
 The token middleware guards every one of these, as every other route.
@@ -134,12 +141,24 @@ async def _control(viewer, s, text: str, ctx) -> dict | None:
     except json.JSONDecodeError:
         raise ViewerError("a control message is a JSON object") from None
     kind = m.get("type") if isinstance(m, dict) else None
-    if kind == "time":
+    if kind in ("time", "play", "pause", "seek"):
         t = m.get("t")
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
             raise ViewerError("'t' must be a number of seconds >= 0")
-        viewer.seek(s, float(t), bool(m.get("playing", False)))
+        if kind == "play":
+            rate = m.get("rate", 1.0)
+            if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+                raise ViewerError("'rate' must be a number")
+            viewer.play(s, float(t), float(rate))
+        elif kind == "pause":
+            viewer.pause(s, float(t))
+        elif kind == "seek":
+            viewer.seek(s, float(t))
+        else:
+            viewer.seek(s, float(t), bool(m.get("playing", False)))
         return None
+    if kind == "state":
+        return viewer.state(s)
     if kind == "arrows":
         viewer.set_arrows(s, str(m.get("mode")))
         return {"type": "arrows", "mode": s.arrows}
@@ -155,7 +174,7 @@ async def _control(viewer, s, text: str, ctx) -> dict | None:
         except FileNotFoundError:
             raise ViewerError("the job's result file is gone from the server's data directory") from None
         return {"type": "job", "job": job_id, "frames": len(jf.magnitude), "scale_max": jf.scale_max, "duration_s": jf.duration_s}
-    raise ViewerError(f"unknown control message {kind!r}: job, time or arrows")
+    raise ViewerError(f"unknown control message {kind!r}: job, play, pause, seek, time, arrows or state")
 
 
 @api.get(

@@ -13,6 +13,7 @@ camera settings.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 
@@ -202,10 +203,21 @@ def flick_amounts(events: list[dict], fingers: list[str], t: float) -> np.ndarra
     return out
 
 
+def flick_levels(flick: np.ndarray) -> np.ndarray:
+    """Per-finger flick amounts in [0, 1] -> the precomputed pose levels drawn (0..FLICK_LEVELS)."""
+    return np.rint(np.clip(flick, 0, 1) * FLICK_LEVELS).astype(int)
+
+
 def world_forces(forces: np.ndarray, normal: np.ndarray, shear_u: np.ndarray) -> np.ndarray:
     """Taxel-frame forces (normal, shear-u, shear-v) -> hand-frame vectors (N, 3)."""
     shear_v = np.cross(normal, shear_u)
     return forces[:, :1] * normal + forces[:, 1:2] * shear_u + forces[:, 2:3] * shear_v
+
+
+def _fast_updates(handle) -> bool:
+    """Whether the installed viser has the internals the fast property updates use (viser 1.1.1 does)."""
+    return all(hasattr(x, a) for x, a in ((handle, "_impl"), (handle, "_queue_update"))) and hasattr(
+        getattr(handle._impl, "api", None), "_queue_scene_message")  # fmt: skip
 
 
 class HandView:
@@ -214,10 +226,20 @@ class HandView:
     ``show(magnitude, flick, forces, arrows)`` draws one frame and sends only what changed:
     the colours (~3.5 kB for 1,140 taxels) when they changed, the rotations of the links a
     flick moves and the taxels' new positions, the arrows when asked for.
+
+    A frame is drawn at 30 Hz for every viewer, so the two updates of every frame skip viser's
+    generic property path (casting, comparing with the old value, copying twice: ~half of a
+    colour update's cost, and ~three quarters of a rotation's): the colours and the flicked
+    links' rotations are queued as viser's own update messages, the handles' stored values
+    kept in step (``_fast_updates``; the generic path is used where viser lacks the internals).
+    A frame's several messages (a flick) are queued in one ``atomic`` block: one wake-up of
+    viser's event loop instead of one per message.
     """
 
-    def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.008):
+    def __init__(self, scene, geom: HandGeometry, scale_max: float, point_size: float = 0.008, atomic=None):
+        """``atomic``: the scene's grouping context (``client.atomic`` or ``server.atomic``); None: none."""
         self.scene, self.geom, self.scale_max = scene, geom, scale_max
+        self._atomic = atomic or contextlib.nullcontext
         self._levels = np.zeros(geom.hand.n_fingers, dtype=int)  # each finger's flick level
         self._q = geom.pose(np.zeros(geom.hand.n_fingers))  # the rest pose
         scene.set_up_direction("+y")
@@ -235,6 +257,11 @@ class HandView:
             point_size=point_size, point_shape="circle", point_shading="flat", precision="float32",
         )  # fmt: skip
         self._last: np.ndarray | None = None
+        self._fast = _fast_updates(self.taxels) and all(_fast_updates(n) for n in self.nodes)
+        if self._fast:
+            from viser import _messages
+
+            self._orientation_message = _messages.SetOrientationMessage
         self.arrows = None
         self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.5, render_height=1.1,
                                       format="png", position=(-1.3, 0.2, 0.0))  # fmt: skip
@@ -250,25 +277,48 @@ class HandView:
         """One frame: per-taxel force magnitudes (or their ``colour_index``), per-finger flick amounts, the
         forces (N, 3) for the arrows. ``arrows``: "off", "top" (the strongest taxels) or "all" (every
         taxel over ARROW_MIN_N)."""
-        if flick is not None:
-            levels = np.rint(np.clip(flick, 0, 1) * FLICK_LEVELS).astype(int)
-            moved = np.flatnonzero(levels != self._levels)
+        levels = None if flick is None else flick_levels(flick)
+        moved = () if levels is None else np.flatnonzero(levels != self._levels)
+        # ``magnitude`` may come as colour indices already (a job's frames are indexed once, at load)
+        idx = magnitude if magnitude.dtype == np.uint16 else colour_index(magnitude, self.scale_max)
+        recolour = self._last is None or not np.array_equal(idx, self._last)
+        arrows_due = arrows != "off" or self.arrows is not None
+        several = (len(moved) > 0) + recolour + arrows_due > 1
+        with self._atomic() if several else contextlib.nullcontext():
             if len(moved):
                 g = self.geom
                 for f in moved:
                     for i, (wxyz, _) in g.flick_poses[f][levels[f]].items():
                         # a joint turns its link about the link's own origin: only the rotation changes
-                        self.nodes[i].wxyz = wxyz
+                        self._set_wxyz(self.nodes[i], wxyz)
                     self._points[g.finger_taxels[f]] = g.flick_points[f][levels[f]]
-                self.taxels.points = self._points.copy()  # a copy: viser keeps the array it is given
+                self._set_array("points", self._points.copy())  # a copy: viser keeps the array it is given
                 self._levels = levels
-        # ``magnitude`` may come as colour indices already (a job's frames are indexed once, at load)
-        idx = magnitude if magnitude.dtype == np.uint16 else colour_index(magnitude, self.scale_max)
-        if self._last is None or not np.array_equal(idx, self._last):
-            self.taxels.colors = LUT_NO_VALUE[idx]
-            self._last = idx
-        if arrows != "off" or self.arrows is not None:
-            self._show_arrows(forces, arrows)
+            if recolour:
+                self._set_array("colors", LUT_NO_VALUE.take(idx, axis=0))  # take: ~3x faster than fancy indexing here
+                self._last = idx
+            if arrows_due:
+                self._show_arrows(forces, arrows)
+
+    def _set_array(self, name: str, value: np.ndarray) -> None:
+        """The taxels' ``colors`` or ``points`` = ``value``, a fresh array of the stored dtype and shape."""
+        h = self.taxels
+        if not self._fast:
+            setattr(h, name, value)
+            return
+        stored = getattr(h._impl.props, name)
+        if stored.shape == value.shape and stored.dtype == value.dtype:
+            stored[:] = value  # the handle's value, kept as viser's own setter keeps it
+        else:
+            setattr(h._impl.props, name, value.copy())
+        h._queue_update(name, value)  # ``value`` is this frame's own array: viser may keep it
+
+    def _set_wxyz(self, node, wxyz: np.ndarray) -> None:
+        if not self._fast:
+            node.wxyz = wxyz
+            return
+        node._impl.wxyz[:] = wxyz
+        node._impl.api._queue_scene_message(self._orientation_message(node._impl.name, tuple(map(float, wxyz))))
 
     def _show_arrows(self, forces, mode: str) -> None:
         if self.arrows is not None:
