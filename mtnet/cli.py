@@ -49,7 +49,7 @@ def data() -> None:
 
 @data.command("generate")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory to create (or resume).")
-@click.option("--episodes", default=500, show_default=True, help="VT episodes (robot hand).")
+@click.option("--episodes", default=2000, show_default=True, help="VT episodes (robot hand).")  # = generate.DEFAULT_EPISODES
 @click.option("--hand-sequences", default=100, show_default=True, help="Hand-dataset sequences (a human reproducing a VT episode).")
 @click.option("--seed", default=0, show_default=True, help="Dataset seed: same seed, same arrays.")
 @click.option("--width", default=160, show_default=True)

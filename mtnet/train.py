@@ -39,7 +39,7 @@ class TrainConfig:
     warmup_steps: int = 100
     grad_clip: float = 5.0
     seed: int = 0
-    val_every: int = 500
+    val_every: int = 1500  # a validation of the default dataset's 200 val episodes takes ~3 min on 2 cores
     checkpoint_every: int = 500
     log_every: int = 10
     threads: int | None = None

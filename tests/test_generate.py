@@ -24,13 +24,13 @@ def all_arrays(root):
 def test_default_plan_splits_by_episode_with_unseen_objects_in_test_only():
     plan = make_plan(GenerateConfig())
     eps = plan["episodes"]
-    assert len(eps) == 500 and len(plan["hand_sequences"]) == 100
+    assert len(eps) == 2000 and len(plan["hand_sequences"]) == 100
     by_split = {s: [e for e in eps if e["split"] == s] for s in fmt.SPLITS}
-    assert 350 <= len(by_split["train"]) <= 400 and len(by_split["val"]) >= 40 and len(by_split["test"]) >= 60
+    assert 1400 <= len(by_split["train"]) <= 1600 and len(by_split["val"]) >= 180 and len(by_split["test"]) >= 270
     for split in ("train", "val"):
         assert not any(e["object"] in UNSEEN_OBJECTS for e in by_split[split])
     unseen = [e for e in by_split["test"] if e["unseen_object"]]
-    assert len(unseen) >= 30 and {e["object"] for e in unseen} == set(UNSEEN_OBJECTS)
+    assert len(unseen) >= 120 and {e["object"] for e in unseen} == set(UNSEEN_OBJECTS)
     # each human sequence reproduces a distinct episode and inherits its split
     paired = [s["episode"] for s in plan["hand_sequences"]]
     assert len(set(paired)) == 100

@@ -1,9 +1,10 @@
 """Training-time augmentation of runs of frames (the visual pathway's data).
 
-The demo model overfits the 375 training episodes of the default dataset:
-on training episodes it finds 78 % of the touches, on validation episodes
-43 % (docs/model.md). Augmentation makes those scenes go further without
-changing what is touched:
+Run 8 (the demo model trained on the 500-episode dataset of the time)
+overfitted its 375 training episodes: on training episodes it found 78 % of
+the touches, on validation episodes 43 % (docs/model.md). Augmentation makes
+those scenes go further without changing what is touched (more scenes, run
+10 on 2,000 episodes, did better; augmentation is off by default):
 
 * **photometric**, one draw per run (so a run's frames stay consistent and
   the frame-to-frame change the temporal fusion reads is the scene's, not

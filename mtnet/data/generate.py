@@ -22,7 +22,10 @@ from mtnet.data import format as fmt
 from mtnet.hand.description import HandDescription
 from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 
-DEFAULT_EPISODES = 500
+# 2,000 rather than the first 500: with 375 training scenes the visual pathway overfitted
+# (57 % of validation touches missed, 22 % of training ones); on 1,500 the demo preset's model
+# found 72 % of the touches of data it never saw (a new seed), against 45 % (docs/model.md, run 10)
+DEFAULT_EPISODES = 2000
 DEFAULT_HAND_SEQUENCES = 100
 
 

@@ -37,9 +37,10 @@ Memory and speed
     at construction (in parallel threads), into one contiguous channels-first
     ``uint8`` array of all frames of the split, plus one array of all target
     forces and contacts; a window is then a slice (``len()`` and indexing do
-    no I/O). The default dataset's train split (375 episodes, 19k windows)
+    no I/O). A 500-episode dataset's train split (375 episodes, 19k windows)
     takes about 1.4 GiB (1.1 GiB frames, 0.3 GiB forces) and loads in a few
-    seconds. Items are copies: changing one never changes the cache.
+    seconds; the 2,000-episode default's (1,500 episodes) four times that (the
+    demo preset's training held 7.0 GB resident). Items are copies: changing one never changes the cache.
     ``cache=False`` keeps only the index in memory and reads each item's
     episode from disk (remembering the last one or two files per process):
     far slower, for machines short of memory or quick looks.
