@@ -6,8 +6,8 @@ library's allocator holding on to freed memory. This runs the same mixed load (t
 clients predicting back to back, a 30 frames/s WebSocket stream, a 10 s video job every
 minute) against a server started under ``tracemalloc``, which snapshots every Python
 allocation once a minute, and reports the traced Python heap over the soak and the source
-lines whose allocations grew most from the first snapshot after the server was ready to
-the last. A flat traced heap under a creeping RSS puts the creep outside Python objects.
+lines whose allocations changed most (grew or shrank) from the first snapshot after the
+server was ready to the last. A flat traced heap under a creeping RSS puts the creep outside Python objects.
 
 A diagnostic, not a benchmark: tracemalloc slows the server several-fold (its start-up,
 imports traced, takes minutes on 2 cores), so its speed and RSS mean nothing here.
@@ -94,7 +94,7 @@ def analyse(snapshots: Path, ready: float, end: float, top: int = 10) -> str:
     first, last = tracemalloc.Snapshot.load(during[0][1]), tracemalloc.Snapshot.load(during[-1][1])
     lines = [f"Traced Python heap during the soak (minutes after ready: MiB): {', '.join(f'{a:.1f}: {b:.1f}' for a, b in traced)}",
              f"slope {slope:+.2f} MiB/min; from {m[0, 1]:.1f} to {m[-1, 1]:.1f} MiB", "",
-             f"Largest growth by source line, {m[0, 0]:.1f} -> {m[-1, 0]:.1f} min:", ""]  # fmt: skip
+             f"Largest changes by source line, {m[0, 0]:.1f} -> {m[-1, 0]:.1f} min:", ""]  # fmt: skip
     lines += [f"    {st}" for st in last.compare_to(first, "lineno")[:top]]
     return "\n".join(lines)
 

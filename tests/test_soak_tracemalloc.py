@@ -27,7 +27,7 @@ def test_report_shows_the_growth_and_the_line_that_made_it(tmp_path):
     report = mod.analyse(tmp_path, ready=1000.0, end=1000.0 + 180)
     slope = float(report.split("slope ")[1].split(" MiB/min")[0])
     assert 1.8 < slope < 2.2, report
-    assert "test_soak_tracemalloc.py" in report.split("Largest growth")[1].splitlines()[2], report
+    assert "test_soak_tracemalloc.py" in report.split("Largest changes")[1].splitlines()[2], report
 
 
 def test_too_few_snapshots_says_so(tmp_path):
