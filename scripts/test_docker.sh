@@ -254,9 +254,13 @@ log "share URL printed; pages, token refusals and HEALTHCHECK pass; the same tok
 TOKEN="$("$PY" -c 'import secrets; print(secrets.token_urlsafe(24))')"
 t=$SECONDS
 CID="$("$DOCKER" run -d --label "mtnet.test=$RUN_ID" -e MTNET_TOKEN="$TOKEN" --read-only --tmpfs /tmp \
-    -p "127.0.0.1:$PORT:8000" -v "$RUN_ID-data:/data" "$IMAGE")"
+    -e MTNET_PUBLIC_URL=https://mirror-touch.example/ -p "127.0.0.1:$PORT:8000" -v "$RUN_ID-data:/data" "$IMAGE")"
 wait_health "$URL" "$TOKEN" "$CID"
 log "container up with MTNET_TOKEN (read-only root file system), /v1/health answers on $URL after $((SECONDS - t)) s"
+# the share URL on the published address, not the container's own
+demo_log="$("$DOCKER" logs "$CID" 2>&1)"
+grep -q "Share (carries the token): https://mirror-touch.example/?token=$TOKEN" <<<"$demo_log" \
+    || { echo "$demo_log" >&2; fail "with MTNET_PUBLIC_URL the demo printed no share URL on it"; }
 # (a second server would re-queue the first one's running job: it must not start; timeout: if it did)
 if out="$(timeout 60 "$DOCKER" run --rm --label "mtnet.test=$RUN_ID" -e MTNET_TOKEN="$TOKEN" -v "$RUN_ID-data:/data" "$IMAGE" 2>&1)"; then
     fail "a second container on the same volume started: $out"
