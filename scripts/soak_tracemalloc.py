@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from benchmarks import wait_ready  # noqa: E402
-from benchmarks.bench_server import _soak, _window_files  # noqa: E402
+from benchmarks.bench_server import _Server, _soak, _window_files  # noqa: E402
 
 # run in the server process: snapshots every minute (named by the time they were taken), then `mtnet serve`
 WRAPPER = """
@@ -50,7 +50,9 @@ main(sys.argv[1:])
 """
 
 
-class TracedServer:
+class TracedServer(_Server):
+    """bench_server's server subprocess (its rss, cpu and stop), started under tracemalloc."""
+
     def __init__(self, data: Path, snapshots: Path):
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
@@ -61,23 +63,6 @@ class TracedServer:
                                       "--log-level", "warning"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
         wait_ready(self.proc, self.url, timeout=900)
         self.ready = time.time()
-
-    def rss(self) -> int:
-        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-        return 0
-
-    def cpu(self) -> float:
-        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-    def stop(self):
-        self.proc.terminate()
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
 
 
 def analyse(snapshots: Path, ready: float, end: float, top: int = 10) -> str:
