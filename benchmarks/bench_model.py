@@ -11,7 +11,11 @@ Measured side by side in one run, on the same loaded model:
   matrix-multiply peak, so the latencies can be read as a share of what the
   cores could do;
 * a training step of the demo preset, and from it the time of one epoch
-  (every train window once).
+  (every train window once);
+* what the encoder's two speed choices buy, timed call by call in turn with
+  the model itself: the same weights in the default (NCHW) layout instead of
+  channels-last, and a model of the same config with a full-resolution first
+  stage (one block per stage, the encoder before the shipped one).
 
 Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
 """
@@ -91,6 +95,35 @@ def _predictor(checkpoint: str | None, tmp: Path):
     return Predictor(checkpoint), checkpoint
 
 
+def _timed_in_turn(fns: dict, repeats: int, warmup: int = 5) -> dict[str, list[float]]:
+    """Time each function once per round, in turn, so load changes on a shared
+    machine hit every variant alike."""
+    for _ in range(warmup):
+        for fn in fns.values():
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return times
+
+
+def _encoder_variants(predictor) -> dict:
+    """Window predictors for the encoder comparison: the model itself, its
+    weights in the NCHW layout, and a full-resolution first stage."""
+    import copy
+    import dataclasses
+
+    from mtnet.models.mtnet import MTNet
+
+    nchw = copy.deepcopy(predictor.model)
+    nchw.frame_encoder.use_channels_last(False)
+    full = MTNet(predictor.hand, dataclasses.replace(predictor.model.config, blocks_per_stage=1)).eval()
+    return {"model": predictor.model, "NCHW layout": nchw, "full-resolution first stage": full}
+
+
 def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
     torch.set_num_threads(cores())
     info = machine()
@@ -114,6 +147,11 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         t_video = _timed(lambda: predictor.predict_video(video), max(3, repeats // 40), warmup=1)
 
         x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
+        print("[model] timing the encoder variants in turn ...", file=sys.stderr, flush=True)
+        variants = _encoder_variants(predictor)
+        with torch.no_grad():
+            t_variants = _timed_in_turn({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()}, repeats)
+        flops_full = count_flops(lambda: variants["full-resolution first stage"].predict(x[None]))
         flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
         flops_frame = count_flops(lambda: stream.push(frame))
         print("[model] measuring the matrix-multiply peak ...", file=sys.stderr, flush=True)
@@ -149,9 +187,14 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["measured float32 matmul peak (1024x1024)", f"{peak:.1f} GFLOP/s"],
         ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
     ]
+    base = median(t_variants["model"])
+    for name in ("NCHW layout", "full-resolution first stage"):
+        extra = f", {flops_full / 1e6:.1f} MFLOP" if name.startswith("full") else ""
+        rows.append([f"one window (model.predict), the model / {name}", f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x{extra}"])
     if epoch_row:
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
+        "The encoder variants are timed call by call in turn (model.predict on a preprocessed window, so without predict_window's frame conversion); the full-resolution variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

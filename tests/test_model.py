@@ -100,6 +100,75 @@ def test_taxel_coordinates_are_normalised(robot_hand, small_hand):
         assert torch.equal(model.taxel_sensor, torch.from_numpy(hand.taxel_sensor))
 
 
+# ----------------------------------------------------------------------------- encoder and decoder details
+def test_per_stage_block_counts_skip_the_full_resolution_stage(robot_hand):
+    """``blocks_per_stage`` per stage: no block at the stem's resolution, and
+    the touch maps still come from the stride-8 stage."""
+    from mtnet.models.mtnet import MTNetConfig
+
+    torch.manual_seed(0)
+    cfg = tiny_config(channels=(4, 8, 8, 8), blocks_per_stage=(0, 1, 1, 1))
+    model = MTNet(robot_hand, cfg).eval()
+    enc = model.frame_encoder
+    assert len(enc.stages) == 3 and enc.map_block == 1 and enc.map_channels == 8
+    with torch.no_grad():
+        feats, maps = model.encode_frames(_frames(2)[:, 0], touch=True)
+    assert maps.shape == (2, robot_hand.n_sensors, -(-H // 8), -(-W // 8))
+    assert torch.isfinite(feats).all()
+    assert MTNetConfig.from_dict(cfg.to_dict()) == cfg  # as a checkpoint stores it (a JSON list)
+    assert cfg.to_dict()["blocks_per_stage"] == [0, 1, 1, 1]
+    for bad in ((1, 1), (1, 0, 1, 1), (1, 1, -1, 1)):
+        with pytest.raises(ValueError, match="blocks_per_stage"):
+            MTNet(robot_hand, tiny_config(channels=(4, 8, 8, 8), blocks_per_stage=bad))
+
+
+def test_channels_last_layout_does_not_change_the_features(robot_hand):
+    """The encoder runs channels-last for speed; the same weights in the
+    default layout give the same features."""
+    import copy
+
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).eval()
+    assert model.frame_encoder.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
+    plain = copy.deepcopy(model.frame_encoder).use_channels_last(False)
+    assert plain.stem[0].weight.is_contiguous()
+    x = torch.randn(3, 3, H, W)
+    with torch.no_grad():
+        a, fa = model.frame_encoder(x, with_map=True)
+        b, fb = plain(x, with_map=True)
+    assert fa.is_contiguous(memory_format=torch.channels_last) and fb.is_contiguous()
+    assert torch.allclose(a, b, atol=1e-5) and torch.allclose(fa, fb, atol=1e-5)
+
+
+def test_decoder_basis_is_reused_at_inference_and_follows_weight_changes(robot_hand):
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).eval()
+    dec, coords = model.decoder, model.taxel_coords
+    z = torch.randn(2, model.config.latent_dim)
+
+    def fresh():
+        from mtnet.models.mtnet import fourier_features
+
+        phi = dec.basis(fourier_features(coords, dec.frequencies))
+        return torch.einsum("nr,brc->bnc", phi, dec.coefficients(z).view(-1, dec.rank, 3))
+
+    with torch.no_grad():
+        first = dec(z, coords)
+        assert dec._phi is not None and torch.equal(dec(z, coords), first)
+        cached = dec._phi
+        dec(z, coords)
+        assert dec._phi is cached  # not recomputed
+        # an optimiser step, a weight load: the basis is recomputed
+        dec.basis[0].weight.add_(0.5)
+        assert torch.allclose(dec(z, coords), fresh(), atol=1e-6) and not torch.allclose(dec(z, coords), first)
+        model.load_state_dict(MTNet(robot_hand, tiny_config()).state_dict())
+        assert torch.allclose(dec(z, coords), fresh(), atol=1e-6)
+    # with gradients (training) the basis is always computed afresh, so it trains
+    out = dec(z, coords)
+    out.sum().backward()
+    assert dec.basis[0].weight.grad is not None and dec.basis[0].weight.grad.abs().sum() > 0
+
+
 # ----------------------------------------------------------------------------- contact gating
 def test_decoded_forces_vanish_where_the_contact_logit_is_very_negative(robot_hand):
     torch.manual_seed(0)

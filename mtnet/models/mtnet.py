@@ -41,7 +41,7 @@ class MTNetConfig:
     image_height: int = 120
     image_width: int = 160
     channels: tuple[int, ...] = (16, 32, 64, 128)
-    blocks_per_stage: int = 1
+    blocks_per_stage: int | tuple[int, ...] = 1  # one count for every stage, or one per stage
     spatial_channels: int = 16  # per-frame feature: a 4 x 5 grid of this many channels (0: global pooling)
     feature_dim: int = 128
     latent_dim: int = 32
@@ -57,13 +57,15 @@ class MTNetConfig:
         d = asdict(self)
         d["channels"] = list(self.channels)
         d["tactile_hidden"] = list(self.tactile_hidden)
+        if not isinstance(self.blocks_per_stage, int):
+            d["blocks_per_stage"] = list(self.blocks_per_stage)
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "MTNetConfig":
         d = dict(d)
-        for key in ("channels", "tactile_hidden"):
-            if key in d:
+        for key in ("channels", "tactile_hidden", "blocks_per_stage"):
+            if isinstance(d.get(key), list):
                 d[key] = tuple(d[key])
         return cls(**d)
 
@@ -163,11 +165,25 @@ class TaxelDecoder(nn.Module):
         self.frequencies, self.rank = frequencies, rank
         self.basis = mlp([3 + 6 * frequencies, hidden, hidden, rank])
         self.coefficients = mlp([latent, hidden, rank * 3])
+        self._phi, self._phi_key = None, None
 
     def forward(self, z: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
-        phi = self.basis(fourier_features(coords, self.frequencies))  # (N, R)
         w = self.coefficients(z).view(-1, self.rank, 3)  # (B, R, 3)
-        return torch.einsum("nr,brc->bnc", phi, w)
+        return torch.einsum("nr,brc->bnc", self.phi(coords), w)
+
+    def phi(self, coords: torch.Tensor) -> torch.Tensor:
+        """The basis values (N, R). They depend on the weights and the taxel
+        coordinates alone, not on z, so inference (no gradients) computes them
+        once and reuses them until a weight or the coordinates change (about
+        a tenth of a window's prediction time otherwise); tensor versions
+        count every in-place change, an optimiser step or a weight load too."""
+        if torch.is_grad_enabled():
+            return self.basis(fourier_features(coords, self.frequencies))
+        key = (coords.data_ptr(), coords._version, coords.shape, *((p.data_ptr(), p._version) for p in self.basis.parameters()))
+        if self._phi_key != key:
+            self._phi = self.basis(fourier_features(coords, self.frequencies))
+            self._phi_key = key
+        return self._phi
 
 
 @dataclass
