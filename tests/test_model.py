@@ -137,6 +137,13 @@ def test_channels_last_layout_does_not_change_the_features(robot_hand):
         a, fa = model.frame_encoder(x, with_map=True)
         b, fb = plain(x, with_map=True)
     assert fa.is_contiguous(memory_format=torch.channels_last) and fb.is_contiguous()
+    # the whole model's switch (multi-process training uses NCHW)
+    whole = copy.deepcopy(model).use_channels_last(False)
+    convs = [m for m in whole.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(m.weight.is_contiguous() for m in convs)
+    frames = _frames(2)[:, 0]
+    with torch.no_grad():
+        assert torch.allclose(whole.encode_frames(frames), model.encode_frames(frames), atol=1e-5)
     assert torch.allclose(a, b, atol=1e-5) and torch.allclose(fa, fb, atol=1e-5)
 
 
