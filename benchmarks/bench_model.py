@@ -14,8 +14,8 @@ Measured side by side in one run, on the same loaded model:
   (every train window once);
 * what the encoder's two speed choices buy, timed call by call in turn with
   the model itself: the same weights in the default (NCHW) layout instead of
-  channels-last, and a model of the same config with a full-resolution first
-  stage (one block per stage, the encoder before the shipped one).
+  channels-last, and a model of the same config with the other choice of
+  first stage (without the full-resolution stage, or with one).
 
 Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
 """
@@ -112,16 +112,23 @@ def _timed_in_turn(fns: dict, repeats: int, warmup: int = 5) -> dict[str, list[f
 
 def _encoder_variants(predictor) -> dict:
     """Window predictors for the encoder comparison: the model itself, its
-    weights in the NCHW layout, and a full-resolution first stage."""
+    weights in the NCHW layout, and the same config with the other choice of
+    first stage (none if the model has one, one block per stage if not)."""
     import copy
     import dataclasses
 
     from mtnet.models.mtnet import MTNet
 
-    nchw = copy.deepcopy(predictor.model)
-    nchw.frame_encoder.use_channels_last(False)
-    full = MTNet(predictor.hand, dataclasses.replace(predictor.model.config, blocks_per_stage=1)).eval()
-    return {"model": predictor.model, "NCHW layout": nchw, "full-resolution first stage": full}
+    cfg = predictor.model.config
+    nchw = copy.deepcopy(predictor.model).use_channels_last(False)
+    blocks = cfg.blocks_per_stage
+    counts = (blocks,) * len(cfg.channels) if isinstance(blocks, int) else tuple(blocks)
+    if counts[0] > 0:
+        other, name = (0, *counts[1:]), "no full-resolution stage"
+    else:
+        other, name = 1, "a full-resolution first stage"
+    variant = MTNet(predictor.hand, dataclasses.replace(cfg, blocks_per_stage=other)).eval()
+    return {"model": predictor.model, "NCHW layout": nchw, name: variant}
 
 
 def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
@@ -151,7 +158,8 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         variants = _encoder_variants(predictor)
         with torch.no_grad():
             t_variants = _timed_in_turn({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()}, repeats)
-        flops_full = count_flops(lambda: variants["full-resolution first stage"].predict(x[None]))
+        stage_variant = list(variants)[2]
+        flops_variant = count_flops(lambda: variants[stage_variant].predict(x[None]))
         flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
         flops_frame = count_flops(lambda: stream.push(frame))
         print("[model] measuring the matrix-multiply peak ...", file=sys.stderr, flush=True)
@@ -188,13 +196,13 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
     ]
     base = median(t_variants["model"])
-    for name in ("NCHW layout", "full-resolution first stage"):
-        extra = f", {flops_full / 1e6:.1f} MFLOP" if name.startswith("full") else ""
+    for name in ("NCHW layout", stage_variant):
+        extra = f" ({flops_variant / 1e6:.1f} MFLOP a window)" if name == stage_variant else ""
         rows.append([f"one window (model.predict), the model / {name}", f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x{extra}"])
     if epoch_row:
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
-        "The encoder variants are timed call by call in turn (model.predict on a preprocessed window, so without predict_window's frame conversion); the full-resolution variant is untrained, as its cost does not depend on the weights.",
+        "The encoder variants are timed call by call in turn (model.predict on a preprocessed window, so without predict_window's frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)
