@@ -142,22 +142,25 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         window = rng.integers(0, 256, (k, h, w, 3), dtype=np.uint8)
         video = rng.integers(0, 256, (video_frames, h, w, 3), dtype=np.uint8)
 
-        print(f"[model] timing one window ({k} frames {w}x{h}) ...", file=sys.stderr, flush=True)
-        t_window = _timed(lambda: predictor.predict_window(window), repeats)
         stream = predictor.stream()
         for f in window:
             stream.push(f)
         frame = window[-1]
-        print("[model] timing the streaming predictor ...", file=sys.stderr, flush=True)
-        t_stream = _timed(lambda: stream.push(frame), repeats)
+        x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
+        variants = _encoder_variants(predictor)
+        # Timed call by call in turn, so that the machine's changing speed (a
+        # shared host: the same call varies by up to half between minutes)
+        # hits every figure of the table alike.
+        print(f"[model] timing one window ({k} frames {w}x{h}), a streamed frame and the encoder variants, in turn ...", file=sys.stderr, flush=True)
+        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame)}
+        calls.update({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()})
+        with torch.no_grad():
+            timed = _timed_in_turn(calls, repeats)
+        t_window, t_stream = timed.pop("window"), timed.pop("stream")
+        t_variants = timed
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
         t_video = _timed(lambda: predictor.predict_video(video), max(3, repeats // 40), warmup=1)
 
-        x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
-        print("[model] timing the encoder variants in turn ...", file=sys.stderr, flush=True)
-        variants = _encoder_variants(predictor)
-        with torch.no_grad():
-            t_variants = _timed_in_turn({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()}, repeats)
         stage_variant = list(variants)[2]
         flops_variant = count_flops(lambda: variants[stage_variant].predict(x[None]))
         flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
@@ -203,6 +206,6 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
-        "The encoder variants are timed call by call in turn (model.predict on a preprocessed window, so without predict_window's frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
+        "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variants run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

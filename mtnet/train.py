@@ -30,7 +30,7 @@ from mtnet.models.mtnet import MTNet, MTNetConfig
 @dataclass
 class TrainConfig:
     preset: str = "demo"
-    steps: int = 3000
+    steps: int = 4000  # run 12 (docs/model.md): better than 3,000 on val and test, ~40-45 min on 2 cores
     runs_per_batch: int = 8  # runs of consecutive windows per batch (more runs: more scenes per batch)
     run_length: int = 6  # windows per run
     contact_run_fraction: float = 0.6  # share of runs drawn around a contact
@@ -39,7 +39,7 @@ class TrainConfig:
     warmup_steps: int = 100
     grad_clip: float = 5.0
     seed: int = 0
-    val_every: int = 1500  # a validation of the default dataset's 200 val episodes takes ~3 min on 2 cores
+    val_every: int = 2000  # a validation of the default dataset's 200 val episodes takes ~1-3 min on 2 cores
     checkpoint_every: int = 500
     log_every: int = 10
     threads: int | None = None
