@@ -12,10 +12,9 @@ Measured side by side in one run, on the same loaded model:
   cores could do;
 * a training step of the demo preset, and from it the time of one epoch
   (every train window once);
-* what the encoder's two speed choices buy, timed call by call in turn with
-  the model itself: the same weights in the default (NCHW) layout instead of
-  channels-last, and a model of the same config with the other choice of
-  first stage (without the full-resolution stage, or with one).
+* what the encoder's first stage costs, timed call by call in turn with the
+  model itself: a model of the same config with the other choice of first
+  stage (without the full-resolution stage, or with one).
 
 Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
 """
@@ -111,16 +110,14 @@ def _timed_in_turn(fns: dict, repeats: int, warmup: int = 5) -> dict[str, list[f
 
 
 def _encoder_variants(predictor) -> dict:
-    """Window predictors for the encoder comparison: the model itself, its
-    weights in the NCHW layout, and the same config with the other choice of
-    first stage (none if the model has one, one block per stage if not)."""
-    import copy
+    """Window predictors for the encoder comparison: the model itself and the
+    same config with the other choice of first stage (none if the model has
+    one, one block per stage if not)."""
     import dataclasses
 
     from mtnet.models.mtnet import MTNet
 
     cfg = predictor.model.config
-    nchw = copy.deepcopy(predictor.model).use_channels_last(False)
     blocks = cfg.blocks_per_stage
     counts = (blocks,) * len(cfg.channels) if isinstance(blocks, int) else tuple(blocks)
     if counts[0] > 0:
@@ -128,7 +125,7 @@ def _encoder_variants(predictor) -> dict:
     else:
         other, name = 1, "a full-resolution first stage"
     variant = MTNet(predictor.hand, dataclasses.replace(cfg, blocks_per_stage=other)).eval()
-    return {"model": predictor.model, "NCHW layout": nchw, name: variant}
+    return {"model": predictor.model, name: variant}
 
 
 def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
@@ -161,7 +158,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
         t_video = _timed(lambda: predictor.predict_video(video), max(3, repeats // 40), warmup=1)
 
-        stage_variant = list(variants)[2]
+        stage_variant = list(variants)[1]
         flops_variant = count_flops(lambda: variants[stage_variant].predict(x[None]))
         flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
         flops_frame = count_flops(lambda: stream.push(frame))
@@ -199,13 +196,12 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
     ]
     base = median(t_variants["model"])
-    for name in ("NCHW layout", stage_variant):
-        extra = f" ({flops_variant / 1e6:.1f} MFLOP a window)" if name == stage_variant else ""
-        rows.append([f"one window (model.predict), the model / {name}", f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x{extra}"])
+    rows.append([f"one window (model.predict), the model / {stage_variant}",
+                 f"median {1000 * base:.2f} / {1000 * median(t_variants[stage_variant]):.2f} ms: {median(t_variants[stage_variant]) / base:.2f}x ({flops_variant / 1e6:.1f} MFLOP a window)"])
     if epoch_row:
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
-        "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variants run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
+        "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variant and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

@@ -208,11 +208,6 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
     model = MTNet(hand, cfg.model)
-    if dist.world > 1:
-        # DDP's gradient buckets and channels-last convolution weights crash
-        # torch 2.13's CPU reducer ("munmap_chunk(): invalid pointer", seen
-        # in the 2-process test), so several processes use the NCHW layout
-        model.use_channels_last(False)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
     start = 0

@@ -122,31 +122,6 @@ def test_per_stage_block_counts_skip_the_full_resolution_stage(robot_hand):
             MTNet(robot_hand, tiny_config(channels=(4, 8, 8, 8), blocks_per_stage=bad))
 
 
-def test_channels_last_layout_does_not_change_the_features(robot_hand):
-    """The encoder runs channels-last for speed; the same weights in the
-    default layout give the same features."""
-    import copy
-
-    torch.manual_seed(0)
-    model = MTNet(robot_hand, tiny_config()).eval()
-    assert model.frame_encoder.stem[0].weight.is_contiguous(memory_format=torch.channels_last)
-    plain = copy.deepcopy(model.frame_encoder).use_channels_last(False)
-    assert plain.stem[0].weight.is_contiguous()
-    x = torch.randn(3, 3, H, W)
-    with torch.no_grad():
-        a, fa = model.frame_encoder(x, with_map=True)
-        b, fb = plain(x, with_map=True)
-    assert fa.is_contiguous(memory_format=torch.channels_last) and fb.is_contiguous()
-    # the whole model's switch (multi-process training uses NCHW)
-    whole = copy.deepcopy(model).use_channels_last(False)
-    convs = [m for m in whole.modules() if isinstance(m, torch.nn.Conv2d)]
-    assert convs and all(m.weight.is_contiguous() for m in convs)
-    frames = _frames(2)[:, 0]
-    with torch.no_grad():
-        assert torch.allclose(whole.encode_frames(frames), model.encode_frames(frames), atol=1e-5)
-    assert torch.allclose(a, b, atol=1e-5) and torch.allclose(fa, fb, atol=1e-5)
-
-
 def test_decoder_basis_is_reused_at_inference_and_follows_weight_changes(robot_hand):
     torch.manual_seed(0)
     model = MTNet(robot_hand, tiny_config()).eval()

@@ -226,7 +226,6 @@ class MTNet(nn.Module):
         # far faster than from a global label); each map's maximum joins the
         # frame's features as that sensor's touch evidence.
         self.touch_head = nn.Conv2d(self.frame_encoder.map_channels, self.n_sensors, 1)
-        self.use_channels_last(True)
         c = self.frame_encoder.out_dim + self.n_sensors
         # temporal fusion: the K features in order plus the last frame's change
         self.temporal = mlp([(cfg.k + 1) * c, 2 * d, d])
@@ -245,14 +244,6 @@ class MTNet(nn.Module):
             p.requires_grad_(False)
         self.register_buffer("pixel_mean", torch.tensor([0.45, 0.45, 0.45]).view(1, 3, 1, 1))
         self.register_buffer("pixel_std", torch.tensor([0.25, 0.25, 0.25]).view(1, 3, 1, 1))
-
-    def use_channels_last(self, on: bool = True) -> "MTNet":
-        """The convolutions' layout (see :meth:`ResNetEncoder.use_channels_last`):
-        channels-last by default, the default NCHW layout with ``on=False``
-        (multi-process training needs it). Values do not depend on it."""
-        self.frame_encoder.use_channels_last(on)
-        self.touch_head.to(memory_format=torch.channels_last if on else torch.contiguous_format)
-        return self
 
     # ------------------------------------------------------------ pathways
     def encode_frames(self, frames: torch.Tensor, touch: bool = False):

@@ -76,20 +76,10 @@ class ResNetEncoder(nn.Module):
         else:
             self.head = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Flatten())
             self.out_dim = cin
-        self.use_channels_last(True)
-
-    def use_channels_last(self, on: bool = True) -> "ResNetEncoder":
-        """Channels-last (NHWC) weights and activations, the default: PyTorch's
-        CPU convolutions and GroupNorm are faster on them at these small
-        channel counts (``python -m benchmarks model`` measures both layouts
-        side by side; a training step is about 12 % faster). The values are
-        the same either way; saved weights are made contiguous."""
-        self.channels_last = on
-        return self.to(memory_format=torch.channels_last if on else torch.contiguous_format)
 
     def forward(self, x: torch.Tensor, with_map: bool = False):
         """Features (B, out_dim); with ``with_map`` also the stride-8 map (B, C8, H/8, W/8)."""
-        h = self.stem(x.contiguous(memory_format=torch.channels_last) if self.channels_last else x.contiguous())
+        h = self.stem(x)
         fmap = None
         for i, block in enumerate(self.stages):
             h = block(h)
