@@ -60,17 +60,6 @@ def count_flops(fn) -> int:
     return counter.get_total_flops()
 
 
-def _timed(fn, repeats: int, warmup: int = 5) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return times
-
-
 def _predictor(checkpoint: str | None, tmp: Path):
     """The shipped demo model (or ``checkpoint``); an untrained model of the
     demo preset's size when neither exists: the cost does not depend on the
@@ -118,8 +107,7 @@ def _encoder_variants(predictor) -> dict:
     from mtnet.models.mtnet import MTNet
 
     cfg = predictor.model.config
-    blocks = cfg.blocks_per_stage
-    counts = (blocks,) * len(cfg.channels) if isinstance(blocks, int) else tuple(blocks)
+    counts = predictor.model.frame_encoder.blocks
     if counts[0] > 0:
         other, name = (0, *counts[1:]), "no full-resolution stage"
     else:
@@ -156,7 +144,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         t_window, t_stream = timed.pop("window"), timed.pop("stream")
         t_variants = timed
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
-        t_video = _timed(lambda: predictor.predict_video(video), max(3, repeats // 40), warmup=1)
+        t_video = _timed_in_turn({"video": lambda: predictor.predict_video(video)}, max(3, repeats // 40), warmup=1)["video"]
 
         stage_variant = list(variants)[1]
         flops_variant = count_flops(lambda: variants[stage_variant].predict(x[None]))

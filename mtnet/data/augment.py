@@ -29,7 +29,7 @@ from mtnet.data.touch_maps import CELL
 
 @dataclass
 class AugmentConfig:
-    # Off by default: within the demo preset's 3,000 steps of the time it slowed the
+    # Off by default: within the 3,000-step demo preset of the time it slowed the
     # visual pathway's learning (docs/model.md, run 9). Turn it on with a
     # config file: {"augment": {"on": true}}.
     on: bool = False

@@ -56,7 +56,8 @@ class ResNetEncoder(nn.Module):
             norm(channels[0]),
             nn.ReLU(inplace=True),
         )
-        blocks = (blocks_per_stage,) * len(channels) if isinstance(blocks_per_stage, int) else tuple(blocks_per_stage)
+        # the block count of each stage, whichever way it was given
+        self.blocks = blocks = (blocks_per_stage,) * len(channels) if isinstance(blocks_per_stage, int) else tuple(blocks_per_stage)
         if len(blocks) != len(channels) or min(blocks) < 0 or min(blocks[1:], default=1) < 1:
             raise ValueError(f"blocks_per_stage {blocks_per_stage!r}: one count per stage of {len(channels)}, "
                              "at least 1 in every stage after the first (each halves the resolution)")
