@@ -3,6 +3,9 @@
 Each (variant, seed) trains into ``OUT/<variant>/seed_<s>`` and is evaluated
 on the test split (``eval_test.json`` beside the checkpoint); a finished one
 is kept when the command runs again, so an interrupted ablation resumes.
+``OUT/ablation.json`` (mean, SD and every seed's value, also for the seen-
+and unseen-object episodes), ``OUT/ablation.md`` (the tables beside the
+paper's) and ``OUT/ablation.png`` (the same as bars) summarise them.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ def run_ablation(data, out, base, seeds=(0, 1, 2), variants=None, progress: bool
     import copy
 
     from mtnet.evaluate import evaluate, write_outputs
+    from mtnet.plots import plot_ablation
     from mtnet.train import train
 
     out = Path(out)
@@ -56,16 +60,31 @@ def run_ablation(data, out, base, seeds=(0, 1, 2), variants=None, progress: bool
     summary = summarise(results)
     (out / "ablation.json").write_text(json.dumps(summary, indent=1))
     (out / "ablation.md").write_text(ablation_table(summary))
+    plot_ablation(summary, out / "ablation.png")
     return summary
 
 
+GROUPS = {"unseen_objects": "unseen objects", "seen_objects": "seen objects"}  # sub-tables besides the whole split
+
+
+def _mean_sd(runs: list[dict], metric: str) -> dict:
+    values = np.array([r[metric] for r in runs if r.get(metric) is not None], dtype=float)
+    return {
+        "mean": float(values.mean()) if len(values) else None,
+        "sd": float(values.std(ddof=1)) if len(values) > 1 else None,
+        "values": [float(v) for v in values],  # one per seed, so a reader can see the spread
+    }
+
+
 def summarise(results: dict[str, list[dict]]) -> dict:
+    """Mean, sample SD and the per-seed values of every metric, for the whole
+    split and for its seen- and unseen-object episodes."""
     summary = {}
     for variant, runs in results.items():
-        row = {"runs": len(runs)}
-        for m in METRICS:
-            values = np.array([r[m] for r in runs if r.get(m) is not None], dtype=float)
-            row[m] = {"mean": float(values.mean()) if len(values) else None, "sd": float(values.std(ddof=1)) if len(values) > 1 else None}
+        row = {"runs": len(runs), **{m: _mean_sd(runs, m) for m in METRICS}}
+        for group in GROUPS:
+            parts = [r[group] for r in runs if r.get(group)]
+            row[group] = {"episodes": parts[0].get("episodes") if parts else 0, **{m: _mean_sd(parts, m) for m in METRICS}}
         summary[variant] = row
     return summary
 
@@ -85,6 +104,15 @@ def ablation_table(summary: dict) -> str:
         if variant in summary:
             row = summary[variant]
             lines.append(f"| {name} (ours) | {row['runs']} | " + " | ".join(cell(row[m]) for m in order) + " |")
+    for group, title in GROUPS.items():
+        rows = {v: summary[v][group] for v in VARIANTS if v in summary and group in summary[v]}
+        if not any(r["episodes"] for r in rows.values()):
+            continue
+        lines += ["", f"The same runs on the test split's {title} only:", ""]
+        lines.append("| variant | episodes | " + " | ".join(LABELS[m] for m in order) + " |")
+        lines.append("|---|---|" + "---|" * len(order))
+        for variant, row in rows.items():
+            lines.append(f"| {VARIANTS[variant]} (ours) | {row['episodes']} | " + " | ".join(cell(row[m]) for m in order) + " |")
     lines.append("")
     lines.append("The paper's Table S1 (its real data, five runs), for reference:")
     lines.append("")

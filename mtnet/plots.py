@@ -51,3 +51,43 @@ def plot_losses(csv_path: str | Path, png_path: str | Path, title: str = "MTNet 
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
     return Path(png_path)
+
+
+def plot_ablation(summary: dict, png_path: str | Path) -> Path:
+    """Table S1 as bars: mean over seeds with the SD as an error bar, every
+    seed as a dot, and the paper's value as a black tick on each bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mtnet.ablate import PAPER_TABLE, VARIANTS
+    from mtnet.evaluate import LABELS
+
+    variants = [v for v in VARIANTS if v in summary]
+    panels = (("s_cossim", "t_iou", "w_f1", "s_ccc"), ("nrmse",))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), gridspec_kw={"width_ratios": [4, 1.3]})
+    width = 0.8 / max(1, len(variants))
+    colours = plt.get_cmap("tab10").colors
+    for ax, metrics in zip(axes, panels):
+        for i, variant in enumerate(variants):
+            xs = np.arange(len(metrics)) + (i - (len(variants) - 1) / 2) * width
+            means = [summary[variant][m]["mean"] or 0.0 for m in metrics]
+            sds = [summary[variant][m]["sd"] or 0.0 for m in metrics]
+            ax.bar(xs, means, width * 0.92, yerr=sds, capsize=3, color=colours[i], label=f"{VARIANTS[variant]} (n={summary[variant]['runs']})")
+            for x, m in zip(xs, metrics):
+                seeds = summary[variant][m].get("values", [])
+                ax.plot([x] * len(seeds), seeds, "o", ms=3, color="black", alpha=0.6)
+                ax.plot([x - width * 0.45, x + width * 0.45], [PAPER_TABLE[variant][m][0]] * 2, color="black", lw=2)
+        ax.set_xticks(np.arange(len(metrics)), [LABELS[m] for m in metrics])
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylim(0, 1)
+    axes[0].set_ylabel("metric (higher is better)")
+    axes[0].plot([], [], color="black", lw=2, label="the paper's value (Table S1)")
+    axes[0].legend(fontsize=8, loc="upper left")
+    axes[1].set_ylabel("lower is better")
+    fig.suptitle("Ablation on the test split: bars ours (mean, SD over seeds, dots = seeds); black ticks = the paper's Table S1 (its real data)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return Path(png_path)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from mtnet.ablate import ablation_table, summarise
 from mtnet.checkpoint import load_checkpoint, read_info
 from mtnet.data import format as fmt
 from mtnet.evaluate import METRICS, evaluate, markdown_table
@@ -121,6 +122,22 @@ def test_ablation_table_over_seeds(small_dataset, tmp_path):
     table = (tmp_path / "abl" / "ablation.md").read_text()
     assert "Aligned MTNet (ours)" in table and "±" in table and "0.8814" in table  # ours beside the paper's
     assert (tmp_path / "abl" / "none" / "seed_1" / "eval_test.json").exists()
+    assert len(summary["none"]["t_iou"]["values"]) == 2 and "unseen_objects" in summary["none"]
+    assert (tmp_path / "abl" / "ablation.png").stat().st_size > 10_000
+
+
+def test_ablation_summary_by_hand():
+    run = lambda t, u: {"t_iou": t, "w_f1": 0.5, "nrmse": None, "s_cossim": 0.1, "s_ccc": 0.2,
+                        "unseen_objects": {"episodes": 3, "t_iou": u, "w_f1": 0.4, "nrmse": 0.01, "s_cossim": 0.1, "s_ccc": 0.2},
+                        "seen_objects": {"episodes": 0, **{m: None for m in METRICS}}}
+    summary = summarise({"none": [run(0.2, 0.1), run(0.4, 0.3)], "unaligned": [run(0.1, 0.0)]})
+    assert summary["none"]["t_iou"]["mean"] == pytest.approx(0.3) and summary["none"]["t_iou"]["sd"] == pytest.approx(0.1414213562)
+    assert summary["none"]["t_iou"]["values"] == [0.2, 0.4] and summary["none"]["nrmse"]["mean"] is None
+    assert summary["unaligned"]["t_iou"]["sd"] is None  # one seed: no SD, not a zero one
+    assert summary["none"]["unseen_objects"]["t_iou"]["mean"] == pytest.approx(0.2)
+    table = ablation_table(summary)
+    assert "split's unseen objects only" in table and "split's seen objects only" not in table  # no seen-object episodes: no table
+    assert "| Aligned MTNet (ours) | 2 | n/a | 0.1000 ± 0.0000 | 0.3000 ± 0.1414 |" in table
 
 
 def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
