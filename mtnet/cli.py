@@ -199,6 +199,26 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
     click.echo(markdown_table(result))
 
 
+@main.command("diagnose")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="Run directory [default: the shipped demo model].")
+@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--split", default="val", type=click.Choice(["train", "val", "test"]), show_default=True)
+@click.option("--episodes", default=100, show_default=True, help="The split's first N episodes.")
+@click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the figures as JSON.")
+@click.option("--quiet", is_flag=True)
+@friendly_errors
+def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
+    """The five metrics of each decode path (prior, visual and tactile posteriors): where the touch is lost."""
+    import json
+
+    from mtnet.diagnose import diagnose_paths, paths_table
+
+    result = diagnose_paths(checkpoint, data, split=split, episodes=episodes, progress=not quiet)
+    if json_file:
+        Path(json_file).write_text(json.dumps(result, indent=1))
+    click.echo(paths_table(result))
+
+
 @main.command("ablate")
 @click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))

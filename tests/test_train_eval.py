@@ -174,3 +174,21 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert read_info(run)["processes"] == 2
     rows = (run / "losses.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 3  # header and one row per step, written once (by rank 0)
+
+
+def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
+    from mtnet.diagnose import PATHS, diagnose_paths, paths_table
+
+    result = diagnose_paths(tiny_run, small_dataset, split="train", episodes=None, progress=False)
+    assert set(result["paths"]) == set(PATHS) and result["episodes"] == 4
+    # the inference path is exactly what `mtnet eval` scores
+    reference = evaluate(tiny_run, small_dataset, split="train", progress=False)["overall"]
+    for m in ("nrmse", "s_cossim", "t_iou"):
+        assert result["paths"]["prior_mean"][m] == pytest.approx(reference[m], abs=1e-6)
+    # the tactile path sees the true forces: its error differs from the prior's
+    assert result["paths"]["tactile_mean"]["nrmse"] != pytest.approx(reference["nrmse"], abs=1e-9)
+    assert result["latent"]["dims"] == 8 and 0 <= result["latent"]["dims_used_by_q_t"] <= 8
+    assert "mean of q_t" in paths_table(result)
+    res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "d.json").read_text())["episodes"] == 1

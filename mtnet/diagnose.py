@@ -1,0 +1,112 @@
+"""Where a trained MTNet loses the touch: the five metrics of each decode path.
+
+The shared decoder is reached from four latents. Inference decodes the mean
+of the visual prior ``p_v`` (what ``mtnet eval`` scores); training also
+decodes the visual posterior ``q_v`` (it sees the true forces) and the
+tactile posterior ``q_t`` (the forces alone, no image), the latter from a
+sample. Scoring each on the same episodes tells the parts apart: a good
+tactile path and a poor prior mean the decoder can express the touch and
+the visual pathway does not find it; a sample far worse than the mean says
+the posterior's noise, not the decoder, limits the training signal.
+
+Also reported: the posterior's standard deviation against the spread of its
+means over frames (noise against signal, per latent dimension), and how far
+the prior's mean lies from the tactile posterior's, in units of that spread.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mtnet.data import format as fmt
+from mtnet.evaluate import LABELS, METRICS, _clean
+
+PATHS = {
+    "prior_mean": "inference: mean of p_v (frames only)",
+    "visual_posterior_mean": "mean of q_v (frames and true forces)",
+    "tactile_mean": "mean of q_t (true forces only)",
+    "tactile_sample": "a sample of q_t (as in training)",
+}
+
+
+@torch.no_grad()
+def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: int | None = 100, seed: int = 0, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from mtnet.metrics import MetricAccumulator
+    from mtnet.predict import Predictor, preprocess
+
+    data = Path(data)
+    manifest = fmt.read_manifest(data)
+    hand = fmt.load_hand(data)
+    predictor = Predictor(checkpoint, hand=hand)
+    model, k = predictor.model.eval(), predictor.k
+    chosen = [e for e in manifest["episodes"] if e["split"] == split][:episodes]
+    if not chosen:
+        raise ValueError(f"{data}: no episodes in split {split!r}")
+    generator = torch.Generator().manual_seed(seed)
+    acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=0.05) for p in PATHS}
+    means = {"prior": [], "tactile": []}
+    tactile_sd = []
+    for e in tqdm(chosen, desc=f"paths {split}", unit="ep", disable=not progress):
+        ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
+        if ep.n_frames < k:
+            continue
+        feats = predictor.features(preprocess(ep.frames, predictor.height, predictor.width))
+        z_v = model.fuse(feats.unfold(0, k, 1).permute(0, 2, 1))
+        true = ep.forces[k - 1 :]
+        out = model.forward_features(z_v, torch.as_tensor(true, dtype=torch.float32))  # eval mode: posterior means
+        q_t = out.posterior_tactile
+        noise = torch.randn(q_t.mean.shape, generator=generator) * torch.exp(0.5 * q_t.logvar)
+        sampled, _ = model.decode(q_t.mean + noise)
+        for path, forces in (("prior_mean", out.forces_prior), ("visual_posterior_mean", out.forces_visual), ("tactile_mean", out.forces_tactile), ("tactile_sample", sampled)):
+            acc[path].add_episode(forces.numpy(), true)
+        means["prior"].append(out.prior.mean)
+        means["tactile"].append(q_t.mean)
+        tactile_sd.append(torch.exp(0.5 * q_t.logvar))
+    prior, tactile, sd = torch.cat(means["prior"]), torch.cat(means["tactile"]), torch.cat(tactile_sd)
+    spread = tactile.std(0)  # per latent dimension, over frames
+    used = spread > max(0.1 * float(spread.max()), 1e-8)  # dimensions the tactile code varies in
+    return _clean({
+        "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
+        "data": str(data),
+        "split": split,
+        "episodes": len(chosen),
+        "paths": {p: acc[p].result() for p in PATHS},
+        "latent": {
+            "dims": int(len(spread)),
+            "dims_used_by_q_t": int(used.sum()),
+            "q_t_sd_over_spread_median": float((sd.median(0).values[used] / spread[used]).median()),
+            "prior_to_q_t_distance_over_spread_median": float(((prior - tactile).abs()[:, used] / spread[used]).median()),
+        },
+    })
+
+
+def paths_table(result: dict) -> str:
+    def cell(v):
+        return "n/a" if v is None else f"{v:.4f}"
+
+    lines = [
+        f"Split `{result['split']}` of `{result['data']}` ({result['episodes']} episodes), checkpoint `{result['checkpoint']}`.",
+        "",
+        "| decoded from | " + " | ".join(LABELS[m] for m in METRICS) + " |",
+        "|---|" + "---|" * len(METRICS),
+    ]
+    for path, name in PATHS.items():
+        r = result["paths"][path]
+        lines.append(f"| {name} | " + " | ".join(cell(r.get(m)) for m in METRICS) + " |")
+    lat = result["latent"]
+    ratio, distance = (lat[key] for key in ("q_t_sd_over_spread_median", "prior_to_q_t_distance_over_spread_median"))
+    if ratio is None or distance is None:  # q_t's means did not vary (too few frames, or a collapsed posterior)
+        lines += ["", f"Latent: q_t's means do not vary over these frames in any of its {lat['dims']} dimensions."]
+    else:
+        lines += [
+            "",
+            f"Latent: q_t varies in {lat['dims_used_by_q_t']} of {lat['dims']} dimensions; there its standard deviation is "
+            f"{ratio:.2f}x the spread of its means over frames (median), and the prior's mean lies "
+            f"{distance:.2f} spreads from q_t's (median).",
+        ]
+    return "\n".join(lines) + "\n"
