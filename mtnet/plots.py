@@ -66,7 +66,7 @@ def plot_ablation(summary: dict, png_path: str | Path) -> Path:
 
     variants = [v for v in VARIANTS if v in summary]
     panels = (("s_cossim", "t_iou", "w_f1", "s_ccc"), ("nrmse",))
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), gridspec_kw={"width_ratios": [4, 1.3]})
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.4), gridspec_kw={"width_ratios": [4, 1.3]})
     width = 0.8 / max(1, len(variants))
     colours = plt.get_cmap("tab10").colors
     for ax, metrics in zip(axes, panels):
@@ -84,7 +84,7 @@ def plot_ablation(summary: dict, png_path: str | Path) -> Path:
     axes[0].set_ylim(0, 1)
     axes[0].set_ylabel("metric (higher is better)")
     axes[0].plot([], [], color="black", lw=2, label="the paper's value (Table S1)")
-    axes[0].legend(fontsize=8, loc="upper left")
+    axes[0].legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.62, -0.08), ncol=3)  # below: the bars reach the top
     axes[1].set_ylabel("lower is better")
     fig.suptitle("Ablation on the test split: bars ours (mean, SD over seeds, dots = seeds); black ticks = the paper's Table S1 (its real data)", fontsize=10)
     fig.tight_layout()
