@@ -212,10 +212,11 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
     import json
 
     from mtnet.diagnose import diagnose_paths, paths_table
+    from mtnet.io import atomic_write_text
 
     result = diagnose_paths(checkpoint, data, split=split, episodes=episodes, progress=not quiet)
     if json_file:
-        Path(json_file).write_text(json.dumps(result, indent=1))
+        atomic_write_text(Path(json_file), json.dumps(result, indent=1))
     click.echo(paths_table(result))
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from mtnet.data import format as fmt
-from mtnet.evaluate import LABELS, METRICS, _clean
+from mtnet.evaluate import LABELS, METRICS, json_safe
 
 PATHS = {
     "prior_mean": "inference: mean of p_v (frames only)",
@@ -54,8 +54,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
         if ep.n_frames < k:
             continue
-        feats = predictor.features(preprocess(ep.frames, predictor.height, predictor.width))
-        z_v = model.fuse(feats.unfold(0, k, 1).permute(0, 2, 1))
+        z_v = predictor.window_latents(predictor.features(preprocess(ep.frames, predictor.height, predictor.width)))
         true = ep.forces[k - 1 :]
         out = model.forward_features(z_v, torch.as_tensor(true, dtype=torch.float32))  # eval mode: posterior means
         q_t = out.posterior_tactile
@@ -66,10 +65,12 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         means["prior"].append(out.prior.mean)
         means["tactile"].append(q_t.mean)
         tactile_sd.append(torch.exp(0.5 * q_t.logvar))
+    if not tactile_sd:
+        raise ValueError(f"{data}: no episode of split {split!r} has the {k} frames of one window")
     prior, tactile, sd = torch.cat(means["prior"]), torch.cat(means["tactile"]), torch.cat(tactile_sd)
     spread = tactile.std(0)  # per latent dimension, over frames
     used = spread > max(0.1 * float(spread.max()), 1e-8)  # dimensions the tactile code varies in
-    return _clean({
+    return json_safe({
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
         "data": str(data),
         "split": split,

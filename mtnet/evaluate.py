@@ -71,15 +71,15 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     }
     if figures is not None:
         result["figures"] = [str(p) for p in prediction_figures(shown, hand, Path(figures), k)]
-    return _clean(result)
+    return json_safe(result)
 
 
-def _clean(value):
+def json_safe(value):
     """JSON-safe: numpy scalars to floats, NaN to None."""
     if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, (np.floating, float)):
         return None if not np.isfinite(value) else float(value)
     if isinstance(value, np.integer):

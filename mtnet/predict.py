@@ -91,12 +91,16 @@ class Predictor:
         return torch.cat([self.model.encode_frames(frames[i : i + batch]) for i in range(0, len(frames), batch)])
 
     @torch.no_grad()
-    def from_features(self, feats: torch.Tensor) -> Prediction:
-        """(T, C) features of consecutive frames -> predictions for frames K-1 .. T-1."""
+    def window_latents(self, feats: torch.Tensor) -> torch.Tensor:
+        """(T, C) features of consecutive frames -> Z_v (T-K+1, D), one per full window."""
         if len(feats) < self.k:
             raise PredictionInputError(f"need at least {self.k} frames for one window, got {len(feats)}")
-        windows = feats.unfold(0, self.k, 1).permute(0, 2, 1)  # (T-K+1, K, C)
-        out = self.model.forward_features(self.model.fuse(windows))
+        return self.model.fuse(feats.unfold(0, self.k, 1).permute(0, 2, 1))  # windows (T-K+1, K, C)
+
+    @torch.no_grad()
+    def from_features(self, feats: torch.Tensor) -> Prediction:
+        """(T, C) features of consecutive frames -> predictions for frames K-1 .. T-1."""
+        out = self.model.forward_features(self.window_latents(feats))
         return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
 
     def predict_window(self, frames, bgr: bool = False) -> Prediction:
