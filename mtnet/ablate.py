@@ -3,6 +3,8 @@
 Each (variant, seed) trains into ``OUT/<variant>/seed_<s>`` and is evaluated
 on the test split (``eval_test.json`` beside the checkpoint); a finished one
 is kept when the command runs again, so an interrupted ablation resumes.
+Runs are independent, so several processes may each train some of them
+(``--variant V --seed S``); ``report`` then tabulates every finished run.
 ``OUT/ablation.json`` (mean, SD and every seed's value, also for the seen-
 and unseen-object episodes), ``OUT/ablation.md`` (the tables beside the
 paper's) and ``OUT/ablation.png`` (the same as bars) summarise them.
@@ -39,11 +41,10 @@ def run_ablation(data, out, base, seeds=(0, 1, 2), variants=None, progress: bool
     import copy
 
     from mtnet.evaluate import evaluate, write_outputs
-    from mtnet.plots import plot_ablation
     from mtnet.train import train
 
     out = Path(out)
-    results: dict[str, list[dict]] = {}
+    results: dict[str, dict[int, dict]] = {}
     for variant in variants or VARIANTS:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
@@ -56,10 +57,35 @@ def run_ablation(data, out, base, seeds=(0, 1, 2), variants=None, progress: bool
                 cfg.loss.ablate = variant
                 train(data, run, cfg, resume=True, progress=progress)
                 write_outputs(evaluate(run, data, split="test", progress=progress), done, None)
-            results.setdefault(variant, []).append(json.loads(done.read_text()))
-    summary = summarise(results)
-    (out / "ablation.json").write_text(json.dumps(summary, indent=1))
-    (out / "ablation.md").write_text(ablation_table(summary))
+            results.setdefault(variant, {})[seed] = json.loads(done.read_text())
+    return write_summary(out, results)
+
+
+def finished_runs(out) -> dict[str, dict[int, dict]]:
+    """Every evaluated run under ``out``: variant -> seed -> its test metrics."""
+    out = Path(out)
+    results: dict[str, dict[int, dict]] = {}
+    for variant in VARIANTS:
+        for done in (out / variant).glob("seed_*/eval_test.json"):
+            seed = done.parent.name.removeprefix("seed_")
+            if seed.isdigit():
+                results.setdefault(variant, {})[int(seed)] = json.loads(done.read_text())
+    if not results:
+        raise FileNotFoundError(f"{out}: no finished ablation run (OUT/<variant>/seed_<s>/eval_test.json); train some with `mtnet ablate` first")
+    return {v: dict(sorted(runs.items())) for v, runs in results.items()}
+
+
+def write_summary(out, results: dict[str, dict[int, dict]]) -> dict:
+    """``ablation.json``, ``ablation.md`` and ``ablation.png`` in ``out`` from variant -> seed -> metrics."""
+    from mtnet.io import atomic_write_text
+    from mtnet.plots import plot_ablation
+
+    out = Path(out)
+    summary = summarise({v: list(runs.values()) for v, runs in results.items()})
+    for variant, runs in results.items():
+        summary[variant]["seeds"] = list(runs)
+    atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
+    atomic_write_text(out / "ablation.md", ablation_table(summary))
     plot_ablation(summary, out / "ablation.png")
     return summary
 
@@ -103,7 +129,8 @@ def ablation_table(summary: dict) -> str:
     for variant, name in VARIANTS.items():
         if variant in summary:
             row = summary[variant]
-            lines.append(f"| {name} (ours) | {row['runs']} | " + " | ".join(cell(row[m]) for m in order) + " |")
+            runs = f"{row['runs']} (seeds {', '.join(map(str, row['seeds']))})" if row.get("seeds") else row["runs"]
+            lines.append(f"| {name} (ours) | {runs} | " + " | ".join(cell(row[m]) for m in order) + " |")
     for group, title in GROUPS.items():
         rows = {v: summary[v][group] for v in VARIANTS if v in summary and group in summary[v]}
         if not any(r["episodes"] for r in rows.values()):

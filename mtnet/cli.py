@@ -221,23 +221,30 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
 
 
 @main.command("ablate")
-@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--data", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Dataset directory (required unless --report).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seeds", default=3, show_default=True, help="Runs per variant (seeds 0 .. N-1).")
+@click.option("--seed", "only_seeds", multiple=True, type=click.IntRange(min=0), help="Only these seeds (repeatable) instead of 0 .. N-1: one process per run.")
 @click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
 @click.option("--steps", default=None, type=int, help="Override the preset's step count.")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
 @click.option("--variant", "variants", multiple=True, type=click.Choice(["unaligned", "no_distribution", "no_representational", "no_relational", "none"]), help="Only these variants [default: all five].")
+@click.option("--report", is_flag=True, help="Train nothing: tabulate every finished run under --out (any variants and seeds).")
 @click.option("--quiet", is_flag=True)
 @friendly_errors
-def ablate_cmd(data, out, seeds, preset, steps, config_file, variants, quiet):
+def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variants, report, quiet):
     """Table S1: train and evaluate the five variants over N seeds (resumable)."""
-    from mtnet.ablate import ablation_table, run_ablation
+    from mtnet.ablate import ablation_table, finished_runs, run_ablation, write_summary
 
-    cfg = _train_config(preset, config_file)
-    if steps is not None:
-        cfg.steps = steps
-    summary = run_ablation(data, out, cfg, seeds=range(seeds), variants=variants or None, progress=not quiet)
+    if report:
+        summary = write_summary(out, finished_runs(out))
+    else:
+        if data is None:
+            raise click.UsageError("--data is required to train (or pass --report to tabulate finished runs)")
+        cfg = _train_config(preset, config_file)
+        if steps is not None:
+            cfg.steps = steps
+        summary = run_ablation(data, out, cfg, seeds=sorted(set(only_seeds)) or range(seeds), variants=variants or None, progress=not quiet)
     click.echo(ablation_table(summary))
 
 

@@ -124,6 +124,20 @@ def test_ablation_table_over_seeds(small_dataset, tmp_path):
     assert (tmp_path / "abl" / "none" / "seed_1" / "eval_test.json").exists()
     assert len(summary["none"]["t_iou"]["values"]) == 2 and "unseen_objects" in summary["none"]
     assert (tmp_path / "abl" / "ablation.png").stat().st_size > 10_000
+    # one (variant, seed) per process, then one table of every finished run
+    res = run_cli("ablate", "--data", str(small_dataset), "--out", str(tmp_path / "abl"), "--seed", "3", "--steps", "2",
+                  "--variant", "unaligned", "--config", str(config), "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["unaligned"]["seeds"] == [3]
+    res = run_cli("ablate", "--out", str(tmp_path / "abl"), "--report")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "abl" / "ablation.json").read_text())
+    assert summary["unaligned"]["seeds"] == [0, 1, 3] and summary["none"]["seeds"] == [0, 1]
+    assert len(summary["unaligned"]["t_iou"]["values"]) == 3 and "| 3 (seeds 0, 1, 3) |" in res.stdout
+    res = run_cli("ablate", "--out", str(tmp_path / "empty"), "--report")
+    assert res.returncode == 1 and "no finished ablation run" in res.stderr and "Traceback" not in res.stderr
+    res = run_cli("ablate", "--out", str(tmp_path / "abl"))
+    assert res.returncode == 2 and "--data is required" in res.stderr
 
 
 def test_ablation_summary_by_hand():
