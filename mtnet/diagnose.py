@@ -9,6 +9,12 @@ tactile path and a poor prior mean the decoder can express the touch and
 the visual pathway does not find it; a sample far worse than the mean says
 the posterior's noise, not the decoder, limits the training signal.
 
+The per-frame touch maps are scored too: each window's last frame's
+per-sensor touch evidence (the maps' maximum logit), as a detector of the
+sensor's true contact (AUROC) and as contact states at a few logit
+thresholds (T-IoU, W-F1). Evidence no better than the prior's decode says
+the per-frame encoder, not the fusion or the prior, caps the contact states.
+
 Also reported: the posterior's standard deviation against the spread of its
 means over frames (noise against signal, per latent dimension), and how far
 the prior's mean lies from the tactile posterior's, in units of that spread.
@@ -18,11 +24,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from mtnet.data import format as fmt
 from mtnet.evaluate import LABELS, METRICS, json_safe
 
+EVIDENCE_LOGITS = (-1.0, 0.0, 1.0, 2.0)  # touch evidence counted as contact above these logits (0: p = 0.5)
 PATHS = {
     "prior_mean": "inference: mean of p_v (frames only)",
     "visual_posterior_mean": "mean of q_v (frames and true forces)",
@@ -35,7 +43,7 @@ PATHS = {
 def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: int | None = 100, seed: int = 0, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.metrics import MetricAccumulator
+    from mtnet.metrics import MetricAccumulator, auroc, sensor_contact
     from mtnet.predict import Predictor, preprocess
 
     data = Path(data)
@@ -48,20 +56,28 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         raise ValueError(f"{data}: no episodes in split {split!r}")
     generator = torch.Generator().manual_seed(seed)
     acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=0.05) for p in PATHS}
+    evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=0.05) for t in EVIDENCE_LOGITS}
+    evidence, touched = [], []
     means = {"prior": [], "tactile": []}
     tactile_sd = []
     for e in tqdm(chosen, desc=f"paths {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
         if ep.n_frames < k:
             continue
-        z_v = predictor.window_latents(predictor.features(preprocess(ep.frames, predictor.height, predictor.width)))
+        feats = predictor.features(preprocess(ep.frames, predictor.height, predictor.width))
+        z_v = predictor.window_latents(feats)
         true = ep.forces[k - 1 :]
+        ev = model.touch_evidence(feats[k - 1 :]).numpy()  # each window's last frame
         out = model.forward_features(z_v, torch.as_tensor(true, dtype=torch.float32))  # eval mode: posterior means
         q_t = out.posterior_tactile
         noise = torch.randn(q_t.mean.shape, generator=generator) * torch.exp(0.5 * q_t.logvar)
         sampled, _ = model.decode(q_t.mean + noise)
         for path, forces in (("prior_mean", out.forces_prior), ("visual_posterior_mean", out.forces_visual), ("tactile_mean", out.forces_tactile), ("tactile_sample", sampled)):
             acc[path].add_episode(forces.numpy(), true)
+        for t in EVIDENCE_LOGITS:  # the prior's forces, the evidence's contact states
+            evidence_acc[t].add_episode(out.forces_prior.numpy(), true, pred_contact=ev > t)
+        evidence.append(ev.ravel())
+        touched.append(sensor_contact(true, hand.taxel_sensor, 0.05, ev.shape[1]).ravel())
         means["prior"].append(out.prior.mean)
         means["tactile"].append(q_t.mean)
         tactile_sd.append(torch.exp(0.5 * q_t.logvar))
@@ -76,6 +92,10 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         "split": split,
         "episodes": len(chosen),
         "paths": {p: acc[p].result() for p in PATHS},
+        "touch_evidence": {
+            "auroc": auroc(np.concatenate(evidence), np.concatenate(touched)),
+            "thresholds": [{"logit": t, **{m: evidence_acc[t].result()[m] for m in ("t_iou", "w_f1")}} for t in EVIDENCE_LOGITS],
+        },
         "latent": {
             "dims": int(len(spread)),
             "dims_used_by_q_t": int(used.sum()),
@@ -98,6 +118,12 @@ def paths_table(result: dict) -> str:
     for path, name in PATHS.items():
         r = result["paths"][path]
         lines.append(f"| {name} | " + " | ".join(cell(r.get(m)) for m in METRICS) + " |")
+    ev = result["touch_evidence"]
+    lines += [
+        "",
+        f"Touch evidence of the last frame (the touch maps' maximum), as a contact detector: AUROC {cell(ev['auroc'])}; "
+        "as contact states, " + ", ".join(f"logit > {r['logit']:g}: T-IoU {cell(r['t_iou'])}, W-F1 {cell(r['w_f1'])}" for r in ev["thresholds"]) + ".",
+    ]
     lat = result["latent"]
     ratio, distance = (lat[key] for key in ("q_t_sd_over_spread_median", "prior_to_q_t_distance_over_spread_median"))
     if ratio is None or distance is None:  # q_t's means did not vary (too few frames, or a collapsed posterior)

@@ -438,6 +438,22 @@ def w_f1(pred_forces, true_forces, taxel_sensor, threshold=DEFAULT_THRESHOLD, to
 # ----------------------------------------------------------------------------
 
 
+def auroc(scores, labels) -> float | None:
+    """Area under the ROC curve of ``scores`` for the boolean ``labels``: the
+    chance that a random positive scores above a random negative (ties count
+    half; Mann-Whitney U). None when either class is absent."""
+    from scipy.stats import rankdata
+
+    scores, labels = np.asarray(scores, dtype=float).ravel(), np.asarray(labels, dtype=bool).ravel()
+    if scores.shape != labels.shape:
+        raise ValueError(f"scores {scores.shape} and labels {labels.shape} differ in size")
+    pos, neg = int(labels.sum()), int((~labels).sum())
+    if pos == 0 or neg == 0:
+        return None
+    ranks = rankdata(scores)
+    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
 def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance: int = DEFAULT_TOLERANCE) -> dict[str, int]:
     """Where one episode's contact errors are (a diagnostic, not one of the five metrics).
 

@@ -380,3 +380,14 @@ def test_contact_errors_sorts_false_positives_by_kind():
                  "fp_wrong_sensor": 2, "fp_no_touch": 2, "fn_frames": 4}
     with pytest.raises(ValueError, match="same"):
         contact_errors(p[:, :2], g)
+
+
+def test_auroc_on_hand_made_cases():
+    assert M.auroc([0.1, 0.2, 0.8, 0.9], [0, 0, 1, 1]) == 1.0
+    assert M.auroc([0.9, 0.8, 0.2, 0.1], [0, 0, 1, 1]) == 0.0
+    # pairs (pos, neg): (0.8, 0.1) win, (0.8, 0.9) lose, (0.3, 0.1) win, (0.3, 0.9) lose -> 2 of 4
+    assert M.auroc([0.1, 0.8, 0.3, 0.9], [0, 1, 1, 0]) == 0.5
+    assert M.auroc([0.5, 0.5, 0.5], [1, 0, 0]) == 0.5  # ties count half
+    assert M.auroc([0.2, 0.7, 0.4], [1, 0, 1]) == 0.0 and M.auroc([1.0, 2.0], [0, 0]) is None
+    with pytest.raises(ValueError, match="differ in size"):
+        M.auroc([0.1, 0.2], [1])

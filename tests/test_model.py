@@ -115,6 +115,7 @@ def test_per_stage_block_counts_skip_the_full_resolution_stage(robot_hand):
         feats, maps = model.encode_frames(_frames(2)[:, 0], touch=True)
     assert maps.shape == (2, robot_hand.n_sensors, -(-H // 8), -(-W // 8))
     assert torch.isfinite(feats).all()
+    assert torch.equal(model.touch_evidence(feats), maps.amax(dim=(2, 3)))  # the features end with each map's maximum
     assert MTNetConfig.from_dict(cfg.to_dict()) == cfg  # as a checkpoint stores it (a JSON list)
     assert cfg.to_dict()["blocks_per_stage"] == [0, 1, 1, 1]
     for bad in ((1, 1), (1, 0, 1, 1), (1, 1, -1, 1)):

@@ -202,7 +202,10 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     # the tactile path sees the true forces: its error differs from the prior's
     assert result["paths"]["tactile_mean"]["nrmse"] != pytest.approx(reference["nrmse"], abs=1e-9)
     assert result["latent"]["dims"] == 8 and 0 <= result["latent"]["dims_used_by_q_t"] <= 8
-    assert "mean of q_t" in paths_table(result)
+    ev = result["touch_evidence"]
+    assert ev["auroc"] is None or 0.0 <= ev["auroc"] <= 1.0
+    assert [r["logit"] for r in ev["thresholds"]] == [-1.0, 0.0, 1.0, 2.0] and all(0.0 <= r["t_iou"] <= 1.0 for r in ev["thresholds"])
+    assert "mean of q_t" in paths_table(result) and "Touch evidence" in paths_table(result)
     res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "d.json").read_text())["episodes"] == 1

@@ -257,6 +257,11 @@ class MTNet(nn.Module):
         feats = torch.cat([feats, maps.amax(dim=(2, 3))], dim=1)
         return (feats, maps) if touch else feats
 
+    def touch_evidence(self, features: torch.Tensor) -> torch.Tensor:
+        """Per-frame features (..., C) -> the per-sensor touch evidence (..., S):
+        the touch maps' maximum logits, which :meth:`encode_frames` appends last."""
+        return features[..., -self.n_sensors :]
+
     def fuse(self, features: torch.Tensor) -> torch.Tensor:
         """(B, K, C) per-frame features, oldest first -> Z_v (B, D)."""
         delta = features[:, -1] - features[:, -2] if features.shape[1] > 1 else torch.zeros_like(features[:, -1])
