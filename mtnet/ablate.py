@@ -129,7 +129,8 @@ def ablation_table(summary: dict) -> str:
     for variant, name in VARIANTS.items():
         if variant in summary:
             row = summary[variant]
-            runs = f"{row['runs']} (seeds {', '.join(map(str, row['seeds']))})" if row.get("seeds") else row["runs"]
+            seeds = row.get("seeds")
+            runs = f"{row['runs']} (seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))})" if seeds else row["runs"]
             lines.append(f"| {name} (ours) | {runs} | " + " | ".join(cell(row[m]) for m in order) + " |")
     for group, title in GROUPS.items():
         rows = {v: summary[v][group] for v in VARIANTS if v in summary and group in summary[v]}
