@@ -14,7 +14,12 @@ Measured side by side in one run, on the same loaded model:
   (every train window once);
 * what the encoder's first stage costs, timed call by call in turn with the
   model itself: a model of the same config with the other choice of first
-  stage (without the full-resolution stage, or with one).
+  stage (without the full-resolution stage, or with one);
+* fast inference (``Predictor(fast=True)``: the frame encoder compiled,
+  bfloat16 where the CPU has it), its window and streamed frame timed in
+  turn with the eager ones, its compile time, and with ``--data`` what it
+  changes in the metrics: a few test episodes streamed frame by frame
+  through both predictors.
 
 Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
 """
@@ -116,6 +121,37 @@ def _encoder_variants(predictor) -> dict:
     return {"model": predictor.model, name: variant}
 
 
+def fast_agreement(data: str, eager, fast, episodes: int = 20) -> dict:
+    """Stream ``episodes`` test episodes frame by frame through both
+    predictors (the live path, where fast inference applies) and score both
+    against the truth: the metrics, and how many sensor contact states differ."""
+    from mtnet.data import format as fmt
+    from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, sensor_contact
+
+    manifest = fmt.read_manifest(data)
+    hand = eager.hand
+    chosen = [e for e in manifest["episodes"] if e["split"] == "test"][:episodes]
+    acc = {name: MetricAccumulator(hand.taxel_sensor) for name in ("eager", "fast")}
+    changed = states = 0
+    largest = 0.0
+    for e in chosen:
+        ep = fmt.read_episode(Path(data) / e["file"], fmt.hand_sizes(hand))
+        if ep.n_frames < eager.k:
+            continue
+        out = {}
+        for name, p in (("eager", eager), ("fast", fast)):
+            stream = p.stream()
+            preds = [stream.push(f) for f in ep.frames][eager.k - 1 :]
+            out[name] = np.stack([q.forces for q in preds])
+            acc[name].add_episode(out[name], ep.forces[eager.k - 1 :])
+        on = [sensor_contact(out[n], hand.taxel_sensor, DEFAULT_THRESHOLD, hand.n_sensors) for n in ("eager", "fast")]
+        changed += int((on[0] != on[1]).sum())
+        states += on[0].size
+        largest = max(largest, float(np.abs(out["eager"] - out["fast"]).max()))
+    return {"episodes": len(chosen), "eager": acc["eager"].result(), "fast": acc["fast"].result(),
+            "states_changed": changed, "states": states, "largest_force_difference": largest}
+
+
 def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
     torch.set_num_threads(cores())
     info = machine()
@@ -133,15 +169,26 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         frame = window[-1]
         x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
         variants = _encoder_variants(predictor)
+        from mtnet.predict import Predictor
+
+        print("[model] compiling the fast predictor's encoder ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        fast = Predictor(used, fast=True)
+        compile_s = time.perf_counter() - t0
+        fast_stream = fast.stream()
+        for f in window:
+            fast_stream.push(f)
         # Timed call by call in turn, so that the machine's changing speed (a
         # shared host: the same call varies by up to half between minutes)
         # hits every figure of the table alike.
         print(f"[model] timing one window ({k} frames {w}x{h}), a streamed frame and the encoder variants, in turn ...", file=sys.stderr, flush=True)
-        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame)}
+        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame),
+                 "window_fast": lambda: fast.predict_window(window), "stream_fast": lambda: fast_stream.push(frame)}
         calls.update({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()})
         with torch.no_grad():
             timed = _timed_in_turn(calls, repeats)
         t_window, t_stream = timed.pop("window"), timed.pop("stream")
+        t_window_fast, t_stream_fast = timed.pop("window_fast"), timed.pop("stream_fast")
         t_variants = timed
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
         t_video = _timed_in_turn({"video": lambda: predictor.predict_video(video)}, max(3, repeats // 40), warmup=1)["video"]
@@ -153,7 +200,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         print("[model] measuring the matrix-multiply peak ...", file=sys.stderr, flush=True)
         peak = matmul_peak()
 
-        epoch_row = None
+        epoch_row = agreement = None
         if data is not None:
             from benchmarks.bench_loader import training_rate
             from mtnet.data.windows import WindowDataset
@@ -163,6 +210,8 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
             rates, _, per_step = training_rate(ds, repeats=3, steps=train_steps)
             epoch_s = len(ds) / median(rates)
             epoch_row = ["training epoch (demo preset, every train window once)", f"{epoch_s / 60:.1f} min ({len(ds):,} windows at {median(rates):.1f} windows/s, {per_step} per step)"]
+            print("[model] streaming test episodes through the eager and the fast predictor ...", file=sys.stderr, flush=True)
+            agreement = fast_agreement(data, predictor, fast)
     info["load_after"] = load()
 
     win_ms, stream_ms = 1000 * median(t_window), 1000 * median(t_stream)
@@ -183,6 +232,20 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["measured float32 matmul peak (1024x1024)", f"{peak:.1f} GFLOP/s"],
         ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
     ]
+    fast_ms, fast_stream_ms = 1000 * median(t_window_fast), 1000 * median(t_stream_fast)
+    fast_verdict = "meets" if fast_ms <= GOAL_WINDOW_MS else "MISSES"
+    precision = "bfloat16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "float32 (no native bfloat16 on this CPU)"
+    rows += [
+        [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms: {win_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
+        ["one streamed frame, fast inference", f"median {fast_stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream_fast, 99):.2f} ms: {stream_ms / fast_stream_ms:.2f}x faster"],
+        ["fast inference: compiling at start-up (a window and a streamed frame)", f"{compile_s:.0f} s"],
+    ]
+    if agreement:
+        a, b = agreement["eager"], agreement["fast"]
+        rows.append([f"fast inference against eager, {agreement['episodes']} test episodes streamed",
+                     "T-IoU {:.3f} / {:.3f}, W-F1 {:.3f} / {:.3f}, S-CCC {:.3f} / {:.3f}, NRMSE {:.4f} / {:.4f}; {:,} of {:,} sensor contact states differ; largest force difference {:.4f} N".format(
+                         a["t_iou"], b["t_iou"], a["w_f1"], b["w_f1"], a["s_ccc"], b["s_ccc"], a["nrmse"], b["nrmse"],
+                         agreement["states_changed"], agreement["states"], agreement["largest_force_difference"])])
     base = median(t_variants["model"])
     rows.append([f"one window (model.predict), the model / {stage_variant}",
                  f"median {1000 * base:.2f} / {1000 * median(t_variants[stage_variant]):.2f} ms: {median(t_variants[stage_variant]) / base:.2f}x ({flops_variant / 1e6:.1f} MFLOP a window)"])
@@ -190,6 +253,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
+        "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32), timed in the same rounds.",
         "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variant and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

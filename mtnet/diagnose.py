@@ -43,7 +43,7 @@ PATHS = {
 def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: int | None = 100, seed: int = 0, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.metrics import MetricAccumulator, auroc, sensor_contact
+    from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, auroc, sensor_contact
     from mtnet.predict import Predictor, preprocess
 
     data = Path(data)
@@ -55,8 +55,8 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     if not chosen:
         raise ValueError(f"{data}: no episodes in split {split!r}")
     generator = torch.Generator().manual_seed(seed)
-    acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=0.05) for p in PATHS}
-    evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=0.05) for t in EVIDENCE_LOGITS}
+    acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for p in PATHS}
+    evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for t in EVIDENCE_LOGITS}
     evidence, touched = [], []
     means = {"prior": [], "tactile": []}
     tactile_sd = []
@@ -77,7 +77,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         for t in EVIDENCE_LOGITS:  # the prior's forces, the evidence's contact states
             evidence_acc[t].add_episode(out.forces_prior.numpy(), true, pred_contact=ev > t)
         evidence.append(ev.ravel())
-        touched.append(sensor_contact(true, hand.taxel_sensor, 0.05, ev.shape[1]).ravel())
+        touched.append(sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]).ravel())
         means["prior"].append(out.prior.mean)
         means["tactile"].append(q_t.mean)
         tactile_sd.append(torch.exp(0.5 * q_t.logvar))

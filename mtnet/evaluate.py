@@ -26,7 +26,7 @@ LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-C
 def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.metrics import MetricAccumulator, contact_errors, sensor_contact
+    from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, contact_errors, sensor_contact
     from mtnet.predict import Predictor
 
     data = Path(data)
@@ -37,7 +37,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     episodes = [e for e in manifest["episodes"] if e["split"] == split]
     if not episodes:
         raise ValueError(f"{data}: no episodes in split {split!r}")
-    threshold = 0.05
+    threshold = DEFAULT_THRESHOLD
     acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
     errors: dict[str, int] = {}
     shown = []

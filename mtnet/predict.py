@@ -8,6 +8,9 @@
 * :class:`StreamingPredictor` takes one frame at a time and keeps the
   per-frame features of the last K-1 frames, so each new frame costs one
   frame encoding instead of K.
+* ``Predictor(..., fast=True)`` compiles the frame encoder (nearly all of the
+  model's FLOPs) for the live shapes, one window and one streamed frame:
+  see :func:`compile_encoder`.
 
 Every prediction is the visual prior's mean (inference uses ``p_v`` alone).
 The first K-1 frames of a video have no full window: they get no prediction.
@@ -71,7 +74,7 @@ class Prediction:
 class Predictor:
     """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model)."""
 
-    def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None):
+    def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None, fast: bool = False):
         from mtnet.checkpoint import load_checkpoint
 
         if checkpoint is None:
@@ -84,11 +87,21 @@ class Predictor:
         from mtnet.hand.description import HandDescription
 
         self.hand = HandDescription.from_dict(self.info["hand"])
+        # batch size -> the compiled encoder for it; other sizes run eagerly
+        self.compiled: dict[int, object] = compile_encoder(self.model, (1, self.k)) if fast else {}
+
+    @property
+    def fast(self) -> bool:
+        return bool(self.compiled)
+
+    def _encode(self, frames: torch.Tensor) -> torch.Tensor:
+        compiled = self.compiled.get(len(frames))
+        return compiled(frames) if compiled is not None else self.model.encode_frames(frames)
 
     @torch.no_grad()
     def features(self, frames: torch.Tensor, batch: int = 64) -> torch.Tensor:
         """(T, 3, H, W) uint8 -> per-frame features (T, C)."""
-        return torch.cat([self.model.encode_frames(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+        return torch.cat([self._encode(frames[i : i + batch]) for i in range(0, len(frames), batch)])
 
     @torch.no_grad()
     def window_latents(self, feats: torch.Tensor) -> torch.Tensor:
@@ -152,6 +165,47 @@ class StreamingPredictor:
         return Prediction(pred.forces[0], pred.contact_prob[0])
 
 
+def compile_encoder(model, batch_sizes) -> dict[int, object]:
+    """The model's frame encoder compiled for each of ``batch_sizes``.
+
+    ``torch.compile`` (inductor) with frozen weights: the convolutions'
+    weights are packed once for oneDNN and the normalisations fused into
+    them. On a CPU with native bfloat16 (AMX or AVX-512 BF16) the encoder
+    runs under bfloat16 autocast; its features come back as float32, and the
+    fusion, prior and decoder stay float32 and eager. Measured on the demo
+    model (``python -m benchmarks model``): a window about 1.8x faster, the
+    features within 1 % (relative norm) of float32's.
+
+    One graph per batch size (``dynamic=False``: shape-specialised kernels
+    are the fast ones); compiling takes tens of seconds each, so only the
+    live shapes are compiled and every other batch runs eagerly. The weights
+    are baked into the graphs: the model must not change afterwards. Needs a
+    C++ compiler (inductor generates C++); without one this raises
+    RuntimeError saying so.
+    """
+    import torch._inductor.config as inductor_config
+
+    bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    model.eval()
+
+    def encode(frames: torch.Tensor) -> torch.Tensor:
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return model.encode_frames(frames).float()
+
+    cfg = model.config
+    compiled = {}
+    with torch.no_grad(), inductor_config.patch(freezing=True):
+        for b in sorted(set(batch_sizes)):
+            fn = torch.compile(encode, dynamic=False)
+            try:  # compile now, not on the first real frame
+                fn(torch.zeros(b, 3, cfg.image_height, cfg.image_width, dtype=torch.uint8))
+            except Exception as e:  # inductor's errors: a missing compiler, an unsupported platform
+                raise RuntimeError(f"fast inference could not compile the frame encoder ({type(e).__name__}: {e}); "
+                                   "it needs a C++ compiler (e.g. Debian's g++); run without fast") from e
+            compiled[b] = fn
+    return compiled
+
+
 def demo_checkpoint() -> Path:
     """The demo model shipped inside the package."""
     path = Path(__file__).parent / "assets" / "demo_model"
@@ -172,7 +226,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     import json
 
     from mtnet.io import atomic_path, atomic_write_text
-    from mtnet.metrics import sensor_max
+    from mtnet.metrics import DEFAULT_THRESHOLD, sensor_max
     from mtnet.video import decode_video
 
     decoded = decode_video(video)
@@ -187,7 +241,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     mag = np.linalg.norm(forces, axis=-1)
     sensor_peak = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
     sensor_peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
-    contact = np.nan_to_num(sensor_peak, nan=0.0) > 0.05
+    contact = np.nan_to_num(sensor_peak, nan=0.0) > DEFAULT_THRESHOLD
     finger_of = hand.sensor_finger_index()
     finger_max = np.full((t, hand.n_fingers), np.nan, dtype=np.float32)
     for f in range(hand.n_fingers):  # a finger without sensors feels nothing

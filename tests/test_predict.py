@@ -213,6 +213,49 @@ def test_streaming_equals_predict_video(predictor):
     assert np.allclose(outs2[-1].forces, full.forces[-1], atol=1e-5)
 
 
+def test_fast_predictor_compiles_the_live_shapes_and_agrees_with_eager(run_dir, robot_hand):
+    fast = Predictor(run_dir, hand=robot_hand, fast=True)
+    eager = Predictor(run_dir, hand=robot_hand)
+    assert fast.fast and not eager.fast
+    assert sorted(fast.compiled) == [1, K]  # a streamed frame and one window
+    frames = _video_frames(K + 3, h=H, w=W, seed=5)
+    x = preprocess(frames, H, W)
+    calls = []
+    for b, fn in list(fast.compiled.items()):  # count the calls that reach each compiled graph
+        fast.compiled[b] = lambda f, fn=fn, b=b: calls.append(b) or fn(f)
+    # the features agree within bfloat16's precision (float32 where the CPU lacks it)
+    ref = eager.features(x[:K])
+    got = fast.features(x[:K])
+    assert calls == [K]
+    assert got.dtype == torch.float32 and got.shape == ref.shape
+    assert (got - ref).norm() / ref.norm() < 0.03
+    # a window and the stream go through the compiled graphs and give the eager answer
+    w_fast, w_eager = fast.predict_window(frames[:K]), eager.predict_window(frames[:K])
+    assert np.allclose(w_fast.forces, w_eager.forces, atol=2e-3 * max(1.0, np.abs(w_eager.forces).max()))
+    assert np.allclose(w_fast.contact_prob, w_eager.contact_prob, atol=0.02)
+    stream = fast.stream()
+    outs = [stream.push(f) for f in frames]
+    assert calls.count(1) == len(frames)
+    video = eager.predict_video(frames)
+    assert np.allclose(outs[-1].contact_prob, video.contact_prob[-1], atol=0.02)
+    # other batch sizes run eagerly: a video's chunk of K + 3 frames is exact
+    n = len(calls)
+    assert np.allclose(fast.predict_video(frames).forces, video.forces, atol=1e-5)
+    assert len(calls) == n
+
+
+def test_fast_predictor_without_a_compiler_says_so(run_dir, robot_hand, monkeypatch):
+    # inductor finds its C++ compiler through $CXX; a missing one must give a clear error
+    import torch._inductor.config as inductor_config
+
+    monkeypatch.setattr(inductor_config.cpp, "cxx", ("/nonexistent/c++",))
+    torch._dynamo.reset()
+    with pytest.raises(RuntimeError, match="C\\+\\+ compiler") as err:
+        Predictor(run_dir, hand=robot_hand, fast=True)
+    assert "nonexistent" in str(err.value)  # the cause is named, not hidden
+    torch._dynamo.reset()
+
+
 def test_streaming_refuses_several_frames_at_once(predictor):
     with pytest.raises(PredictionInputError, match="one frame at a time"):
         predictor.stream().push(_video_frames(2))
