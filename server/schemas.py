@@ -49,6 +49,8 @@ class ModelInfo(BaseModel):
     image_width: int
     hand: HandInfo
     metrics: dict | None = Field(None, description="The checkpoint's recorded evaluation metrics, when it has them.")
+    fast_inference: bool = Field(False, description="Whether the frame encoder was compiled at start-up (MTNET_FAST_INFERENCE): "
+                                 "single windows and streamed frames then run in bfloat16 where the CPU has it.")
 
 
 class ModelList(BaseModel):

@@ -52,7 +52,7 @@ def test_health_ready_and_metrics(client):
 def test_models_report_the_hand_and_geometry(client, robot_hand, checkpoint):
     (m,) = client.get("/v1/models").json()["models"]
     assert m["name"] == "mtnet" and m["k"] == K5 and (m["image_height"], m["image_width"]) == (24, 32)
-    assert m["checkpoint"] == str(checkpoint)
+    assert m["checkpoint"] == str(checkpoint) and m["fast_inference"] is False
     hand = m["hand"]
     assert hand["n_taxels"] == robot_hand.n_taxels == 1140 and hand["fingers"] == robot_hand.fingers
     assert hand["identity"] == robot_hand.identity() and hand["sensors"] == robot_hand.sensor_names
@@ -80,6 +80,21 @@ def test_predict_multipart_equals_the_library(client, predictor, robot_hand):
     for i, s in enumerate(robot_hand.sensor_names):
         assert d["contact"][s] == bool(mag[robot_hand.taxel_sensor == i].max() > 0.05)
     assert d["batch"]["size"] >= 1 and d["batch"]["id"] >= 1
+
+
+def test_fast_inference_server_predicts_like_the_library(checkpoint, predictor, tmp_path):
+    # MTNET_FAST_INFERENCE compiles the encoder at start-up; one window then runs through it
+    srv = Server(tmp_path / "data", checkpoint, fast_inference="true").start(wait=300)
+    try:
+        with srv.client() as c:
+            assert c.get("/v1/models/mtnet").json()["fast_inference"] is True
+            imgs = frames(K5, seed=4)
+            r = c.post("/v1/predict", files=_files(imgs))
+            assert r.status_code == 200, r.text
+            expected = predictor.predict_window(imgs)
+            assert np.allclose(r.json()["forces"], expected.forces[0], atol=2e-3 * max(1.0, np.abs(expected.forces).max()))
+    finally:
+        srv.stop()
 
 
 def test_predict_json_base64_and_without_forces(client):

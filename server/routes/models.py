@@ -19,6 +19,7 @@ def model_info(ctx: Context) -> ModelInfo:
             fingers=h.fingers, sensors=h.sensor_names, sensor_finger=[s.finger for s in h.sensors],
         ),
         metrics=p.info.get("metrics"),
+        fast_inference=p.fast,
     )  # fmt: skip
 
 
