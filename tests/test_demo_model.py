@@ -1,6 +1,8 @@
 """The shipped demo model: present, small, for the default hand, and its card tells the truth."""
 
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 
@@ -28,3 +30,14 @@ def test_model_card_matches_the_shipped_evaluation():
     assert "mtnet train --data data/vt --out runs/demo --preset demo" in card
     for m in ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1"):
         assert f"{metrics[m]:.4f}" in card, m
+
+
+def test_readme_prediction_example_runs():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", readme, re.DOTALL) if "Predictor()" in b]
+    scope: dict = {}
+    exec(compile(block, "README.md", "exec"), scope)  # noqa: S102 - our own README
+    assert scope["pred"].forces.shape == (1, 1140, 3) and scope["pred"].contact_prob.shape == (1, 11)
+    assert scope["last"].forces.shape == (1140, 3)
+    assert np.allclose(scope["last"].forces, scope["pred"].forces[0], atol=1e-5)
+    assert scope["video"].forces.shape == (40 - 4, 1140, 3)
