@@ -9,8 +9,9 @@
   per-frame features of the last K-1 frames, so each new frame costs one
   frame encoding instead of K.
 * ``Predictor(..., fast=True)`` compiles the frame encoder (nearly all of the
-  model's FLOPs) for the live shapes, one window and one streamed frame:
-  see :func:`compile_encoder`.
+  model's FLOPs) for the live shapes, one window and one streamed frame
+  (``predict_window``, a single window of ``predict_windows``, the stream's
+  ``push``): see :func:`compile_encoder`. Videos and batches stay eager.
 
 Every prediction is the visual prior's mean (inference uses ``p_v`` alone).
 The first K-1 frames of a video have no full window: they get no prediction.
@@ -94,14 +95,18 @@ class Predictor:
     def fast(self) -> bool:
         return bool(self.compiled)
 
-    def _encode(self, frames: torch.Tensor) -> torch.Tensor:
-        compiled = self.compiled.get(len(frames))
-        return compiled(frames) if compiled is not None else self.model.encode_frames(frames)
-
     @torch.no_grad()
     def features(self, frames: torch.Tensor, batch: int = 64) -> torch.Tensor:
-        """(T, 3, H, W) uint8 -> per-frame features (T, C)."""
-        return torch.cat([self._encode(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+        """(T, 3, H, W) uint8 -> per-frame features (T, C), float32 and eager
+        (videos and batches: the same answer whatever their length)."""
+        return torch.cat([self.model.encode_frames(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+
+    @torch.no_grad()
+    def live_features(self, frames: torch.Tensor) -> torch.Tensor:
+        """:meth:`features` of one window or one streamed frame, through the
+        compiled encoder when the predictor is fast."""
+        compiled = self.compiled.get(len(frames))
+        return compiled(frames) if compiled is not None else self.features(frames)
 
     @torch.no_grad()
     def window_latents(self, feats: torch.Tensor) -> torch.Tensor:
@@ -121,7 +126,7 @@ class Predictor:
         x = preprocess(frames, self.height, self.width, bgr)
         if len(x) != self.k:
             raise PredictionInputError(f"a window is {self.k} frames; got {len(x)}")
-        return self.from_features(self.features(x))
+        return self.from_features(self.live_features(x))
 
     @torch.no_grad()
     def predict_windows(self, windows: torch.Tensor) -> Prediction:
@@ -131,7 +136,8 @@ class Predictor:
         if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
             raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
         b = windows.shape[0]
-        feats = self.features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
+        flat = windows.reshape(b * self.k, 3, self.height, self.width)
+        feats = (self.live_features(flat) if b == 1 else self.features(flat)).view(b, self.k, -1)
         out = self.model.forward_features(self.model.fuse(feats))
         return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
 
@@ -158,7 +164,7 @@ class StreamingPredictor:
         x = preprocess(frame, self.p.height, self.p.width, bgr)
         if len(x) != 1:
             raise PredictionInputError(f"push one frame at a time; got {len(x)}")
-        self._feats.append(self.p.features(x)[0])
+        self._feats.append(self.p.live_features(x)[0])
         if len(self._feats) < self.p.k:
             return None
         pred = self.p.from_features(torch.stack(list(self._feats)))

@@ -34,7 +34,7 @@ class Settings(BaseSettings):
     checkpoint: Path | None = Field(None, description="MTNet run directory [default: the shipped demo model].")
     torch_threads: int = Field(1, ge=1, description="Threads PyTorch uses for each prediction.")
     fast_inference: bool = Field(False, description="Compile the frame encoder at start-up (torch.compile; bfloat16 where the CPU "
-                                 "has it) for a single window and a streamed frame: each about 1.3-1.8x faster, start-up "
+                                 "has it) for a lone window and a streamed frame: each about 1.3-1.8x faster, start-up "
                                  "about a minute slower; needs a C++ compiler. Batches and video jobs run as before.")
 
     # predictions

@@ -225,7 +225,8 @@ def test_fast_predictor_compiles_the_live_shapes_and_agrees_with_eager(run_dir, 
         fast.compiled[b] = lambda f, fn=fn, b=b: calls.append(b) or fn(f)
     # the features agree within bfloat16's precision (float32 where the CPU lacks it)
     ref = eager.features(x[:K])
-    got = fast.features(x[:K])
+    assert torch.equal(fast.features(x[:K]), ref) and calls == []  # features() is always eager
+    got = fast.live_features(x[:K])
     assert calls == [K]
     assert got.dtype == torch.float32 and got.shape == ref.shape
     assert (got - ref).norm() / ref.norm() < 0.03
@@ -238,8 +239,14 @@ def test_fast_predictor_compiles_the_live_shapes_and_agrees_with_eager(run_dir, 
     assert calls.count(1) == len(frames)
     video = eager.predict_video(frames)
     assert np.allclose(outs[-1].contact_prob, video.contact_prob[-1], atol=0.02)
-    # other batch sizes run eagerly: a video's chunk of K + 3 frames is exact
+    # a single window of predict_windows (the server's lone request) is live too; batches are eager
+    one = fast.predict_windows(x[None, :K])
+    assert calls[-1] == K and np.allclose(one.forces, w_fast.forces, atol=1e-6)
     n = len(calls)
+    two = fast.predict_windows(torch.stack([x[:K], x[1 : K + 1]]))
+    assert len(calls) == n and np.allclose(two.forces[0], w_eager.forces[0], atol=1e-5)
+    # videos run eagerly, whatever their length: exact, even in chunks of K frames
+    assert np.array_equal(fast.predict_video(frames[:K]).forces, eager.predict_video(frames[:K]).forces)
     assert np.allclose(fast.predict_video(frames).forces, video.forces, atol=1e-5)
     assert len(calls) == n
 
