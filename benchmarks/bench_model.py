@@ -103,6 +103,27 @@ def _timed_in_turn(fns: dict, repeats: int, warmup: int = 5) -> dict[str, list[f
     return times
 
 
+def _timed_in_blocks(fns: dict, repeats: int, block: int = 20, warmup: int = 3) -> dict[str, list[float]]:
+    """Time each function in blocks of ``block`` calls, the blocks in turn.
+
+    For the fast predictor against the plain one: called alternately, call
+    by call, both ran slower here (a window 31 and 17 ms against 19 and
+    9-11 ms in blocks), most likely because the compiled kernels' OpenMP
+    threads and PyTorch's own spin-wait against each other on 2 cores. In
+    blocks each runs as it would alone, and the rounds still spread the
+    machine's changing speed over both."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(max(1, repeats // block)):
+        for name, fn in fns.items():
+            for _ in range(warmup):
+                fn()
+            for _ in range(block):
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+    return times
+
+
 def _encoder_variants(predictor) -> dict:
     """Window predictors for the encoder comparison: the model itself and the
     same config with the other choice of first stage (none if the model has
@@ -169,7 +190,16 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         frame = window[-1]
         x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
         variants = _encoder_variants(predictor)
-        from mtnet.predict import Predictor
+        # Timed call by call in turn, so that the machine's changing speed (a
+        # shared host: the same call varies by up to half between minutes)
+        # hits every figure of the table alike.
+        print(f"[model] timing one window ({k} frames {w}x{h}), a streamed frame and the encoder variants, in turn ...", file=sys.stderr, flush=True)
+        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame)}
+        calls.update({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()})
+        with torch.no_grad():
+            timed = _timed_in_turn(calls, repeats)
+        t_window, t_stream = timed.pop("window"), timed.pop("stream")
+        from mtnet.predict import Predictor  # compiled only now: the plain figures above are timed as before
 
         print("[model] compiling the fast predictor's encoder ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -178,17 +208,11 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         fast_stream = fast.stream()
         for f in window:
             fast_stream.push(f)
-        # Timed call by call in turn, so that the machine's changing speed (a
-        # shared host: the same call varies by up to half between minutes)
-        # hits every figure of the table alike.
-        print(f"[model] timing one window ({k} frames {w}x{h}), a streamed frame and the encoder variants, in turn ...", file=sys.stderr, flush=True)
-        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame),
-                 "window_fast": lambda: fast.predict_window(window), "stream_fast": lambda: fast_stream.push(frame)}
-        calls.update({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()})
-        with torch.no_grad():
-            timed = _timed_in_turn(calls, repeats)
-        t_window, t_stream = timed.pop("window"), timed.pop("stream")
-        t_window_fast, t_stream_fast = timed.pop("window_fast"), timed.pop("stream_fast")
+        print("[model] timing the fast predictor against the plain one, in blocks ...", file=sys.stderr, flush=True)
+        blocks = _timed_in_blocks({"window": lambda: predictor.predict_window(window), "window_fast": lambda: fast.predict_window(window),
+                                   "stream": lambda: stream.push(frame), "stream_fast": lambda: fast_stream.push(frame)}, repeats)
+        t_window_fast, t_stream_fast = blocks["window_fast"], blocks["stream_fast"]
+        t_window_blocks, t_stream_blocks = blocks["window"], blocks["stream"]
         t_variants = timed
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
         t_video = _timed_in_turn({"video": lambda: predictor.predict_video(video)}, max(3, repeats // 40), warmup=1)["video"]
@@ -233,11 +257,12 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["achieved: window / streamed frame / video", f"{share(flops_window, median(t_window))}; {share(flops_frame, median(t_stream))}; {share(flops_frame * video_frames, median(t_video))}"],
     ]
     fast_ms, fast_stream_ms = 1000 * median(t_window_fast), 1000 * median(t_stream_fast)
+    plain_ms, plain_stream_ms = 1000 * median(t_window_blocks), 1000 * median(t_stream_blocks)
     fast_verdict = "meets" if fast_ms <= GOAL_WINDOW_MS else "MISSES"
     precision = "bfloat16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "float32 (no native bfloat16 on this CPU)"
     rows += [
-        [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms: {win_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
-        ["one streamed frame, fast inference", f"median {fast_stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream_fast, 99):.2f} ms: {stream_ms / fast_stream_ms:.2f}x faster"],
+        [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms, against {plain_ms:.2f} ms plain in the same blocks: {plain_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
+        ["one streamed frame, fast inference", f"median {fast_stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream_fast, 99):.2f} ms, against {plain_stream_ms:.2f} ms plain: {plain_stream_ms / fast_stream_ms:.2f}x faster"],
         ["fast inference: compiling at start-up (a window and a streamed frame)", f"{compile_s:.0f} s"],
     ]
     if agreement:
@@ -253,7 +278,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
-        "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32), timed in the same rounds.",
+        "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32). It and the plain predictor are timed in blocks of 20 calls, the blocks in turn: called alternately call by call, both ran slower (most likely the compiled kernels' OpenMP threads and PyTorch's spin-waiting against each other on 2 cores).",
         "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variant and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)
