@@ -16,8 +16,8 @@ Measured side by side in one run, on the same loaded model:
   model itself: a model of the same config with the other choice of first
   stage (without the full-resolution stage, or with one);
 * fast inference (``Predictor(fast=True)``: the frame encoder compiled,
-  bfloat16 where the CPU has it), its window and streamed frame timed in
-  turn with the eager ones, its compile time, and with ``--data`` what it
+  bfloat16 where the CPU has it), its window and streamed frame timed
+  against the eager ones in alternating blocks, its compile time, and with ``--data`` what it
   changes in the metrics: a few test episodes streamed frame by frame
   through both predictors.
 
@@ -259,7 +259,9 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
     fast_ms, fast_stream_ms = 1000 * median(t_window_fast), 1000 * median(t_stream_fast)
     plain_ms, plain_stream_ms = 1000 * median(t_window_blocks), 1000 * median(t_stream_blocks)
     fast_verdict = "meets" if fast_ms <= GOAL_WINDOW_MS else "MISSES"
-    precision = "bfloat16" if torch.ops.mkldnn._is_mkldnn_bf16_supported() else "float32 (no native bfloat16 on this CPU)"
+    from mtnet.predict import native_bfloat16
+
+    precision = "bfloat16" if native_bfloat16() else "float32 (no native bfloat16 on this CPU)"
     rows += [
         [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms, against {plain_ms:.2f} ms plain in the same blocks: {plain_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
         ["one streamed frame, fast inference", f"median {fast_stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream_fast, 99):.2f} ms, against {plain_stream_ms:.2f} ms plain: {plain_stream_ms / fast_stream_ms:.2f}x faster"],

@@ -136,8 +136,8 @@ class Predictor:
         if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
             raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
         b = windows.shape[0]
-        flat = windows.reshape(b * self.k, 3, self.height, self.width)
-        feats = (self.live_features(flat) if b == 1 else self.features(flat)).view(b, self.k, -1)
+        # a lone window (b = 1) is K frames: live_features compiles it; larger batches run eagerly
+        feats = self.live_features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
         out = self.model.forward_features(self.model.fuse(feats))
         return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
 
@@ -171,6 +171,12 @@ class StreamingPredictor:
         return Prediction(pred.forces[0], pred.contact_prob[0])
 
 
+def native_bfloat16() -> bool:
+    """Whether this CPU runs bfloat16 natively (AMX or AVX-512 BF16): fast
+    inference then encodes frames in bfloat16, otherwise in float32."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def compile_encoder(model, batch_sizes) -> dict[int, object]:
     """The model's frame encoder compiled for each of ``batch_sizes``.
 
@@ -191,7 +197,7 @@ def compile_encoder(model, batch_sizes) -> dict[int, object]:
     """
     import torch._inductor.config as inductor_config
 
-    bf16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    bf16 = native_bfloat16()
     model.eval()
 
     def encode(frames: torch.Tensor) -> torch.Tensor:

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Idempotent set-up of a Debian 12 machine for Mirror Touch:
 #   (a) system GL libraries for MuJoCo offscreen rendering (EGL, OSMesa fallback),
-#       and Debian's chromium for the browser tests of the demo pages (Playwright drives it),
+#       Debian's chromium for the browser tests of the demo pages (Playwright drives it),
+#       and g++ for fast inference (torch.compile generates C++; Predictor(fast=True) and its tests),
 #   (b) a virtual environment in .venv,
 #   (c) the pinned CPU torch, then the project in editable mode with its dev extra.
 # Step (c) is skipped while .venv/.bootstrap-stamp matches pyproject.toml's sha256,
@@ -15,7 +16,7 @@ PYTHON="${PYTHON:-python3}"
 VENV="$ROOT/.venv"
 STAMP="$VENV/.bootstrap-stamp"
 TORCH_REQ="torch==2.13.0"   # keep in step with pyproject.toml
-APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium)
+APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium g++)
 
 log() { printf '[bootstrap] %s\n' "$*"; }
 
