@@ -26,7 +26,16 @@ def fmt(v) -> str:
     return "n/a" if v is None else f"{v:.4f}"
 
 
-def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> str:
+def losses_line(ablate: str) -> str:
+    from mtnet.losses import ABLATIONS
+
+    if ablate == "none":
+        return "all eleven of the paper's, weighted as the preset's (the aligned MTNet), and the touch-map loss."
+    off = ", ".join(ABLATIONS[ablate])
+    return f"the preset's, with `--ablate {ablate}` (off: {off}; why: docs/model.md), and the touch-map loss."
+
+
+def card(run: Path, info: dict, result: dict, command: str, data_seed: str, val: dict | None = None) -> str:
     from mtnet.evaluate import LABELS, METRICS, PAPER_ALIGNED
 
     cfg = info.get("train_config", {})
@@ -43,6 +52,7 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> s
         f"- Data: the default synthetic VT dataset, `mtnet data generate --out data/vt` (data seed {data_seed}); train split only.",
         f"- Preset `{cfg.get('preset')}`, {cfg.get('steps')} steps of {cfg.get('runs_per_batch')} runs x {cfg.get('run_length')} windows, seed {cfg.get('seed')}, "
         f"{info.get('processes', 1)} process(es).",
+        f"- Losses: {losses_line(cfg.get('loss', {}).get('ablate', 'none'))}",
         f"- Training time on the development machine (2 CPU cores): {info.get('train_seconds', 0) / 60:.1f} min.",
         f"- Model: K = {model.get('k')} frames of {model.get('image_width')}x{model.get('image_height')}, ResNet channels {model.get('channels')}, "
         f"latent {model.get('latent_dim')}; weights {size_mb:.1f} MiB (limit {LIMIT_MB:.0f} MB).",
@@ -63,11 +73,14 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str) -> s
     head = result.get("contact_head") or {}
     if head:
         lines += ["", f"With contact states from the contact head instead of the forces: T-IoU {fmt(head.get('t_iou_head'))}, W-F1 {fmt(head.get('w_f1_head'))}."]
-    val = run / "val.csv"
-    if val.exists():
+    if val:
+        lines += ["", f"Validation split (`mtnet eval --split val`, {val.get('episodes')} episodes): "
+                  + ", ".join(f"{LABELS[m]} {fmt(val.get(m))}" for m in METRICS) + "."]
+    val_csv = run / "val.csv"
+    if val_csv.exists():
         import csv
 
-        rows = list(csv.DictReader(val.open()))
+        rows = list(csv.DictReader(val_csv.open()))
         lines += ["", "Validation split during training (the run's `val.csv`):", "", "| step | S-CCC | T-IoU | W-F1 |", "| --- | --- | --- | --- |"]
         lines += [f"| {r['step']} | {r['s_ccc']} | {r['t_iou']} | {r['w_f1']} |" for r in rows]
     lines += [
@@ -89,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval", dest="eval_json", required=True, type=Path, help="the `mtnet eval --json` of this run on the test split")
     p.add_argument("--command", required=True, help="the exact training command, for the card")
     p.add_argument("--data-seed", default="0 (the default)")
+    p.add_argument("--val-eval", type=Path, help="the `mtnet eval --json` of this run on the val split, for a run trained without val")
     args = p.parse_args(argv)
     sys.path.insert(0, str(REPO))
     from mtnet.checkpoint import read_info
@@ -103,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("model.safetensors", "checkpoint.json"):
         shutil.copy2(args.run / name, DEST / name)
     (DEST / "metrics_test.json").write_text(json.dumps(result, indent=1))
-    (DEST / "MODEL_CARD.md").write_text(card(args.run, info, result, args.command, args.data_seed))
+    (DEST / "MODEL_CARD.md").write_text(card(args.run, info, result, args.command, args.data_seed,
+                                                  json.loads(args.val_eval.read_text()) if args.val_eval else None))
     print(f"shipped {args.run} -> {DEST} ({size_mb:.1f} MB)")
     return 0
 

@@ -28,6 +28,8 @@ def test_model_card_matches_the_shipped_evaluation():
     card = (path / "MODEL_CARD.md").read_text()
     assert info["train_config"]["preset"] == "demo"
     assert "mtnet train --data data/vt --out runs/demo --preset demo" in card
+    ablate = info["train_config"]["loss"]["ablate"]  # the card names the loss variant the weights were trained with
+    assert ("all eleven" in card) if ablate == "none" else (f"--ablate {ablate}" in card)
     for m in ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1"):
         assert f"{metrics[m]:.4f}" in card, m
 
