@@ -174,6 +174,8 @@ def fast_agreement(data: str, eager, fast, episodes: int = 20) -> dict:
 
 
 def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
+    from mtnet.predict import Predictor, native_bfloat16
+
     torch.set_num_threads(cores())
     info = machine()
     date = now()
@@ -199,8 +201,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         with torch.no_grad():
             timed = _timed_in_turn(calls, repeats)
         t_window, t_stream = timed.pop("window"), timed.pop("stream")
-        from mtnet.predict import Predictor  # compiled only now: the plain figures above are timed as before
-
+        # compiled only now: the plain figures above are timed as before
         print("[model] compiling the fast predictor's encoder ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         fast = Predictor(used, fast=True)
@@ -259,8 +260,6 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
     fast_ms, fast_stream_ms = 1000 * median(t_window_fast), 1000 * median(t_stream_fast)
     plain_ms, plain_stream_ms = 1000 * median(t_window_blocks), 1000 * median(t_stream_blocks)
     fast_verdict = "meets" if fast_ms <= GOAL_WINDOW_MS else "MISSES"
-    from mtnet.predict import native_bfloat16
-
     precision = "bfloat16" if native_bfloat16() else "float32 (no native bfloat16 on this CPU)"
     rows += [
         [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms, against {plain_ms:.2f} ms plain in the same blocks: {plain_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
