@@ -145,8 +145,15 @@ def _train_config(preset_name: str, config_file: Path | None):
             overrides = json.loads(config_file.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{config_file}: not valid JSON ({exc})") from None
-        for key in ("model", "loss", "augment"):
-            merged[key].update(overrides.pop(key, {}))
+        loss = overrides.pop("loss", {})
+        if not isinstance(loss, dict) or not isinstance(loss.get("weights", {}), dict):
+            raise ValueError(f"{config_file}: 'loss' and 'loss.weights' must be JSON objects")
+        # a weights object changes the weights it names and keeps the others
+        merged["loss"]["weights"].update(loss.pop("weights", {}))
+        for key, section in (("model", overrides.pop("model", {})), ("loss", loss), ("augment", overrides.pop("augment", {}))):
+            if not isinstance(section, dict):
+                raise ValueError(f"{config_file}: {key!r} must be a JSON object")
+            merged[key].update(section)
         merged.update(overrides)
         try:
             cfg = TrainConfig.from_dict(merged)

@@ -7,6 +7,13 @@ W-F1, come from the predicted forces with the same threshold as the truth
 (a sensor's largest taxel force above 0.05 N), as DESIGN.md section 7
 defines them; the contact head's own states are reported beside them
 (``*_head`` keys) for reference.
+
+Beside the metrics, two diagnostics of the contact states: where the wrong
+sensor-frames are (``contact_errors``: a boundary off, the wrong sensor, a
+touch where there is none and, for synthetic episodes that record their
+events, what the scene held then) and the error budget (``error_budget``:
+T-IoU and W-F1 with one kind of error corrected and the rest as predicted,
+so how much each kind costs).
 """
 
 from __future__ import annotations
@@ -26,7 +33,8 @@ LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-C
 def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, contact_errors, sensor_contact
+    from mtnet.metrics import (DEFAULT_THRESHOLD, ERROR_CLASSES, FALSE_ALARM_CAUSES, MetricAccumulator, contact_error_masks,
+                               contact_errors, episode_scene, sensor_contact)
     from mtnet.predict import Predictor
 
     data = Path(data)
@@ -39,6 +47,9 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         raise ValueError(f"{data}: no episodes in split {split!r}")
     threshold = DEFAULT_THRESHOLD
     acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
+    # the error budget: T-IoU and W-F1 with one kind of contact error corrected
+    budget = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in (*ERROR_CLASSES, *FALSE_ALARM_CAUSES)}
+    scored = with_scene = 0
     errors: dict[str, int] = {}
     shown = []
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
@@ -50,8 +61,15 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         acc["all"].add_episode(pred.forces, true)
         acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
         acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
-        found = contact_errors(*(sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true)))
+        pred_contact, true_contact = (sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true))
+        scene = episode_scene(ep.meta, ep.arrays.get("object_pose"), first_frame=k - 1)
+        scored += 1
+        with_scene += scene is not None
+        found = contact_errors(pred_contact, true_contact, scene=scene)
         errors = {key: errors.get(key, 0) + v for key, v in found.items()}
+        masks = contact_error_masks(pred_contact, true_contact, scene)
+        for name, a in budget.items():
+            a.add_episode(pred.forces, true, pred_contact=pred_contact ^ masks[name] if name in masks else pred_contact)
         if figures is not None and len(shown) < n_figures and ep.contact.any():
             shown.append((e, ep, pred))
     overall = acc["all"].result()
@@ -66,6 +84,11 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "unseen_objects": acc["unseen"].result(),
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
+        "error_budget": {
+            "as_is": {m: overall[m] for m in ("t_iou", "w_f1")},
+            **{f"without_{name}": {m: r[m] for m in ("t_iou", "w_f1")} for name, a in budget.items()
+               if name in ERROR_CLASSES or with_scene == scored for r in [a.result()]},
+        },
         "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
     }
@@ -110,6 +133,27 @@ def markdown_table(result: dict) -> str:
             f"{err['tp_frames']} sensor-frames right, {err['fn_frames']} missed.",
             "",
         ]
+        if "fa_other" in err:
+            lines += [
+                f"What the scene held at the {err['fp_no_touch']} false alarms with no touch near: "
+                f"{err['fa_near_miss']} during a near miss (an object stopping 1.5-5 mm short), "
+                f"{err['fa_touch_approach']} while a touching object came or went, "
+                f"{err['fa_distractor']} with a distractor in view, {err['fa_other']} none of these.",
+                "",
+            ]
+    budget = result.get("error_budget")
+    if budget:
+        names = {"fp_timing": "a boundary off (right sensor, within 3 frames)", "fp_wrong_sensor": "the wrong sensor during a touch",
+                 "fp_no_touch": "a touch where there is none", "fa_near_miss": "... during a near miss",
+                 "fa_touch_approach": "... while a touching object came or went", "fa_distractor": "... with a distractor in view",
+                 "fa_other": "... none of these", "fn": "a missed touch"}
+        lines += ["Error budget: T-IoU and W-F1 if one kind of contact error were corrected and the rest left as predicted.", "",
+                  "| corrected | T-IoU | W-F1 |", "|---|---|---|", f"| nothing (as predicted) | {fmt_v(budget['as_is']['t_iou'])} | {fmt_v(budget['as_is']['w_f1'])} |"]
+        for key, label in names.items():
+            if f"without_{key}" in budget:
+                r = budget[f"without_{key}"]
+                lines.append(f"| {label} | {fmt_v(r['t_iou'])} | {fmt_v(r['w_f1'])} |")
+        lines.append("")
     lines += ["Per sensor:", "", "| sensor | " + " | ".join(LABELS[m] for m in METRICS) + " |", "|---|" + "---|" * len(METRICS)]
     for name, r in result["per_sensor"].items():
         lines.append(f"| {name} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")

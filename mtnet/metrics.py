@@ -454,41 +454,98 @@ def auroc(scores, labels) -> float | None:
     return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
-def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance: int = DEFAULT_TOLERANCE) -> dict[str, int]:
+ERROR_CLASSES = ("fp_timing", "fp_wrong_sensor", "fp_no_touch", "fn")
+FALSE_ALARM_CAUSES = ("fa_near_miss", "fa_touch_approach", "fa_distractor", "fa_other")
+
+
+def _contact_pair(pred_contact, true_contact) -> tuple[np.ndarray, np.ndarray]:
+    pc, gc = np.asarray(pred_contact, bool), np.asarray(true_contact, bool)
+    if pc.shape != gc.shape or pc.ndim != 2:
+        raise ValueError(f"contact maps must be the same (T, S) shape; got {pc.shape} and {gc.shape}")
+    return pc, gc
+
+
+def contact_error_masks(pred_contact: np.ndarray, true_contact: np.ndarray, scene: dict | None = None,
+                        tolerance: int = DEFAULT_TOLERANCE) -> dict[str, np.ndarray]:
+    """The wrong sensor-frames of one episode, by kind: ``(T, S)`` bool masks.
+
+    False positives split three ways: ``fp_timing`` (the right sensor within
+    ``tolerance`` frames of a true contact: a boundary off), ``fp_wrong_sensor``
+    (while another sensor is touched, within ``tolerance``: the touch seen,
+    the sensor wrong) and ``fp_no_touch`` (no sensor touched near that frame);
+    ``fn`` the missed sensor-frames. With ``scene`` (per scored frame, bool
+    ``(T,)`` arrays ``near_miss``: inside a near-miss event, an object stopping
+    1.5-5 mm short; ``touch_event``: inside a touch event, approach to
+    retreat; ``distractor``: a distractor object in view, see
+    :func:`episode_scene`), ``fp_no_touch`` is split again by what the scene
+    held, each sensor-frame in the first that applies: ``fa_near_miss``,
+    ``fa_touch_approach`` (the object of a real touch on its way in or out),
+    ``fa_distractor``, ``fa_other``.
+    """
+    from scipy import ndimage
+
+    pc, gc = _contact_pair(pred_contact, true_contact)
+    span = np.ones((2 * tolerance + 1, 1), bool)
+    near_same = ndimage.binary_dilation(gc, structure=span) if gc.any() else np.zeros_like(gc)
+    near_any = np.repeat(near_same.any(axis=1, keepdims=True), gc.shape[1], axis=1)
+    fp = pc & ~gc
+    masks = {"fp_timing": fp & near_same, "fp_wrong_sensor": fp & ~near_same & near_any, "fp_no_touch": fp & ~near_any, "fn": gc & ~pc}
+    if scene is not None:
+        left = np.ones(pc.shape[0], bool)
+        for key, name in zip(FALSE_ALARM_CAUSES[:3], ("near_miss", "touch_event", "distractor")):
+            flag = np.asarray(scene[name], bool)
+            if flag.shape != (pc.shape[0],):
+                raise ValueError(f"scene[{name!r}] must be ({pc.shape[0]},) bool; got {flag.shape}")
+            masks[key] = masks["fp_no_touch"] & (left & flag)[:, None]
+            left &= ~flag
+        masks["fa_other"] = masks["fp_no_touch"] & left[:, None]
+    return masks
+
+
+def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance: int = DEFAULT_TOLERANCE,
+                   scene: dict | None = None) -> dict[str, int]:
     """Where one episode's contact errors are (a diagnostic, not one of the five metrics).
 
     ``pred_contact``, ``true_contact``: ``(T, S)`` bool. Returns counts:
     ``segments`` (runs of true contact of one sensor) and ``segments_detected``
     (those that any predicted contact of the same sensor overlaps);
-    ``tp_frames`` (sensor-frames right); the false-positive sensor-frames split
-    three ways: ``fp_timing`` (the right sensor within ``tolerance`` frames of a
-    true contact: a boundary off), ``fp_wrong_sensor`` (while another sensor is
-    touched, within ``tolerance``: the touch seen, the sensor wrong) and
-    ``fp_no_touch`` (no sensor touched near that frame); ``fn_frames``.
+    ``tp_frames`` (sensor-frames right); the false-positive sensor-frames
+    ``fp_timing``, ``fp_wrong_sensor`` and ``fp_no_touch``, and ``fn_frames``,
+    as :func:`contact_error_masks` defines them; with ``scene``, also the
+    ``fa_*`` split of ``fp_no_touch``.
     """
     from scipy import ndimage
 
-    pc, gc = np.asarray(pred_contact, bool), np.asarray(true_contact, bool)
-    if pc.shape != gc.shape or pc.ndim != 2:
-        raise ValueError(f"contact maps must be the same (T, S) shape; got {pc.shape} and {gc.shape}")
+    pc, gc = _contact_pair(pred_contact, true_contact)
     segments = detected = 0
     for s in range(gc.shape[1]):
         labels, n = ndimage.label(gc[:, s])
         segments += n
         detected += len(np.setdiff1d(np.unique(labels[pc[:, s]]), [0]))
-    span = np.ones((2 * tolerance + 1, 1), bool)
-    near_same = ndimage.binary_dilation(gc, structure=span) if gc.any() else np.zeros_like(gc)
-    near_any = np.repeat(near_same.any(axis=1, keepdims=True), gc.shape[1], axis=1)
-    fp = pc & ~gc
-    return {
-        "segments": int(segments),
-        "segments_detected": int(detected),
-        "tp_frames": int((pc & gc).sum()),
-        "fp_timing": int((fp & near_same).sum()),
-        "fp_wrong_sensor": int((fp & ~near_same & near_any).sum()),
-        "fp_no_touch": int((fp & ~near_any).sum()),
-        "fn_frames": int((gc & ~pc).sum()),
-    }
+    masks = contact_error_masks(pc, gc, scene, tolerance)
+    counts = {("fn_frames" if name == "fn" else name): int(mask.sum()) for name, mask in masks.items()}
+    return {"segments": int(segments), "segments_detected": int(detected), "tp_frames": int((pc & gc).sum()), **counts}
+
+
+def episode_scene(meta: dict, object_pose: np.ndarray | None, first_frame: int = 0) -> dict[str, np.ndarray] | None:
+    """The ``scene`` flags of :func:`contact_error_masks` for the frames from
+    ``first_frame`` on, from a synthetic episode's ``meta`` events and
+    ``object_pose``; None for an episode without recorded events (an imported
+    recording)."""
+    events = meta.get("events")
+    if events is None or "frames" not in meta:
+        return None
+    t = int(meta["frames"])
+    flags = {name: np.zeros(t, bool) for name in ("near_miss", "touch_event", "distractor")}
+    for event in events:
+        key = "near_miss" if event.get("kind") == "near_miss" else "touch_event"
+        flags[key][max(0, int(event["start"])) : int(event["end"]) + 1] = True
+    names = [o.get("name", "") for o in meta.get("objects", [])]
+    if object_pose is not None and names:
+        for i, name in enumerate(names):
+            if name.startswith("distractor_") and i < object_pose.shape[1]:
+                flags["distractor"] |= ~np.isnan(object_pose[:, i, 0])
+    return {name: flag[first_frame:] for name, flag in flags.items()}
 
 
 class MetricAccumulator:

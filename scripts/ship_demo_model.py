@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run", required=True, type=Path)
     p.add_argument("--eval", dest="eval_json", required=True, type=Path, help="the `mtnet eval --json` of this run on the test split")
     p.add_argument("--command", required=True, help="the exact training command, for the card")
-    p.add_argument("--data-seed", default="0 (the default)")
+    p.add_argument("--data-seed", default="0, the default")
     p.add_argument("--val-eval", type=Path, help="the `mtnet eval --json` of this run on the val split, for a run trained without val")
     args = p.parse_args(argv)
     sys.path.insert(0, str(REPO))

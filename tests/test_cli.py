@@ -43,3 +43,27 @@ def test_hand_export_and_info(tmp_path):
     assert run_cli("hand", "export", str(path)).returncode == 0
     res = run_cli("hand", "info", str(path))
     assert res.returncode == 0 and "1140 taxels, 11 sensors, 4 fingers" in res.stdout
+
+
+def test_train_config_file_changes_only_the_loss_weights_it_names(tmp_path):
+    import json
+
+    import pytest
+
+    from mtnet.cli import _train_config
+    from mtnet.train import preset
+
+    base = preset("demo").loss.weights
+    config = tmp_path / "c.json"
+    config.write_text(json.dumps({"lr": 2e-3, "loss": {"weights": {"touch_map": 3.0}, "prior_decode": 0.25}, "model": {"latent_dim": 16}}))
+    cfg = _train_config("demo", config)
+    assert cfg.lr == 2e-3 and cfg.loss.prior_decode == 0.25 and cfg.model.latent_dim == 16
+    assert cfg.loss.weights == {**base, "touch_map": 3.0}
+    assert set(cfg.loss.active()) == set(preset("demo").loss.active())
+
+    config.write_text(json.dumps({"loss": {"weights": [1, 2]}}))
+    with pytest.raises(ValueError, match="loss.weights"):
+        _train_config("demo", config)
+    config.write_text(json.dumps({"loss": {"weights": {"touch_mapp": 1.0}}}))
+    with pytest.raises(ValueError, match="touch_mapp"):
+        _train_config("demo", config)

@@ -391,3 +391,40 @@ def test_auroc_on_hand_made_cases():
     assert M.auroc([0.2, 0.7, 0.4], [1, 0, 1]) == 0.0 and M.auroc([1.0, 2.0], [0, 0]) is None
     with pytest.raises(ValueError, match="differ in size"):
         M.auroc([0.1, 0.2], [1])
+
+
+def test_contact_errors_split_false_alarms_once_by_what_the_scene_held():
+    from mtnet.metrics import FALSE_ALARM_CAUSES, contact_error_masks, contact_errors, episode_scene
+
+    t, s = 40, 3
+    g = np.zeros((t, s), bool)
+    g[20:24, 0] = True  # one real touch of sensor 0
+    p = np.zeros((t, s), bool)
+    p[2:4, 1] = True  # frames 2-3: inside the near miss (and a distractor in view)
+    p[12, 2] = True  # frame 12: the touching object on its way in, 8 frames before contact
+    p[22, 1] = True  # during the touch, wrong sensor: not a no-touch false alarm
+    p[30:33, [1, 2]] = True  # frames 30-32, two sensors: a distractor alone
+    p[36, 0] = True  # frame 36: nothing in the scene
+    meta = {
+        "frames": t + 2,
+        "events": [{"kind": "near_miss", "start": 2, "end": 7}, {"kind": "touch", "start": 12, "end": 30}],
+        "objects": [{"name": "cylinder"}, {"name": "distractor_box"}],
+    }
+    pose = np.zeros((t + 2, 2, 7), np.float32)
+    pose[:, 1] = np.nan
+    pose[4:7, 1] = 0.0  # the distractor in view at stored frames 4-6 and 32-35
+    pose[32:36, 1] = 0.0
+    scene = episode_scene(meta, pose, first_frame=2)  # scored frame 0 is stored frame 2
+    assert scene["near_miss"][:6].all() and not scene["near_miss"][6:].any()
+    assert scene["touch_event"][10:29].all() and not scene["touch_event"][29:].any()
+    assert scene["distractor"][[2, 3, 4, 30, 31, 32, 33]].all() and not scene["distractor"][[0, 1, 5, 29, 34]].any()
+
+    counts = contact_errors(p, g, tolerance=3, scene=scene)
+    assert {k: counts[k] for k in FALSE_ALARM_CAUSES} == {"fa_near_miss": 2, "fa_touch_approach": 1, "fa_distractor": 6, "fa_other": 1}
+    assert sum(counts[k] for k in FALSE_ALARM_CAUSES) == counts["fp_no_touch"] == contact_errors(p, g, tolerance=3)["fp_no_touch"]
+    masks = contact_error_masks(p, g, scene, tolerance=3)
+    assert masks["fa_near_miss"][2:4, 1].all() and masks["fa_other"][36, 0] and masks["fa_touch_approach"][12, 2]
+    assert not (masks["fa_near_miss"] & masks["fa_distractor"]).any()  # frames 2-3 hold both: counted once, as a near miss
+    assert episode_scene({"frames": 5}, None) is None  # an imported recording records no events
+    with pytest.raises(ValueError, match="near_miss"):
+        contact_errors(p, g, scene={**scene, "near_miss": scene["near_miss"][:5]})

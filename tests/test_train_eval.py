@@ -93,8 +93,14 @@ def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
             forces = fmt.read_episode(small_dataset / e["file"], fmt.hand_sizes(hand)).forces[4:]
             true_contact_frames += int(sensor_contact(forces, hand.taxel_sensor, 0.05, hand.n_sensors).sum())
     assert err["tp_frames"] + err["fn_frames"] == true_contact_frames
+    # synthetic episodes record their events, so each no-touch false alarm gets its cause
+    assert sum(err[k] for k in ("fa_near_miss", "fa_touch_approach", "fa_distractor", "fa_other")) == err["fp_no_touch"]
+    # correcting one kind of error only removes wrong sensor-frames, so T-IoU cannot fall
+    budget = result["error_budget"]
+    assert {"without_fn", "without_fp_no_touch", "without_fa_other"} <= set(budget)
+    assert all(r["t_iou"] >= budget["as_is"]["t_iou"] - 1e-12 for r in budget.values())
     table = markdown_table(result)
-    assert "T-IoU" in table and "paper" in table and "Touches found" in table
+    assert "T-IoU" in table and "paper" in table and "Touches found" in table and "What the scene held" in table and "Error budget" in table
 
 
 def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
