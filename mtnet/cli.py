@@ -134,6 +134,20 @@ def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, spl
 
 
 # --------------------------------------------------------------------- models
+def _merge_into(base: dict, overrides: dict, where: str, path: str = "") -> None:
+    """Lay ``overrides`` over ``base`` in place, object by object: a nested
+    object (``model``, ``loss``, ``loss.weights``) changes only the keys it
+    names and keeps the others."""
+    for key, value in overrides.items():
+        name = f"{path}{key}"
+        if isinstance(base.get(key), dict):
+            if not isinstance(value, dict):
+                raise ValueError(f"{where}: {name} must be a JSON object")
+            _merge_into(base[key], value, where, f"{name}.")
+        else:
+            base[key] = value
+
+
 def _train_config(preset_name: str, config_file: Path | None):
     """A preset, with the fields of a JSON file (if given) laid over it."""
     from mtnet.train import TrainConfig, preset
@@ -145,16 +159,9 @@ def _train_config(preset_name: str, config_file: Path | None):
             overrides = json.loads(config_file.read_text())
         except json.JSONDecodeError as exc:
             raise ValueError(f"{config_file}: not valid JSON ({exc})") from None
-        loss = overrides.pop("loss", {})
-        if not isinstance(loss, dict) or not isinstance(loss.get("weights", {}), dict):
-            raise ValueError(f"{config_file}: 'loss' and 'loss.weights' must be JSON objects")
-        # a weights object changes the weights it names and keeps the others
-        merged["loss"]["weights"].update(loss.pop("weights", {}))
-        for key, section in (("model", overrides.pop("model", {})), ("loss", loss), ("augment", overrides.pop("augment", {}))):
-            if not isinstance(section, dict):
-                raise ValueError(f"{config_file}: {key!r} must be a JSON object")
-            merged[key].update(section)
-        merged.update(overrides)
+        if not isinstance(overrides, dict):
+            raise ValueError(f"{config_file}: must hold one JSON object of TrainConfig fields")
+        _merge_into(merged, overrides, str(config_file))
         try:
             cfg = TrainConfig.from_dict(merged)
         except TypeError as exc:

@@ -73,6 +73,11 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         if figures is not None and len(shown) < n_figures and ep.contact.any():
             shown.append((e, ep, pred))
     overall = acc["all"].result()
+    error_budget = {"as_is": {m: overall[m] for m in ("t_iou", "w_f1")}}
+    for name, a in budget.items():
+        if name in ERROR_CLASSES or with_scene == scored:  # the fa_* split only when every episode records its events
+            r = a.result()
+            error_budget[f"without_{name}"] = {m: r[m] for m in ("t_iou", "w_f1")}
     result = {
         "split": split,
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
@@ -84,11 +89,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "unseen_objects": acc["unseen"].result(),
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
-        "error_budget": {
-            "as_is": {m: overall[m] for m in ("t_iou", "w_f1")},
-            **{f"without_{name}": {m: r[m] for m in ("t_iou", "w_f1")} for name, a in budget.items()
-               if name in ERROR_CLASSES or with_scene == scored for r in [a.result()]},
-        },
+        "error_budget": error_budget,
         "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
     }
