@@ -30,7 +30,7 @@ from mtnet.models.mtnet import MTNet, MTNetConfig
 @dataclass
 class TrainConfig:
     preset: str = "demo"
-    steps: int = 4000  # docs/model.md: better than 3,000 (run 12), 8,000 only fits the training scenes (run 16); ~45-50 min on 2 cores
+    steps: int = 4000  # docs/model.md: better than 3,000 (run 12), 8,000 only fits the training scenes (run 16); ~40-50 min on 2 cores
     runs_per_batch: int = 8  # runs of consecutive windows per batch (more runs: more scenes per batch)
     run_length: int = 6  # windows per run
     contact_run_fraction: float = 0.6  # share of runs drawn around a contact
