@@ -11,7 +11,7 @@ probability thresholds, since a plain BCE head is not calibrated for the 0.5
 cut. It answers whether the 5-frame window, rather than the features, caps the
 contact states: docs/model.md has the result.
 
-    python scripts/temporal_context_probe.py --data data/vt2k --train-episodes 800 --out docs/experiments/temporal_probe.json
+    python scripts/temporal_context_probe.py --data data/vt2k --train-episodes 800 --out docs/experiments/temporal_probe/temporal_probe.json
 """
 
 from __future__ import annotations
