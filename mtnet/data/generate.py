@@ -25,6 +25,7 @@ from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 # 2,000 rather than the first 500: with 375 training scenes the visual pathway overfitted
 # (57 % of validation touches missed, 22 % of training ones); on 1,500 the demo preset's model
 # found 72 % of the touches of data it never saw (a new seed), against 45 % (docs/model.md, run 10)
+# and 4,000 gave no more within the demo preset's 4,000 steps (run 18), for twice the time and memory
 DEFAULT_EPISODES = 2000
 DEFAULT_HAND_SEQUENCES = 100
 

@@ -40,7 +40,8 @@ Memory and speed
     no I/O). A 500-episode dataset's train split (375 episodes, 19k windows)
     takes about 1.4 GiB (1.1 GiB frames, 0.3 GiB forces) and loads in a few
     seconds; the 2,000-episode default's (1,500 episodes) four times that (the
-    demo preset's training held 7.0 GB resident). Items are copies: changing one never changes the cache.
+    demo preset's training held 7.0 GB resident; on 3,000 training episodes,
+    12.4 GB). Items are copies: changing one never changes the cache.
     ``cache=False`` keeps only the index in memory and reads each item's
     episode from disk (remembering the last one or two files per process):
     far slower, for machines short of memory or quick looks.
