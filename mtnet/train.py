@@ -23,6 +23,7 @@ import torch
 
 from mtnet.checkpoint import save_checkpoint
 from mtnet.data.augment import AugmentConfig, augment_run
+from mtnet.io import atomic_path
 from mtnet.losses import AUX_LOSSES, LOSS_NAMES, LossConfig, mtnet_losses
 from mtnet.models.mtnet import MTNet, MTNetConfig
 
@@ -224,15 +225,20 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
     writer = None
+    seconds_before = 0.0
     if dist.main:
         (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
         if start == 0 or not log_path.exists():
             with open(log_path, "w", newline="") as fh:
                 csv.writer(fh).writerow(["step", "lr", "seconds", "total", *LOSS_NAMES, *AUX_LOSSES])
-        writer = _tensorboard(out)
+        else:
+            seconds_before = truncate_log(log_path, start)
+            if (out / "val.csv").exists():
+                truncate_log(out / "val.csv", start)
+        writer = _tensorboard(out, purge_step=start + 1 if start else None)
     model.train()
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - seconds_before  # a resumed run's clock goes on from its checkpoint's
     running: dict[str, float] = {}
     log_rows = []
     for step in range(start, cfg.steps):
@@ -336,9 +342,28 @@ def _validate(out: Path, data, step: int, writer) -> dict:
     return row
 
 
-def _tensorboard(out: Path):
+def truncate_log(path: Path, step: int) -> float:
+    """Drop the rows of a step-indexed CSV log (``losses.csv``, ``val.csv``)
+    past ``step``. A run killed between checkpoints has logged steps its
+    checkpoint does not hold, and the resumed run logs them again; without this
+    the log and the loss-curve PNG would hold those steps twice. Returns the
+    ``seconds`` of the last row kept (0 when the log has no such column)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        return 0.0
+    header, kept = rows[0], [r for r in rows[1:] if r and int(r[0]) <= step]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        csv.writer(fh).writerows([header, *kept])
+    if "seconds" not in header or not kept:
+        return 0.0
+    return float(kept[-1][header.index("seconds")])
+
+
+def _tensorboard(out: Path, purge_step: int | None = None):
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # tensorboard is optional: the CSV log always exists
         return None
-    return SummaryWriter(str(out / "tensorboard"))
+    # purge_step: on resume, hide the events a killed run wrote past its checkpoint
+    return SummaryWriter(str(out / "tensorboard"), purge_step=purge_step)

@@ -61,6 +61,24 @@ def test_resume_continues_from_the_last_checkpoint(small_dataset, tiny_run, tmp_
     assert read_info(run)["step"] == 6
 
 
+def test_resume_after_a_kill_logs_each_step_once(small_dataset, tmp_path):
+    # a run killed between checkpoints has logged steps its checkpoint (step 3)
+    # does not hold; the resumed run logs steps 4-6 again, once each
+    run = tmp_path / "killed"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    log = run / "losses.csv"
+    before = log.read_text().strip().splitlines()
+    last = before[-1].split(",")
+    leftover = [",".join([str(s), last[1], str(float(last[2]) + s), *last[3:]]) for s in (4, 5)]
+    log.write_text("\n".join(before + leftover) + "\n")
+    train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    rows = log.read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
+    assert rows[:4] == before  # the checkpointed steps are kept as they were
+    seconds = [float(r.split(",")[2]) for r in rows[1:]]
+    assert seconds == sorted(seconds) and seconds[3] >= seconds[2]  # the clock goes on
+
+
 def test_same_seed_same_run(small_dataset, tiny_run, tmp_path):
     train(small_dataset, tmp_path / "again", tiny_config(), progress=False)
     a = (tiny_run / "losses.csv").read_text().splitlines()[1:]
