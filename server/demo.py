@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import secrets
 import socket
 from pathlib import Path
@@ -24,10 +23,8 @@ def demo_token(data_dir: Path) -> str:
             return token
     Path(data_dir).mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(24)
-    with atomic_path(path) as tmp:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(token + "\n")
+    with atomic_path(path, mode=0o600) as tmp:  # a secret: its owner alone may read it
+        tmp.write_text(token + "\n")
     return token
 
 

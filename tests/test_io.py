@@ -22,3 +22,11 @@ def test_replacing_a_file_keeps_its_mode(tmp_path):
     os.chmod(path, 0o640)
     atomic_write_text(path, "new")
     assert stat.S_IMODE(path.stat().st_mode) == 0o640 and path.read_text() == "new"
+
+
+def test_an_explicit_mode_wins(tmp_path):
+    path = tmp_path / "token"
+    path.write_text("old")
+    os.chmod(path, 0o644)
+    atomic_write_text(path, "secret", mode=0o600)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
