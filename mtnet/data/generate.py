@@ -26,6 +26,7 @@ from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 # (57 % of validation touches missed, 22 % of training ones); on 1,500 the demo preset's model
 # found 72 % of the touches of data it never saw (a new seed), against 45 % (docs/model.md, run 10)
 # and 4,000 gave no more within the demo preset's 4,000 steps (run 18), for twice the time and memory
+# (at 8,000 steps, beyond the preset's hour, they raised S-CCC and not T-IoU: run 19)
 DEFAULT_EPISODES = 2000
 DEFAULT_HAND_SEQUENCES = 100
 
