@@ -1,0 +1,108 @@
+"""What training compute bought: the experiment log's runs 13-21 on unseen seeds, as a figure.
+
+Each point is one run of docs/model.md's log, scored on the same 800 episodes
+no model here trained on (every split of the datasets of seeds 777 and 4242),
+each set weighted by its episodes as `scripts/pool_evals.py` does. The x axis
+is the run's training time alone on the 2-core development machine, estimated
+as steps x seconds per step, with the seconds per step of each encoder width
+measured side by side in one session (60 steps each, in turn), so that the
+runs' own wall-clock times, which other jobs on the machine stretched, do not
+blur the comparison.
+
+    python scripts/plot_compute_runs.py --out docs/images/experiments/compute_vs_quality.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+X = REPO / "docs" / "experiments"
+
+# seconds per demo-preset step on these 2 cores by encoder channels, measured
+# side by side (2026-12-17, 60 steps each, the machine otherwise idle)
+SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824}
+SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
+
+
+def run13(s: str) -> Path:
+    return X / "seed4242" / f"run13_{s.split('_')[-1]}.json" if s in ("vt_s4242_train", "vt_s4242_test") else X / "run18" / f"run13_{s}.json"
+
+
+# run: (label, what it changed, steps, encoder, path of each seed set's JSON)
+RUNS = [
+    (13, "shipped", "baseline", 4000, "16-128", run13),
+    (16, "8k steps", "steps", 8000, "16-128", lambda s: X / "run16" / f"run16_steps8000_{s}.json"),
+    (18, "2x scenes", "scenes", 4000, "16-128", lambda s: X / "run18" / f"run18_scenes3000_{s}.json"),
+    (19, "2x scenes, 8k steps", "steps and scenes", 8000, "16-128", lambda s: X / "run19" / f"run19_steps8000_scenes3000_{s}.json"),
+    (20, "1.5x width", "width", 4000, "24-192", lambda s: X / "run20" / f"run20_channels24_{s}.json"),
+    (21, "wider stages 3-4", "width", 4000, "16-32-96-192", lambda s: X / "run21" / f"run21_channels96_{s}.json"),
+]
+# label offsets (points) where runs share an x position: run 13 and 18, 16 and 19
+LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 5, "right")}
+COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red"}
+
+
+def _pool_module():
+    spec = importlib.util.spec_from_file_location("pool_evals", REPO / "scripts" / "pool_evals.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def points() -> list[dict]:
+    pool = _pool_module()
+    out = []
+    for run, label, changed, steps, encoder, path in RUNS:
+        files = [path(s) for s in SEED_SETS]
+        if not all(f.exists() for f in files):
+            print(f"run {run}: skipped, missing {', '.join(f.name for f in files if not f.exists())}")
+            continue
+        pooled = pool.pool([pool.load(f) for f in files])
+        out.append({"run": run, "label": label, "changed": changed, "minutes": steps * SECONDS_PER_STEP[encoder] / 60, **pooled})
+    return out
+
+
+def plot(rows: list[dict], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharex=True)
+    for ax, key, name in zip(axes, ("t_iou", "w_f1", "s_ccc"), ("T-IoU", "W-F1", "S-CCC")):
+        for r in rows:
+            ax.scatter(r["minutes"], r[key], s=46, color=COLOURS[r["changed"]], zorder=3)
+            dx, dy, ha = LABEL_AT.get(r["run"], (5, 4, "left"))
+            ax.annotate(f"{r['run']}: {r['label']}", (r["minutes"], r[key]), textcoords="offset points", xytext=(dx, dy), ha=ha, fontsize=8)
+        ax.set_title(name)
+        ax.set_xlabel("training time alone on 2 cores (min, estimated)")
+        ax.grid(alpha=0.3)
+        ax.axvline(60, color="grey", linestyle=":", linewidth=1)
+        lo, hi = min(r[key] for r in rows), max(r[key] for r in rows)
+        ax.set_ylim(lo - 0.01, hi + 0.015)
+    axes[0].set_ylabel("over 800 unseen episodes (seeds 777, 4242)")
+    handles = [plt.Line2D([], [], marker="o", linestyle="", color=c, label=k) for k, c in COLOURS.items()]
+    fig.legend(handles=handles, loc="lower center", ncol=len(COLOURS), frameon=False, title="what the run changed from run 13")
+    fig.suptitle("What more training compute bought (the paper: T-IoU 0.88, W-F1 0.79, S-CCC 0.97; the dotted line: an hour)")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "images" / "experiments" / "compute_vs_quality.png")
+    args = parser.parse_args()
+    rows = points()
+    for r in rows:
+        print(f"run {r['run']:>2} ({r['label']}): {r['minutes']:.0f} min, T-IoU {r['t_iou']:.3f}, W-F1 {r['w_f1']:.3f}, S-CCC {r['s_ccc']:.3f}")
+    plot(rows, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
