@@ -32,6 +32,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 import torch.nn.functional as F
 
+from mtnet.data.touch_maps import UNKNOWN
+
 LOSS_NAMES = (
     "wmse_visual",
     "wmae_visual",
@@ -183,7 +185,14 @@ def touch_map_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Class-balanced BCE of per-sensor touch-map logits (F, S, h, w) against
     0/1 maps: the mean over touched cells and the mean over the others, half
     each. Touched cells are about one in 10,000 of a batch's; a plain (or a
-    fixed-weight) BCE is then minimised by predicting no touch anywhere."""
+    fixed-weight) BCE is then minimised by predicting no touch anywhere.
+    Frames whose map is unknown (every cell ``UNKNOWN``: a recording without
+    a camera calibration) are left out; with none known the loss is zero."""
+    known = (target != UNKNOWN).flatten(1).all(1)
+    if not bool(known.all()):
+        logits, target = logits[known], target[known]
+        if target.numel() == 0:
+            return logits.sum() * 0.0  # zero, with a gradient path, so the step's backward still runs
     target = target.to(logits.dtype)
     if logits.shape[-2:] != target.shape[-2:]:  # an encoder whose map is not at stride 8: compare on the coarser grid
         size = tuple(min(a, b) for a, b in zip(logits.shape[-2:], target.shape[-2:]))

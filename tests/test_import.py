@@ -510,3 +510,25 @@ def test_ntsc_video_paired_frame_by_frame_counts_as_30_hz(tmp_path, tiny):
     ep = check_episode(tmp_path / "ds", tiny, out)
     assert ep.n_frames == t and ep.meta["fps"] == 30 and not ep.meta["recording"]["resampled"]
     assert any("29.97" in n for n in out["notes"])
+
+
+def test_imported_recordings_train_without_a_camera(tmp_path, robot):
+    """An imported recording has no camera calibration, so no touch map can be
+    projected for it: training leaves those frames out of the touch-map loss
+    instead of failing (it used to stop with a TypeError in the data loader)."""
+    import torch
+    from test_train_eval import tiny_config
+
+    from mtnet.train import train
+
+    for i in range(2):
+        t = 20
+        np.save(tmp_path / f"f{i}.npy", make_forces(robot, t, seed=i))
+        import_recording(tmp_path / "ds", video=write_mp4(tmp_path / f"take{i}.mp4", make_frames(t, seed=i)), tactile=tmp_path / f"f{i}.npy", hand=robot)
+    assert all(fmt.read_episode(tmp_path / "ds" / e["file"]).meta["camera"] is None for e in fmt.read_manifest(tmp_path / "ds")["episodes"])
+    torch.set_num_threads(1)
+    train(tmp_path / "ds", tmp_path / "run", tiny_config(steps=3, checkpoint_every=3), progress=False)
+    rows = (tmp_path / "run" / "losses.csv").read_text().strip().splitlines()
+    header, last = rows[0].split(","), rows[-1].split(",")
+    assert int(last[0]) == 3 and float(last[header.index("touch_map")]) == 0.0  # present, and zero: no frame has a map
+    assert np.isfinite(float(last[header.index("total")]))

@@ -440,6 +440,22 @@ def test_touch_map_loss_is_balanced_bce_plus_evidence():
     assert L.touch_map_loss(torch.full((1, 1, 100, 100), -10.0), sparse).item() > 4.9
 
 
+def test_touch_map_loss_leaves_out_frames_whose_map_is_unknown():
+    from mtnet.data.touch_maps import UNKNOWN
+
+    torch.manual_seed(0)
+    logits = torch.randn(3, 2, 4, 4, requires_grad=True)
+    target = (torch.rand(3, 2, 4, 4) < 0.2).to(torch.uint8)
+    target[1] = UNKNOWN  # frame 1 has no camera calibration: neither touched nor untouched
+    mixed = L.touch_map_loss(logits, target)
+    assert mixed.item() == pytest.approx(L.touch_map_loss(logits[[0, 2]], target[[0, 2]]).item(), rel=1e-6)
+    mixed.backward()
+    assert logits.grad[1].abs().sum() == 0 and logits.grad[0].abs().sum() > 0
+    # a batch with no known map at all costs nothing and still backpropagates
+    none = L.touch_map_loss(logits, torch.full_like(target, UNKNOWN))
+    assert none.item() == 0.0 and none.requires_grad
+
+
 def test_touch_map_term_present_when_the_output_has_maps():
     out = _fake_output()
     out.extra.update(touch_logits=torch.zeros(3, 2, 2, 2), touch_target=torch.zeros(3, 2, 2, 2, dtype=torch.uint8))

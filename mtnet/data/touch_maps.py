@@ -19,6 +19,9 @@ from mtnet.geometry import pose_to_matrix, project
 from mtnet.hand.kinematics import Kinematics
 
 CELL = 8  # pixels per map cell: the encoder's stride-8 stage
+# a frame's map when there is no camera calibration to project with (imported
+# recordings): not "untouched" but unknown, so the loss leaves the frame out
+UNKNOWN = 255
 
 
 def grid_size(height: int, width: int, cell: int = CELL) -> tuple[int, int]:

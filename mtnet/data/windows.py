@@ -249,7 +249,7 @@ class WindowDataset(Dataset):
         frames_np, forces_np, contact_np = self._frames.numpy(), self._forces.numpy(), self._contact.numpy()
         pairs: dict[int, np.ndarray] = {}
         if self.touch_maps:
-            from mtnet.data.touch_maps import episode_touch_maps, grid_size
+            from mtnet.data.touch_maps import UNKNOWN, episode_touch_maps, grid_size
             from mtnet.hand.kinematics import Kinematics
 
             kin = Kinematics(self.hand)
@@ -261,7 +261,9 @@ class WindowDataset(Dataset):
             ep = self._read(src, frames=True)
             _check_count(src, ep)
             frames_np[src.offset : src.offset + src.n_frames] = ep.frames.transpose(0, 3, 1, 2)
-            if self.touch_maps:
+            if self.touch_maps and ep.meta.get("camera") is None:  # an imported recording: no camera to project with
+                touch_np[src.offset : src.offset + src.n_frames] = UNKNOWN
+            elif self.touch_maps:
                 touch_np[src.offset : src.offset + src.n_frames] = episode_touch_maps(
                     kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
             if same:
