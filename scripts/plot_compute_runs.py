@@ -1,4 +1,4 @@
-"""What training compute bought: the experiment log's runs 13-21 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-22 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
@@ -23,7 +23,10 @@ X = REPO / "docs" / "experiments"
 
 # seconds per demo-preset step on these 2 cores by encoder channels, measured
 # side by side (2026-12-17, 60 steps each, the machine otherwise idle)
-SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824}
+SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824,
+                    # 80 x 60 frames: 0.283 s beside 0.604 for 160 x 120 in a second side-by-side
+                    # pair the same day, scaled to the first pair's 0.628
+                    "16-128 at 80x60": 0.628 * 0.283 / 0.604}
 SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
 
 
@@ -39,10 +42,11 @@ RUNS = [
     (19, "2x scenes, 8k steps", "steps and scenes", 8000, "16-128", lambda s: X / "run19" / f"run19_steps8000_scenes3000_{s}.json"),
     (20, "1.5x width", "width", 4000, "24-192", lambda s: X / "run20" / f"run20_channels24_{s}.json"),
     (21, "wider stages 3-4", "width", 4000, "16-32-96-192", lambda s: X / "run21" / f"run21_channels96_{s}.json"),
+    (22, "80 x 60 frames", "pixels", 4000, "16-128 at 80x60", lambda s: X / "run22" / f"run22_80x60_{s}.json"),
 ]
 # label offsets (points) where runs share an x position: run 13 and 18, 16 and 19
-LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 5, "right")}
-COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red"}
+LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right")}
+COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red", "pixels": "tab:purple"}
 
 
 def _pool_module():
@@ -71,12 +75,12 @@ def plot(rows: list[dict], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharex=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), sharex=True)
     for ax, key, name in zip(axes, ("t_iou", "w_f1", "s_ccc"), ("T-IoU", "W-F1", "S-CCC")):
         for r in rows:
             ax.scatter(r["minutes"], r[key], s=46, color=COLOURS[r["changed"]], zorder=3)
-            dx, dy, ha = LABEL_AT.get(r["run"], (5, 4, "left"))
-            ax.annotate(f"{r['run']}: {r['label']}", (r["minutes"], r[key]), textcoords="offset points", xytext=(dx, dy), ha=ha, fontsize=8)
+            dx, dy, ha = LABEL_AT.get(r["run"], (5, 3, "left"))
+            ax.annotate(str(r["run"]), (r["minutes"], r[key]), textcoords="offset points", xytext=(dx, dy), ha=ha, fontsize=9)
         ax.set_title(name)
         ax.set_xlabel("training time alone on 2 cores (min, estimated)")
         ax.grid(alpha=0.3)
@@ -85,9 +89,11 @@ def plot(rows: list[dict], out: Path) -> None:
         ax.set_ylim(lo - 0.01, hi + 0.015)
     axes[0].set_ylabel("over 800 unseen episodes (seeds 777, 4242)")
     handles = [plt.Line2D([], [], marker="o", linestyle="", color=c, label=k) for k, c in COLOURS.items()]
-    fig.legend(handles=handles, loc="lower center", ncol=len(COLOURS), frameon=False, title="what the run changed from run 13")
-    fig.suptitle("What more training compute bought (the paper: T-IoU 0.88, W-F1 0.79, S-CCC 0.97; the dotted line: an hour)")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=len(COLOURS), frameon=False, title="what the run changed from run 13",
+               bbox_to_anchor=(0.5, 0.06))
+    fig.text(0.5, 0.015, "runs: " + "; ".join(f"{r['run']} {r['label']}" for r in rows), ha="center", fontsize=9)
+    fig.suptitle("What training compute bought (the paper: T-IoU 0.88, W-F1 0.79, S-CCC 0.97; the dotted line: an hour)")
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")
