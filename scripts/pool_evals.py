@@ -26,8 +26,7 @@ import json
 import sys
 from pathlib import Path
 
-METRICS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1")
-LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-CCC", "t_iou": "T-IoU", "w_f1": "W-F1"}
+from mtnet.evaluate import LABELS, METRICS
 
 
 def set_name(result: dict) -> str:

@@ -261,11 +261,13 @@ class WindowDataset(Dataset):
             ep = self._read(src, frames=True)
             _check_count(src, ep)
             frames_np[src.offset : src.offset + src.n_frames] = ep.frames.transpose(0, 3, 1, 2)
-            if self.touch_maps and ep.meta.get("camera") is None:  # an imported recording: no camera to project with
-                touch_np[src.offset : src.offset + src.n_frames] = UNKNOWN
-            elif self.touch_maps:
-                touch_np[src.offset : src.offset + src.n_frames] = episode_touch_maps(
-                    kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
+            if self.touch_maps:
+                rows = slice(src.offset, src.offset + src.n_frames)
+                if ep.meta.get("camera") is None:  # an imported recording: no camera to project with
+                    touch_np[rows] = UNKNOWN
+                else:
+                    touch_np[rows] = episode_touch_maps(
+                        kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
             if same:
                 forces_np[src.offset : src.offset + src.n_frames] = ep.forces
                 contact_np[src.offset : src.offset + src.n_frames] = ep.contact
