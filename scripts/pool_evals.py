@@ -14,6 +14,9 @@ so a figure in the log can be recomputed from the committed JSONs:
 
 Sets are matched across runs by their `data` directory's name and split, so
 every run should be given the same sets (a set one run lacks shows as "-").
+A trailing frame size in the name is left out of the match (`vt_s777_240x180`
+is the set `vt_s777`): `mtnet data generate --width W --height H` with the same
+seed renders the same scenes at another size, and such runs compare on them.
 The weighting is by episodes, not by frames or contact segments: it is the
 log's convention, close to but not the same as one evaluation of all the
 episodes together.
@@ -23,14 +26,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
 from mtnet.evaluate import LABELS, METRICS
 
 
+FRAME_SIZE_SUFFIX = re.compile(r"_\d+x\d+$")
+
+
 def set_name(result: dict) -> str:
-    return f"{Path(str(result.get('data', '?'))).name} {result.get('split', '?')}"
+    name = FRAME_SIZE_SUFFIX.sub("", Path(str(result.get("data", "?"))).name)
+    return f"{name} {result.get('split', '?')}"
 
 
 def load(path: Path) -> dict:
