@@ -1,4 +1,4 @@
-"""What training compute bought: the experiment log's runs 13-22 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-23 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
@@ -26,7 +26,10 @@ X = REPO / "docs" / "experiments"
 SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824,
                     # 80 x 60 frames: 0.283 s beside 0.604 for 160 x 120 in a second side-by-side
                     # pair the same day, scaled to the first pair's 0.628
-                    "16-128 at 80x60": 0.628 * 0.283 / 0.604}
+                    "16-128 at 80x60": 0.628 * 0.283 / 0.604,
+                    # 240 x 180 frames: the mean ratio of two side-by-side pairs against
+                    # 160 x 120 (1.725 / 0.741 and 1.542 / 0.891, 2026-12-17), scaled likewise
+                    "16-128 at 240x180": 0.628 * (1.725 / 0.741 + 1.542 / 0.891) / 2}
 SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
 
 
@@ -43,6 +46,7 @@ RUNS = [
     (20, "1.5x width", "width", 4000, "24-192", lambda s: X / "run20" / f"run20_channels24_{s}.json"),
     (21, "wider stages 3-4", "width", 4000, "16-32-96-192", lambda s: X / "run21" / f"run21_channels96_{s}.json"),
     (22, "80 x 60 frames", "pixels", 4000, "16-128 at 80x60", lambda s: X / "run22" / f"run22_80x60_{s}.json"),
+    (23, "240 x 180 frames", "pixels", 4000, "16-128 at 240x180", lambda s: X / "run23" / f"run23_240x180_{s}.json"),
 ]
 # label offsets (points) where runs share an x position: run 13 and 18, 16 and 19
 LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right")}
