@@ -1,11 +1,11 @@
-"""What training compute bought: the experiment log's runs 13-23 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-25 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
 each set weighted by its episodes as `scripts/pool_evals.py` does. The x axis
 is the run's training time alone on the 2-core development machine, estimated
 as steps x seconds per step, with the seconds per step of each encoder width
-measured side by side in one session (60 steps each, in turn), so that the
+measured side by side (60 steps each, in turn), so that the
 runs' own wall-clock times, which other jobs on the machine stretched, do not
 blur the comparison.
 
@@ -29,7 +29,12 @@ SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824,
                     "16-128 at 80x60": 0.628 * 0.283 / 0.604,
                     # 240 x 180 frames: the mean ratio of two side-by-side pairs against
                     # 160 x 120 (1.725 / 0.741 and 1.542 / 0.891, 2026-12-17), scaled likewise
-                    "16-128 at 240x180": 0.628 * (1.725 / 0.741 + 1.542 / 0.891) / 2}
+                    "16-128 at 240x180": 0.628 * (1.725 / 0.741 + 1.542 / 0.891) / 2,
+                    # a deeper stride-8 stage (blocks per stage 1-1-2-1 and 1-1-3-1): the mean
+                    # ratio of two side-by-side rounds against 1-1-1-1 on one later day
+                    # (1.157, 1.248 and 1.276, 1.355 against 1.068, 1.071 s), scaled likewise
+                    "16-128, 2 blocks at stride 8": 0.628 * (1.157 / 1.068 + 1.248 / 1.071) / 2,
+                    "16-128, 3 blocks at stride 8": 0.628 * (1.276 / 1.068 + 1.355 / 1.071) / 2}
 SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
 
 
@@ -47,10 +52,13 @@ RUNS = [
     (21, "wider stages 3-4", "width", 4000, "16-32-96-192", lambda s: X / "run21" / f"run21_channels96_{s}.json"),
     (22, "80 x 60 frames", "pixels", 4000, "16-128 at 80x60", lambda s: X / "run22" / f"run22_80x60_{s}.json"),
     (23, "240 x 180 frames", "pixels", 4000, "16-128 at 240x180", lambda s: X / "run23" / f"run23_240x180_{s}.json"),
+    (24, "2 blocks at stride 8", "depth", 4000, "16-128, 2 blocks at stride 8", lambda s: X / "run24" / f"run24_blocks3_{s}.json"),
+    (25, "3 blocks at stride 8", "depth", 4000, "16-128, 3 blocks at stride 8", lambda s: X / "run25" / f"run25_blocks4_{s}.json"),
 ]
 # label offsets (points) where runs share an x position: run 13 and 18, 16 and 19
 LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right")}
-COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red", "pixels": "tab:purple"}
+COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red", "pixels": "tab:purple",
+           "depth": "tab:orange"}
 
 
 def _pool_module():
