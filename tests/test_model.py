@@ -123,6 +123,32 @@ def test_per_stage_block_counts_skip_the_full_resolution_stage(robot_hand):
             MTNet(robot_hand, tiny_config(channels=(4, 8, 8, 8), blocks_per_stage=bad))
 
 
+def test_touch_map_top_down_path_brings_the_last_stage_into_the_touch_maps(robot_hand):
+    """With ``touch_map_top_down`` the touch maps depend on the stride-16 stage
+    (its gradient from the maps alone is non-zero); without it they cannot."""
+    from mtnet.models.mtnet import MTNetConfig
+
+    frames = _frames(2)[:, 0]
+    last_stage_grads = {}
+    for on in (False, True):
+        torch.manual_seed(0)
+        cfg = tiny_config(channels=(4, 8, 8, 8), touch_map_top_down=on)
+        model = MTNet(robot_hand, cfg)
+        assert (model.frame_encoder.top_down is not None) == on
+        feats, maps = model.encode_frames(frames, touch=True)
+        assert maps.shape == (2, robot_hand.n_sensors, -(-H // 8), -(-W // 8))
+        assert torch.isfinite(feats).all()
+        maps.square().sum().backward()
+        grad = model.frame_encoder.stages[-1].conv1.weight.grad
+        last_stage_grads[on] = 0.0 if grad is None else grad.abs().sum().item()
+        assert MTNetConfig.from_dict(cfg.to_dict()) == cfg
+    assert last_stage_grads[False] == 0.0
+    assert last_stage_grads[True] > 0.0
+    assert MTNetConfig.from_dict({}).touch_map_top_down is False  # checkpoints from before the option
+    with pytest.raises(ValueError, match="map_top_down"):
+        MTNet(robot_hand, tiny_config(channels=(4, 8, 8), touch_map_top_down=True))
+
+
 def test_decoder_basis_is_reused_at_inference_and_follows_weight_changes(robot_hand):
     torch.manual_seed(0)
     model = MTNet(robot_hand, tiny_config()).eval()

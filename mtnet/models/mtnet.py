@@ -43,6 +43,7 @@ class MTNetConfig:
     channels: tuple[int, ...] = (16, 32, 64, 128)
     blocks_per_stage: int | tuple[int, ...] = 1  # one count for every stage, or one per stage
     spatial_channels: int = 16  # per-frame feature: a 4 x 5 grid of this many channels (0: global pooling)
+    touch_map_top_down: bool = False  # the last stage's map, upsampled, added to the one the touch maps read
     feature_dim: int = 128
     latent_dim: int = 32
     tactile_hidden: tuple[int, ...] = (64, 128)
@@ -219,7 +220,8 @@ class MTNet(nn.Module):
         self.register_buffer("taxel_sensor", torch.from_numpy(sensor), persistent=True)
         d, latent = cfg.feature_dim, cfg.latent_dim
 
-        self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage, spatial_channels=cfg.spatial_channels)
+        self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage, spatial_channels=cfg.spatial_channels,
+                                           map_top_down=cfg.touch_map_top_down)
         # Per-sensor touch maps from the stride-8 feature map: where in the
         # image each sensor is touched. Trained by the touch-map loss (dense
         # supervision: a CNN learns "an object presses this pad here" locally

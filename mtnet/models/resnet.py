@@ -4,6 +4,7 @@ torchvision does not import beside this project's CPU torch build."""
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -46,10 +47,15 @@ class ResNetEncoder(nn.Module):
     cells, flattened. Which finger is touched is a matter of *where* the
     object is in the image, and global average pooling would throw the layout
     away; ``spatial_channels=0`` gives the classic global pooling.
+
+    ``map_top_down`` adds the last stage's output, through a 1x1 convolution
+    and nearest upsampling, to the stride-8 map (a feature pyramid's top-down
+    path): that map's cells then see the whole frame's context for a few
+    MFLOP, where each extra stride-8 block widens their view by ~32 pixels.
     """
 
     def __init__(self, channels: tuple[int, ...] = (16, 32, 64, 128), blocks_per_stage: int | tuple[int, ...] = 1, stem_stride: int = 2,
-                 spatial_channels: int = 16, grid: tuple[int, int] = (4, 5)):
+                 spatial_channels: int = 16, grid: tuple[int, int] = (4, 5), map_top_down: bool = False):
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(3, channels[0], 5, stem_stride, 2, bias=False),
@@ -71,6 +77,9 @@ class ResNetEncoder(nn.Module):
         # the stride-8 stage (third), whose map the touch-map head reads
         self.map_block = sum(blocks[: min(3, len(channels))]) - 1
         self.map_channels = channels[min(3, len(channels)) - 1]
+        if map_top_down and len(channels) < 4:
+            raise ValueError(f"map_top_down needs a stage after the stride-8 one to come down from; channels {tuple(channels)} has {len(channels)} stages")
+        self.top_down = nn.Conv2d(cin, self.map_channels, 1) if map_top_down else None
         if spatial_channels:
             self.head = nn.Sequential(nn.Conv2d(cin, spatial_channels, 1), nn.ReLU(inplace=True), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
             self.out_dim = spatial_channels * grid[0] * grid[1]
@@ -87,4 +96,6 @@ class ResNetEncoder(nn.Module):
             if i == self.map_block:
                 fmap = h
         out = self.head(h)
+        if with_map and self.top_down is not None:
+            fmap = fmap + F.interpolate(self.top_down(h), size=fmap.shape[-2:], mode="nearest")
         return (out, fmap) if with_map else out
