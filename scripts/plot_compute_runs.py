@@ -4,7 +4,7 @@ Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
 each set weighted by its episodes as `scripts/pool_evals.py` does. The x axis
 is the run's training time alone on the 2-core development machine, estimated
-as steps x seconds per step, with the seconds per step of each encoder width
+as steps x seconds per step, with the seconds per step of each encoder width, depth or frame size
 measured side by side (60 steps each, in turn), so that the
 runs' own wall-clock times, which other jobs on the machine stretched, do not
 blur the comparison.
@@ -23,18 +23,24 @@ X = REPO / "docs" / "experiments"
 
 # seconds per demo-preset step on these 2 cores by encoder channels, measured
 # side by side (2026-12-17, 60 steps each, the machine otherwise idle)
-SECONDS_PER_STEP = {"16-128": 0.628, "24-192": 1.065, "16-32-96-192": 0.824,
-                    # 80 x 60 frames: 0.283 s beside 0.604 for 160 x 120 in a second side-by-side
-                    # pair the same day, scaled to the first pair's 0.628
-                    "16-128 at 80x60": 0.628 * 0.283 / 0.604,
-                    # 240 x 180 frames: the mean ratio of two side-by-side pairs against
-                    # 160 x 120 (1.725 / 0.741 and 1.542 / 0.891, 2026-12-17), scaled likewise
-                    "16-128 at 240x180": 0.628 * (1.725 / 0.741 + 1.542 / 0.891) / 2,
-                    # a deeper stride-8 stage (blocks per stage 1-1-2-1 and 1-1-3-1): the mean
-                    # ratio of two side-by-side rounds against 1-1-1-1 on one later day
-                    # (1.157, 1.248 and 1.276, 1.355 against 1.068, 1.071 s), scaled likewise
-                    "16-128, 2 blocks at stride 8": 0.628 * (1.157 / 1.068 + 1.248 / 1.071) / 2,
-                    "16-128, 3 blocks at stride 8": 0.628 * (1.276 / 1.068 + 1.355 / 1.071) / 2}
+BASE_SECONDS_PER_STEP = 0.628  # 16-128 at 160 x 120
+
+
+def _scaled(*pairs: tuple[float, float]) -> float:
+    """The base step scaled by the mean ratio of side-by-side (variant, 16-128) pairs
+    timed on other days, so that a slower or faster day does not move the variant."""
+    return BASE_SECONDS_PER_STEP * sum(a / b for a, b in pairs) / len(pairs)
+
+
+SECONDS_PER_STEP = {"16-128": BASE_SECONDS_PER_STEP, "24-192": 1.065, "16-32-96-192": 0.824,
+                    # 80 x 60 frames: 0.283 s beside 0.604 for 160 x 120 in a second pair the same day
+                    "16-128 at 80x60": _scaled((0.283, 0.604)),
+                    # 240 x 180 frames: two pairs against 160 x 120 (2026-12-17)
+                    "16-128 at 240x180": _scaled((1.725, 0.741), (1.542, 0.891)),
+                    # a deeper stride-8 stage (blocks per stage 1-1-2-1 and 1-1-3-1):
+                    # two rounds against 1-1-1-1 on one later day
+                    "16-128, 2 blocks at stride 8": _scaled((1.157, 1.068), (1.248, 1.071)),
+                    "16-128, 3 blocks at stride 8": _scaled((1.276, 1.068), (1.355, 1.071))}
 SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
 
 
