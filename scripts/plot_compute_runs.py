@@ -1,4 +1,4 @@
-"""What training compute bought: the experiment log's runs 13-25 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-26 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
@@ -40,7 +40,9 @@ SECONDS_PER_STEP = {"16-128": BASE_SECONDS_PER_STEP, "24-192": 1.065, "16-32-96-
                     # a deeper stride-8 stage (blocks per stage 1-1-2-1 and 1-1-3-1):
                     # two rounds against 1-1-1-1 on one later day
                     "16-128, 2 blocks at stride 8": _scaled((1.157, 1.068), (1.248, 1.071)),
-                    "16-128, 3 blocks at stride 8": _scaled((1.276, 1.068), (1.355, 1.071))}
+                    "16-128, 3 blocks at stride 8": _scaled((1.276, 1.068), (1.355, 1.071)),
+                    # the top-down path into the stride-8 map: two rounds, another day
+                    "16-128, top-down path": _scaled((0.954, 0.911), (0.924, 0.968))}
 SEED_SETS = ["vt_s777_train", "vt_s777_val", "vt_s777_test", "vt_s4242_train", "vt_s4242_val", "vt_s4242_test"]
 
 
@@ -60,11 +62,12 @@ RUNS = [
     (23, "240 x 180 frames", "pixels", 4000, "16-128 at 240x180", lambda s: X / "run23" / f"run23_240x180_{s}.json"),
     (24, "2 blocks at stride 8", "depth", 4000, "16-128, 2 blocks at stride 8", lambda s: X / "run24" / f"run24_blocks3_{s}.json"),
     (25, "3 blocks at stride 8", "depth", 4000, "16-128, 3 blocks at stride 8", lambda s: X / "run25" / f"run25_blocks4_{s}.json"),
+    (26, "top-down path", "context", 4000, "16-128, top-down path", lambda s: X / "run26" / f"run26_topdown_{s}.json"),
 ]
-# label offsets (points) where runs share an x position: run 13 and 18, 16 and 19
-LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right")}
+# label offsets (points) where runs share an x position: runs 13, 18 and 26, 16 and 19
+LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right"), 26: (-5, -3, "right")}
 COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red", "pixels": "tab:purple",
-           "depth": "tab:orange"}
+           "depth": "tab:orange", "context": "tab:olive"}
 
 
 def _pool_module():
@@ -108,10 +111,12 @@ def plot(rows: list[dict], out: Path) -> None:
     axes[0].set_ylabel("over 800 unseen episodes (seeds 777, 4242)")
     handles = [plt.Line2D([], [], marker="o", linestyle="", color=c, label=k) for k, c in COLOURS.items()]
     fig.legend(handles=handles, loc="lower center", ncol=len(COLOURS), frameon=False, title="what the run changed from run 13",
-               bbox_to_anchor=(0.5, 0.06))
-    fig.text(0.5, 0.015, "runs: " + "; ".join(f"{r['run']} {r['label']}" for r in rows), ha="center", fontsize=9)
+               bbox_to_anchor=(0.5, 0.08))
+    names = [f"{r['run']} {r['label']}" for r in rows]
+    half = (len(names) + 1) // 2  # two lines, so that a longer log still fits the width
+    fig.text(0.5, 0.01, "runs: " + "; ".join(names[:half]) + ";\n" + "; ".join(names[half:]), ha="center", fontsize=9)
     fig.suptitle("What training compute bought (the paper: T-IoU 0.88, W-F1 0.79, S-CCC 0.97; the dotted line: an hour)")
-    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    fig.tight_layout(rect=(0, 0.18, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     print(f"wrote {out}")
