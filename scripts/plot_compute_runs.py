@@ -1,4 +1,4 @@
-"""What training compute bought: the experiment log's runs 13-26 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-27 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
@@ -63,6 +63,7 @@ RUNS = [
     (24, "2 blocks at stride 8", "depth", 4000, "16-128, 2 blocks at stride 8", lambda s: X / "run24" / f"run24_blocks3_{s}.json"),
     (25, "3 blocks at stride 8", "depth", 4000, "16-128, 3 blocks at stride 8", lambda s: X / "run25" / f"run25_blocks4_{s}.json"),
     (26, "top-down path", "context", 4000, "16-128, top-down path", lambda s: X / "run26" / f"run26_topdown_{s}.json"),
+    (27, "3 blocks, 3.3k steps", "depth", 3300, "16-128, 3 blocks at stride 8", lambda s: X / "run27" / f"run27_blocks4_3300_{s}.json"),
 ]
 # label offsets (points) where runs share an x position: runs 13, 18 and 26, 16 and 19
 LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right"), 26: (-5, -3, "right")}
