@@ -21,8 +21,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 X = REPO / "docs" / "experiments"
 
-# seconds per demo-preset step on these 2 cores by encoder channels, measured
-# side by side (2026-12-17, 60 steps each, the machine otherwise idle)
+# seconds per demo-preset step on these 2 cores by encoder configuration: the
+# base and the two widths measured side by side one day (60 steps each, the
+# machine otherwise idle), every later variant scaled from pairs timed beside the base
 BASE_SECONDS_PER_STEP = 0.628  # 16-128 at 160 x 120
 
 
