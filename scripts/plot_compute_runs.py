@@ -1,4 +1,4 @@
-"""What training compute bought: the experiment log's runs 13-28 on unseen seeds, as a figure.
+"""What training compute bought: the experiment log's runs 13-29 on unseen seeds, as a figure.
 
 Each point is one run of docs/model.md's log, scored on the same 800 episodes
 no model here trained on (every split of the datasets of seeds 777 and 4242),
@@ -7,8 +7,8 @@ is the run's training time alone on the 2-core development machine, estimated
 as steps x seconds per step, with the seconds per step of each encoder width, depth or frame size
 measured side by side (60 steps each, in turn), so that the
 runs' own wall-clock times, which other jobs on the machine stretched, do not
-blur the comparison. Run 28 is run 13 again with another training seed: the grey
-band between the two is what a seed alone moves, for reading every other run.
+blur the comparison. Runs 28 and 29 are runs 13 and 25 again with another training
+seed: the band between each pair is what a seed alone moves, for reading every other run.
 
     python scripts/plot_compute_runs.py --out docs/images/experiments/compute_vs_quality.png
 """
@@ -67,10 +67,12 @@ RUNS = [
     (26, "top-down path", "context", 4000, "16-128, top-down path", lambda s: X / "run26" / f"run26_topdown_{s}.json"),
     (27, "3 blocks, 3.3k steps", "depth", 3300, "16-128, 3 blocks at stride 8", lambda s: X / "run27" / f"run27_blocks4_3300_{s}.json"),
     (28, "run 13, seed 1", "seed", 4000, "16-128", lambda s: X / "run28" / f"run28_seed1_{s}.json"),
+    (29, "3 blocks, seed 1", "depth", 4000, "16-128, 3 blocks at stride 8", lambda s: X / "run29" / f"run29_blocks4_seed1_{s}.json"),
 ]
-SEED_PAIR = (13, 28)  # one configuration, training seeds 0 and 1: the band drawn across each panel
-# label offsets (points) where runs share an x position: runs 13, 18, 26, 27 and 28, 16 and 19
-LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right"), 26: (-5, -3, "right"), 28: (-5, -12, "right")}
+# one configuration trained with seeds 0 and 1: a band across each panel, in the colour given
+SEED_PAIRS = {(13, 28): "grey", (25, 29): "tab:orange"}
+# label offsets (points) where runs share an x position: runs 13, 18, 26, 27 and 28, 16 and 19, 25 and 29
+LABEL_AT = {13: (5, -11, "left"), 16: (5, -11, "left"), 20: (-5, 3, "right"), 26: (-5, -3, "right"), 28: (-5, -12, "right"), 29: (5, -12, "left")}
 COLOURS = {"baseline": "black", "steps": "tab:blue", "scenes": "tab:green", "steps and scenes": "tab:cyan", "width": "tab:red", "pixels": "tab:purple",
            "depth": "tab:orange", "context": "tab:olive", "seed": "tab:grey"}
 
@@ -102,10 +104,12 @@ def plot(rows: list[dict], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), sharex=True)
-    pair = [r for r in rows if r["run"] in SEED_PAIR]
+    by_run = {r["run"]: r for r in rows}
+    pairs = {p: c for p, c in SEED_PAIRS.items() if all(run in by_run for run in p)}
     for ax, key, name in zip(axes, ("t_iou", "w_f1", "s_ccc"), ("T-IoU", "W-F1", "S-CCC")):
-        if len(pair) == 2:
-            ax.axhspan(min(r[key] for r in pair), max(r[key] for r in pair), color="grey", alpha=0.18, zorder=1, linewidth=0)
+        for pair, colour in pairs.items():
+            values = [by_run[run][key] for run in pair]
+            ax.axhspan(min(values), max(values), color=colour, alpha=0.18, zorder=1, linewidth=0)
         for r in rows:
             ax.scatter(r["minutes"], r[key], s=46, color=COLOURS[r["changed"]], zorder=3)
             dx, dy, ha = LABEL_AT.get(r["run"], (5, 3, "left"))
@@ -118,8 +122,8 @@ def plot(rows: list[dict], out: Path) -> None:
         ax.set_ylim(lo - 0.01, hi + 0.015)
     axes[0].set_ylabel("over 800 unseen episodes (seeds 777, 4242)")
     handles = [plt.Line2D([], [], marker="o", linestyle="", color=c, label=k) for k, c in COLOURS.items()]
-    if len(pair) == 2:
-        handles.append(plt.matplotlib.patches.Patch(color="grey", alpha=0.18, label=f"between runs {SEED_PAIR[0]} and {SEED_PAIR[1]} (two seeds)"))
+    for (a, b), colour in pairs.items():
+        handles.append(plt.matplotlib.patches.Patch(color=colour, alpha=0.18, label=f"between runs {a} and {b} (two seeds)"))
     fig.legend(handles=handles, loc="lower center", ncol=(len(handles) + 1) // 2, frameon=False, title="what the run changed from run 13",
                bbox_to_anchor=(0.5, 0.07))
     names = [f"{r['run']} {r['label']}" for r in rows]
