@@ -102,6 +102,7 @@ def plot(rows: list[dict], out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), sharex=True)
     by_run = {r["run"]: r for r in rows}
@@ -123,7 +124,7 @@ def plot(rows: list[dict], out: Path) -> None:
     axes[0].set_ylabel("over 800 unseen episodes (seeds 777, 4242)")
     handles = [plt.Line2D([], [], marker="o", linestyle="", color=c, label=k) for k, c in COLOURS.items()]
     for (a, b), colour in pairs.items():
-        handles.append(plt.matplotlib.patches.Patch(color=colour, alpha=0.18, label=f"between runs {a} and {b} (two seeds)"))
+        handles.append(Patch(color=colour, alpha=0.18, label=f"between runs {a} and {b} (two seeds)"))
     fig.legend(handles=handles, loc="lower center", ncol=(len(handles) + 1) // 2, frameon=False, title="what the run changed from run 13",
                bbox_to_anchor=(0.5, 0.07))
     names = [f"{r['run']} {r['label']}" for r in rows]
