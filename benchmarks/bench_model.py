@@ -14,7 +14,8 @@ Measured side by side in one run, on the same loaded model:
   (every train window once);
 * what the encoder's first stage costs, timed call by call in turn with the
   model itself: a model of the same config with the other choice of first
-  stage (without the full-resolution stage, or with one);
+  stage (without the full-resolution stage, or with one) and, when a stage
+  has more than one block, with one block per stage (what the depth costs);
 * fast inference (``Predictor(fast=True)``: the frame encoder compiled,
   bfloat16 where the CPU has it), its window and streamed frame timed
   against the eager ones in alternating blocks, its compile time, and with ``--data`` what it
@@ -125,9 +126,12 @@ def _timed_in_blocks(fns: dict, repeats: int, block: int = 20, warmup: int = 3) 
 
 
 def _encoder_variants(predictor) -> dict:
-    """Window predictors for the encoder comparison: the model itself and the
+    """Window predictors for the encoder comparison: the model itself, the
     same config with the other choice of first stage (none if the model has
-    one, one block per stage if not)."""
+    one, one block per stage if not) and, when a stage of the model has more
+    than one block, the same config with one block per stage: what the extra
+    depth costs (the demo model's three stride-8 blocks against the single
+    block it had before run 25, docs/model.md)."""
     import dataclasses
 
     from mtnet.models.mtnet import MTNet
@@ -138,8 +142,12 @@ def _encoder_variants(predictor) -> dict:
         other, name = (0, *counts[1:]), "no full-resolution stage"
     else:
         other, name = 1, "a full-resolution first stage"
-    variant = MTNet(predictor.hand, dataclasses.replace(cfg, blocks_per_stage=other)).eval()
-    return {"model": predictor.model, name: variant}
+    shapes = {name: other}
+    if any(c > 1 for c in counts) and other != 1:
+        shapes["one block per stage"] = 1
+    variants = {"model": predictor.model}
+    variants.update({n: MTNet(predictor.hand, dataclasses.replace(cfg, blocks_per_stage=b)).eval() for n, b in shapes.items()})
+    return variants
 
 
 def fast_agreement(data: str, eager, fast, episodes: int = 20) -> dict:
@@ -218,8 +226,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         print(f"[model] timing a {video_frames}-frame video ...", file=sys.stderr, flush=True)
         t_video = _timed_in_turn({"video": lambda: predictor.predict_video(video)}, max(3, repeats // 40), warmup=1)["video"]
 
-        stage_variant = list(variants)[1]
-        flops_variant = count_flops(lambda: variants[stage_variant].predict(x[None]))
+        flops_variants = {name: count_flops(lambda m=m: m.predict(x[None])) for name, m in variants.items() if name != "model"}
         flops_window = count_flops(lambda: predictor.from_features(predictor.features(x)))
         flops_frame = count_flops(lambda: stream.push(frame))
         print("[model] measuring the matrix-multiply peak ...", file=sys.stderr, flush=True)
@@ -273,13 +280,14 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
                          a["t_iou"], b["t_iou"], a["w_f1"], b["w_f1"], a["s_ccc"], b["s_ccc"], a["nrmse"], b["nrmse"],
                          agreement["states_changed"], agreement["states"], agreement["largest_force_difference"])])
     base = median(t_variants["model"])
-    rows.append([f"one window (model.predict), the model / {stage_variant}",
-                 f"median {1000 * base:.2f} / {1000 * median(t_variants[stage_variant]):.2f} ms: {median(t_variants[stage_variant]) / base:.2f}x ({flops_variant / 1e6:.1f} MFLOP a window)"])
+    for name, flops in flops_variants.items():
+        rows.append([f"one window (model.predict), the model / {name}",
+                     f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x ({flops / 1e6:.1f} MFLOP a window)"])
     if epoch_row:
         rows.append(epoch_row)
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
         "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32). It and the plain predictor are timed in blocks of 20 calls, the blocks in turn: called alternately call by call, both ran slower (most likely the compiled kernels' OpenMP threads and PyTorch's spin-waiting against each other on 2 cores).",
-        "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variant and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the first-stage variant is untrained, as its cost does not depend on the weights.",
+        "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variants and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the variants are untrained, as their cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

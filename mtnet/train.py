@@ -68,7 +68,8 @@ def preset(name: str) -> TrainConfig:
     """``demo``: small enough to train on 2 CPU cores in well under an hour;
     ``paper``: the full-size model, for a GPU."""
     if name == "demo":
-        return TrainConfig(preset="demo")
+        # three blocks at stride 8: +0.022 T-IoU, +0.018 W-F1 on unseen scenes over two seeds each (docs/model.md, runs 25 and 29)
+        return TrainConfig(preset="demo", model=MTNetConfig(blocks_per_stage=(1, 1, 3, 1)))
     if name == "paper":
         return TrainConfig(
             preset="paper",

@@ -54,7 +54,7 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str, val:
         f"{info.get('processes', 1)} process(es).",
         f"- Losses: {losses_line(cfg.get('loss', {}).get('ablate', 'none'))}",
         f"- Training time on the development machine (2 CPU cores): {info.get('train_seconds', 0) / 60:.1f} min.",
-        f"- Model: K = {model.get('k')} frames of {model.get('image_width')}x{model.get('image_height')}, ResNet channels {model.get('channels')}, "
+        f"- Model: K = {model.get('k')} frames of {model.get('image_width')}x{model.get('image_height')}, ResNet channels {model.get('channels')}, blocks per stage {model.get('blocks_per_stage')}, "
         f"latent {model.get('latent_dim')}; weights {size_mb:.1f} MiB (limit {LIMIT_MB:.0f} MB).",
         f"- Hand: `{info.get('hand', {}).get('name', '?')}` (identity `{info.get('hand_identity', '?')[:16]}...`); a checkpoint for another hand is refused.",
         "",

@@ -43,3 +43,15 @@ def test_readme_prediction_example_runs():
     assert scope["last"].forces.shape == (1140, 3)
     assert np.allclose(scope["last"].forces, scope["pred"].forces[0], atol=1e-5)
     assert scope["video"].forces.shape == (40 - 4, 1140, 3)
+
+
+def test_demo_model_is_what_the_demo_preset_trains():
+    """The shipped weights are of the demo preset's architecture and step count,
+    so a change to the preset cannot land without the model retrained and shipped."""
+    from mtnet.models.mtnet import MTNetConfig
+    from mtnet.train import preset
+
+    info = read_info(demo_checkpoint())
+    demo = preset("demo")
+    assert MTNetConfig.from_dict(info["model_config"]).to_dict() == demo.model.to_dict()
+    assert info["train_config"]["steps"] == demo.steps
