@@ -67,3 +67,9 @@ def test_train_config_file_changes_only_the_loss_weights_it_names(tmp_path):
     config.write_text(json.dumps({"loss": {"weights": {"touch_mapp": 1.0}}}))
     with pytest.raises(ValueError, match="touch_mapp"):
         _train_config("demo", config)
+    # the demo preset's blocks are counted per stage: a config with other stages must count its own
+    config.write_text(json.dumps({"model": {"channels": [4, 8]}}))
+    with pytest.raises(ValueError, match="set model.blocks_per_stage too"):
+        _train_config("demo", config)
+    config.write_text(json.dumps({"model": {"channels": [4, 8], "blocks_per_stage": 1}}))
+    assert _train_config("demo", config).model.blocks_per_stage == 1

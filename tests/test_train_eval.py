@@ -19,7 +19,7 @@ from mtnet.models.mtnet import MTNetConfig
 from mtnet.train import TrainConfig, train
 
 TINY = {"steps": 6, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 2, "log_every": 2, "checkpoint_every": 3, "threads": 1,
-        "model": {"channels": [4, 8], "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}
+        "model": {"channels": [4, 8], "blocks_per_stage": 1, "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}
 
 
 def tiny_config(**over) -> TrainConfig:
