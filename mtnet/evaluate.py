@@ -8,12 +8,15 @@ W-F1, come from the predicted forces with the same threshold as the truth
 defines them; the contact head's own states are reported beside them
 (``*_head`` keys) for reference.
 
-Beside the metrics, two diagnostics of the contact states: where the wrong
+Beside the metrics, three diagnostics of the contact states: where the wrong
 sensor-frames are (``contact_errors``: a boundary off, the wrong sensor, a
 touch where there is none and, for synthetic episodes that record their
-events, what the scene held then) and the error budget (``error_budget``:
+events, what the scene held then), the error budget (``error_budget``:
 T-IoU and W-F1 with one kind of error corrected and the rest as predicted,
-so how much each kind costs).
+so how much each kind costs) and the shape of the predicted maps where there
+is contact (``map_shape``: their largest taxel and their sum against the
+truth's; the contact state is the largest taxel against the threshold, so a
+map with the right sum spread too thin sits near it).
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     from tqdm import tqdm
 
     from mtnet.metrics import (DEFAULT_THRESHOLD, ERROR_CLASSES, FALSE_ALARM_CAUSES, MetricAccumulator, contact_error_masks,
-                               contact_errors, episode_scene, sensor_contact)
+                               contact_errors, contact_map_shape, episode_scene, map_shape_summary, sensor_contact)
     from mtnet.predict import Predictor
 
     data = Path(data)
@@ -51,6 +54,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     budget = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in (*ERROR_CLASSES, *FALSE_ALARM_CAUSES)}
     scored = with_scene = 0
     errors: dict[str, int] = {}
+    shapes = []
     shown = []
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
@@ -68,6 +72,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         found = contact_errors(pred_contact, true_contact, scene=scene)
         errors = {key: errors.get(key, 0) + v for key, v in found.items()}
         masks = contact_error_masks(pred_contact, true_contact, scene)
+        shapes.append(contact_map_shape(pred.forces, true, hand.taxel_sensor, threshold, hand.n_sensors))
         for name, a in budget.items():
             a.add_episode(pred.forces, true, pred_contact=pred_contact ^ masks[name] if name in masks else pred_contact)
         if figures is not None and len(shown) < n_figures and ep.contact.any():
@@ -89,6 +94,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "unseen_objects": acc["unseen"].result(),
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
+        "map_shape": map_shape_summary(np.concatenate(shapes) if shapes else np.zeros((0, 4))),
         "error_budget": error_budget,
         "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
@@ -142,6 +148,16 @@ def markdown_table(result: dict) -> str:
                 f"{err['fa_distractor']} with a distractor in view, {err['fa_other']} none of these.",
                 "",
             ]
+    shape = result.get("map_shape")
+    if shape and shape.get("sensor_frames"):
+        lines += [
+            f"Predicted maps where there is contact ({shape['sensor_frames']} sensor-frames, medians): the largest taxel "
+            f"{shape['max_ratio']:.2f} of the truth's, the sensor's sum {shape['sum_ratio']:.2f} of it; "
+            f"sum / largest taxel {'n/a' if shape['pred_spread'] is None else format(shape['pred_spread'], '.1f')} predicted, "
+            f"{shape['true_spread']:.1f} true "
+            "(a map spread thinner than the truth's puts its largest taxel near the contact threshold).",
+            "",
+        ]
     budget = result.get("error_budget")
     if budget:
         names = {"fp_timing": "a boundary off (right sensor, within 3 frames)", "fp_wrong_sensor": "the wrong sensor during a touch",

@@ -527,6 +527,43 @@ def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance
     return {"segments": int(segments), "segments_detected": int(detected), "tp_frames": int((pc & gc).sum()), **counts}
 
 
+def contact_map_shape(pred_forces: np.ndarray, true_forces: np.ndarray, taxel_sensor, threshold: float = DEFAULT_THRESHOLD,
+                      num_sensors: int | None = None) -> np.ndarray:
+    """How the predicted force maps compare with the true ones where there is contact (a diagnostic).
+
+    Rows ``(pred max, true max, pred sum, true sum)`` of the per-sensor largest
+    taxel magnitude and sensor signal ``g_s``, one per sensor-frame in true
+    contact: ``(M, 4)``. The contact state is the largest taxel against the
+    threshold, so a prediction with the right sum but spread over too many
+    taxels (pred max / true max well below 1) sits near the threshold and
+    flickers across it, which T-IoU and W-F1 punish and NRMSE hardly sees.
+    """
+    p, g = _check_forces(pred_forces, true_forces)
+    pm, gm = force_magnitudes(p), force_magnitudes(g)
+    p_max, g_max = sensor_max(pm, taxel_sensor, num_sensors), sensor_max(gm, taxel_sensor, num_sensors)
+    p_sum, g_sum = sensor_signals(pm, taxel_sensor, num_sensors), sensor_signals(gm, taxel_sensor, num_sensors)
+    on = g_max > threshold
+    return np.stack([p_max[on], g_max[on], p_sum[on], g_sum[on]], axis=1)
+
+
+def map_shape_summary(rows: np.ndarray) -> dict[str, float | int | None]:
+    """Medians over :func:`contact_map_shape` rows: ``max_ratio`` (pred / true
+    largest taxel), ``sum_ratio`` (pred / true sensor signal), and the maps'
+    spread, sum / max, predicted and true (how many taxels' worth of force)."""
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, 4)
+    if not len(rows):
+        return {"sensor_frames": 0, "max_ratio": None, "sum_ratio": None, "pred_spread": None, "true_spread": None}
+    pred_max, true_max, pred_sum, true_sum = rows.T
+    spread = pred_max > 0  # a prediction of exactly zero has no spread
+    return {
+        "sensor_frames": int(len(rows)),
+        "max_ratio": float(np.median(pred_max / true_max)),
+        "sum_ratio": float(np.median(pred_sum / true_sum)),
+        "pred_spread": float(np.median(pred_sum[spread] / pred_max[spread])) if spread.any() else None,
+        "true_spread": float(np.median(true_sum / true_max)),
+    }
+
+
 def episode_scene(meta: dict, object_pose: np.ndarray | None, first_frame: int = 0) -> dict[str, np.ndarray] | None:
     """The ``scene`` flags of :func:`contact_error_masks` for the frames from
     ``first_frame`` on, from a synthetic episode's ``meta`` events and

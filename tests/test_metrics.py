@@ -428,3 +428,20 @@ def test_contact_errors_split_false_alarms_once_by_what_the_scene_held():
     assert episode_scene({"frames": 5}, None) is None  # an imported recording records no events
     with pytest.raises(ValueError, match="near_miss"):
         contact_errors(p, g, scene={**scene, "near_miss": scene["near_miss"][:5]})
+
+
+def test_contact_map_shape_compares_the_largest_taxel_and_the_sum_where_there_is_contact():
+    # frame 0: sensor 0 truly touched (taxels 0.4, 0.2 N), predicted spread thin (0.15, 0.15);
+    # sensor 1 predicted 0.3 N but not truly touched (not a row); frame 1: sensor 2 touched
+    # at 0.1 N, predicted 0 (a row with no spread)
+    true = _forces_from_mags([[0.4, 0.2, 0.0, 0.0], [0.0, 0.0, 0.0, 0.1]])
+    pred = _forces_from_mags([[0.15, 0.15, 0.3, 0.0], [0.0, 0.0, 0.0, 0.0]], axis=2)
+    rows = M.contact_map_shape(pred, true, TS, num_sensors=3)
+    assert np.allclose(rows, [[0.15, 0.4, 0.3, 0.6], [0.0, 0.1, 0.0, 0.1]])
+    s = M.map_shape_summary(rows)
+    assert s["sensor_frames"] == 2
+    assert s["max_ratio"] == pytest.approx((0.15 / 0.4 + 0.0) / 2)  # median of two values
+    assert s["sum_ratio"] == pytest.approx((0.5 + 0.0) / 2)
+    assert s["pred_spread"] == pytest.approx(2.0)  # the all-zero prediction has none
+    assert s["true_spread"] == pytest.approx((1.5 + 1.0) / 2)
+    assert M.map_shape_summary(np.zeros((0, 4)))["max_ratio"] is None

@@ -117,8 +117,11 @@ def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
     budget = result["error_budget"]
     assert {"without_fn", "without_fp_no_touch", "without_fa_other"} <= set(budget)
     assert all(r["t_iou"] >= budget["as_is"]["t_iou"] - 1e-12 for r in budget.values())
+    # one map-shape row per true-contact sensor-frame
+    assert result["map_shape"]["sensor_frames"] == true_contact_frames and result["map_shape"]["true_spread"] >= 1.0
     table = markdown_table(result)
     assert "T-IoU" in table and "paper" in table and "Touches found" in table and "What the scene held" in table and "Error budget" in table
+    assert "Predicted maps where there is contact" in table
 
 
 def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
