@@ -367,6 +367,22 @@ def test_training_pass_samples_and_eval_pass_does_not(small_hand):
     assert not torch.allclose(c.forces_tactile, d.forces_tactile)
 
 
+@pytest.mark.parametrize("unaligned", [False, True])
+def test_training_pass_decodes_the_means_when_decode_samples_is_off(small_hand, unaligned):
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    model = MTNet(small_hand, replace(tiny_config(), decode_samples=False)).train()
+    frames = _frames(3)
+    forces, _ = _targets(small_hand, 3)
+    with torch.no_grad():
+        a, b = model(frames, forces, unaligned=unaligned), model(frames, forces, unaligned=unaligned)
+        assert torch.equal(a.forces_visual, b.forces_visual) and torch.equal(a.forces_tactile, b.forces_tactile)
+        visual = a.prior if unaligned else a.posterior_visual
+        assert torch.allclose(a.forces_visual, model.decode(visual.mean)[0], atol=1e-6)
+        assert torch.allclose(a.forces_tactile, model.decode(a.posterior_tactile.mean)[0], atol=1e-6)
+
+
 # ----------------------------------------------------------------------------- learning
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("ablate", ["none", "unaligned"])

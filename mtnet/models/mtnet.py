@@ -53,6 +53,10 @@ class MTNetConfig:
     contrast_dim: int = 64
     force_scale: float = 0.5  # newtons: forces are divided by it inside the model
     ema_momentum: float = 0.99
+    # training decodes a sample of each latent (the CVAE's reparameterisation);
+    # False decodes their means, the KL terms still shaping the posteriors
+    # (docs/model.md, run 32: the posteriors then decode better, the prior worse)
+    decode_samples: bool = True
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -312,15 +316,15 @@ class MTNet(nn.Module):
             q_bar = self.momentum_head(self.tactile(forces, momentum=True))
         if unaligned:  # the visual path decodes from the prior itself
             q_v = None
-            f_v, c_v = self.decode(prior.sample() if self.training else prior.mean)
+            f_v, c_v = self.decode(self._latent(prior))
         else:
             q_v = self.visual_posterior_head(torch.cat([z_v, z_t], dim=1))
-            f_v, c_v = self.decode(q_v.sample() if self.training else q_v.mean)
+            f_v, c_v = self.decode(self._latent(q_v))
         # The inference path, decoded too: its reconstruction joins the
         # visual path's (the hybrid objective of Sohn et al. 2015), so the
         # prior is trained on what it will be asked at test time.
         f_p, c_p = (None, None) if unaligned else self.decode(prior.mean)
-        f_t, c_t = self.decode(q_t.sample() if self.training else q_t.mean)
+        f_t, c_t = self.decode(self._latent(q_t))
         return MTNetOutput(
             forces_visual=f_v,
             contact_visual=c_v,
@@ -337,6 +341,11 @@ class MTNet(nn.Module):
             forces_prior=f_p,
             contact_prior=c_p,
         )
+
+    def _latent(self, g: Gaussian) -> torch.Tensor:
+        """What a training pass decodes of a latent: a sample (or, with
+        ``decode_samples`` off, the mean); outside training always the mean."""
+        return g.sample() if self.training and self.config.decode_samples else g.mean
 
     @torch.no_grad()
     def predict(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
