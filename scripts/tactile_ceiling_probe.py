@@ -11,8 +11,8 @@ cannot draw from the true forces, no visual feature will make it draw.
 ``--decode mean`` trains on the posterior's mean instead of a sample, which
 tells the posterior's noise apart from the decoder's capacity.
 
-Mind the seed: at the default 2,000 steps two seeds of the demo sizes scored
-T-IoU 0.614 and 0.780 (docs/model.md, "What the decoder draws"), so compare
+Mind the seed: at the default 2,000 steps three seeds of the demo sizes scored
+T-IoU 0.614, 0.780 and 0.701 (docs/model.md, "What the decoder draws"), so compare
 variants over several ``--seed`` values, or with more ``--steps``.
 
 Besides the five metrics it reports how the decoded maps compare with the true
