@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from mtnet.data import format as fmt
 from mtnet.losses import LossConfig, contact_bce, kl_standard_normal, taxel_weights, weighted_mae, weighted_mse
-from mtnet.metrics import MetricAccumulator
+from mtnet.metrics import MetricAccumulator, contact_map_shape, map_shape_summary
 from mtnet.models.mtnet import MTNet
 from mtnet.train import preset
 
@@ -51,19 +51,6 @@ def load_forces(data: Path, episodes: list[dict]) -> list[tuple[np.ndarray, np.n
         with np.load(data / e["file"]) as z:
             out.append((z["forces"].astype(np.float32), z["contact"].astype(bool)))
     return out
-
-
-def map_shape(pred: np.ndarray, true: np.ndarray, taxel_sensor: np.ndarray, threshold: float) -> np.ndarray:
-    """Rows (pred max, true max, pred sum, true sum) of each sensor-frame in true contact."""
-    pm, tm = np.linalg.norm(pred, axis=-1), np.linalg.norm(true, axis=-1)
-    rows = []
-    for s in np.unique(taxel_sensor):
-        on = taxel_sensor == s
-        t_max = tm[:, on].max(1)
-        sel = t_max > threshold
-        if sel.any():
-            rows.append(np.stack([pm[sel][:, on].max(1), t_max[sel], pm[sel][:, on].sum(1), tm[sel][:, on].sum(1)], 1))
-    return np.concatenate(rows) if rows else np.zeros((0, 4))
 
 
 def main() -> None:
@@ -123,8 +110,8 @@ def main() -> None:
         for f, _ in val:
             pred, _ = model.decode(model.tactile_posterior_head(model.tactile(torch.from_numpy(f))).mean)
             acc.add_episode(pred.numpy(), f)
-            shapes.append(map_shape(pred.numpy(), f, hand.taxel_sensor, acc.threshold))
-    shape = np.concatenate(shapes)
+            shapes.append(contact_map_shape(pred.numpy(), f, hand.taxel_sensor, acc.threshold, hand.n_sensors))
+    shape = map_shape_summary(np.concatenate(shapes))
     metrics = acc.result()
     result = {
         "model_overrides": overrides,
@@ -135,11 +122,11 @@ def main() -> None:
         "seed": args.seed,
         "train_seconds": round(seconds, 1),
         **{m: metrics[m] for m in ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1")},
-        "sensor_frames_in_contact": int(len(shape)),
-        "max_ratio_median": float(np.median(shape[:, 0] / shape[:, 1])),
-        "sum_ratio_median": float(np.median(shape[:, 2] / shape[:, 3])),
-        "pred_sum_over_max_median": float(np.median(shape[:, 2] / np.maximum(shape[:, 0], 1e-9))),
-        "true_sum_over_max_median": float(np.median(shape[:, 3] / shape[:, 1])),
+        "sensor_frames_in_contact": shape["sensor_frames"],
+        "max_ratio_median": shape["max_ratio"],
+        "sum_ratio_median": shape["sum_ratio"],
+        "pred_sum_over_max_median": shape["pred_spread"],
+        "true_sum_over_max_median": shape["true_spread"],
     }
     print(json.dumps(result, indent=1))
     if args.json:
