@@ -18,6 +18,10 @@ Beside them one auxiliary loss, ``touch_map``: BCE of the visual encoder's
 per-sensor touch maps against where the touched taxels project in the image
 (dense supervision of the visual pathway, which the paper does not have;
 weight 0 turns it off). No ablation switches it: every variant has it.
+A second, ``peak`` (off by default), is a hinge on each sensor's largest
+predicted taxel force, the quantity the contact threshold is applied to:
+above ``peak_high`` thresholds where the sensor is touched, below
+``peak_low`` where it is not.
 
 Ablations (Table S1) switch groups off: ``no_distribution`` drops 8-9,
 ``no_representational`` drops 10, ``no_relational`` drops 11, ``unaligned``
@@ -47,7 +51,7 @@ LOSS_NAMES = (
     "infonce",
     "relational",
 )
-AUX_LOSSES = ("touch_map",)
+AUX_LOSSES = ("touch_map", "peak")
 GROUPS = {
     "reconstruction": LOSS_NAMES[:5],
     "distribution": LOSS_NAMES[5:9],
@@ -79,6 +83,7 @@ class LossConfig:
             "infonce": 0.1,
             "relational": 0.1,
             "touch_map": 1.0,
+            "peak": 0.0,
         }
     )
     contact_weight: float = 10.0  # weight of taxels on sensors in contact, background 1
@@ -89,6 +94,14 @@ class LossConfig:
     # on the decode of p_v's mean rather than of q_v: 0 is the plain CVAE, 1
     # the prior alone (Sohn et al. 2015's hybrid CVAE/GSNN objective)
     prior_decode: float = 0.5
+    # the ``peak`` hinge's margins, in contact thresholds (force_scale): a
+    # touched sensor's largest taxel is pushed above peak_high, an untouched
+    # one's below peak_low
+    peak_high: float = 2.0
+    peak_low: float = 0.5
+    # False takes the peak hinge on the tactile path alone: it then shapes
+    # the shared decoder without pushing the frames' own contact decisions
+    peak_visual: bool = True
     ablate: str = "none"
 
     def __post_init__(self) -> None:
@@ -97,6 +110,8 @@ class LossConfig:
         unknown = set(self.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ValueError(f"unknown loss weights: {', '.join(sorted(unknown))}")
+        if not 0.0 <= self.peak_low < 1.0 < self.peak_high:
+            raise ValueError(f"peak margins must satisfy 0 <= peak_low < 1 < peak_high (in contact thresholds); got {self.peak_low}, {self.peak_high}")
 
     def active(self) -> tuple[str, ...]:
         """The losses this configuration trains with."""
@@ -208,6 +223,29 @@ def touch_map_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return dense + evidence
 
 
+def sensor_peaks(forces: torch.Tensor, taxel_sensor: torch.Tensor, n_sensors: int) -> torch.Tensor:
+    """(B, N, 3) forces -> (B, S) largest taxel magnitude per sensor (the
+    gradient reaches the largest taxel alone)."""
+    mag = (forces.pow(2).sum(-1) + 1e-12).sqrt()  # no NaN gradient at a zero force
+    index = taxel_sensor.expand(forces.shape[0], -1)
+    return torch.zeros(forces.shape[0], n_sensors, dtype=forces.dtype, device=forces.device).scatter_reduce(1, index, mag, "amax")
+
+
+def peak_loss(peaks: torch.Tensor, contact: torch.Tensor, high: float, low: float) -> torch.Tensor:
+    """Class-balanced hinge on (B, S) sensor peaks (in contact thresholds):
+    ``relu(high - peak)`` on touched sensors and ``relu(peak - low)`` on the
+    others, half each (all of it on the others when nothing is touched).
+    Decoding under an uncertain latent spreads a touch over many taxels, so
+    the largest one falls towards the threshold even where the sum is right;
+    this term asks for the decision the metrics take, with a margin."""
+    touched = contact.bool()
+    below = F.relu(peaks - low)[~touched]
+    negatives = below.mean() if below.numel() else peaks.sum() * 0.0
+    if not bool(touched.any()):
+        return negatives
+    return 0.5 * F.relu(high - peaks)[touched].mean() + 0.5 * negatives
+
+
 # ----------------------------------------------------------------- all together
 def _scaled(x: torch.Tensor | None, s: float) -> torch.Tensor | None:
     return None if x is None else x / s
@@ -256,6 +294,12 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
         terms["infonce"] = force_aware_infonce(out.proj_visual, out.proj_tactile, targets, cfg.temperature)
     if want("relational"):
         terms["relational"] = relational_loss(out.z_visual, out.z_tactile)
+    if want("peak"):
+        def hinge(forces):
+            return peak_loss(sensor_peaks(forces / s, taxel_sensor, n_sensors), target_contact, cfg.peak_high, cfg.peak_low)
+
+        tactile_peak = hinge(out.forces_tactile)
+        terms["peak"] = 0.5 * (visual(hinge, out.forces_visual, out.forces_prior) + tactile_peak) if cfg.peak_visual else tactile_peak
     if want("touch_map") and "touch_logits" in out.extra:
         terms["touch_map"] = touch_map_loss(out.extra["touch_logits"], out.extra["touch_target"])
     terms["total"] = sum(cfg.weights[name] * value for name, value in terms.items())

@@ -9,7 +9,8 @@ No image is involved, so what it scores on the val split is a ceiling for the
 visual path through the same latent and decoder: a contact state the decoder
 cannot draw from the true forces, no visual feature will make it draw.
 ``--decode mean`` trains on the posterior's mean instead of a sample, which
-tells the posterior's noise apart from the decoder's capacity.
+tells the posterior's noise apart from the decoder's capacity. ``--peak W``
+adds the auxiliary ``peak`` hinge (mtnet.losses.peak_loss) at weight W.
 
 Mind the seed: at the default 2,000 steps three seeds of the demo sizes scored
 T-IoU 0.614, 0.780 and 0.701 (docs/model.md, "What the decoder draws"), so compare
@@ -38,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from mtnet.data import format as fmt
-from mtnet.losses import LossConfig, contact_bce, kl_standard_normal, taxel_weights, weighted_mae, weighted_mse
+from mtnet.losses import LossConfig, contact_bce, kl_standard_normal, peak_loss, sensor_peaks, taxel_weights, weighted_mae, weighted_mse
 from mtnet.metrics import MetricAccumulator, contact_map_shape, map_shape_summary
 from mtnet.models.mtnet import MTNet
 from mtnet.train import preset
@@ -63,6 +64,7 @@ def main() -> None:
     ap.add_argument("--model", default="{}", help="JSON overrides of the demo preset's model config, e.g. '{\"latent_dim\": 128}'")
     ap.add_argument("--decode", choices=("sample", "mean"), default="sample",
                     help="decode a sample of q_t in training, as MTNet does (default), or its mean (a plain autoencoder)")
+    ap.add_argument("--peak", type=float, default=0.0, help="weight of the auxiliary peak hinge on the sensors' largest taxels (off: 0)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", help="write the result here")
@@ -97,6 +99,9 @@ def main() -> None:
         weights = taxel_weights(c, model.taxel_sensor, loss_cfg.contact_weight)
         loss = (w["wmse_tactile"] * weighted_mse(pred / s, f / s, weights) + w["wmae_tactile"] * weighted_mae(pred / s, f / s, weights)
                 + w["bce_contact"] * contact_bce(logits, c) + w["kl_tactile"] * kl_standard_normal(q.mean, q.logvar))
+        if args.peak:
+            peaks = sensor_peaks(pred / s, model.taxel_sensor, hand.n_sensors)
+            loss = loss + args.peak * peak_loss(peaks, c, loss_cfg.peak_high, loss_cfg.peak_low)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -116,6 +121,7 @@ def main() -> None:
     result = {
         "model_overrides": overrides,
         "decode": args.decode,
+        "peak_weight": args.peak,
         "steps": args.steps,
         "train_episodes": len(train),
         "val_episodes": len(val),

@@ -464,3 +464,43 @@ def test_touch_map_term_present_when_the_output_has_maps():
     assert terms["touch_map"].item() == pytest.approx(2 * math.log(2.0), rel=1e-6)  # dense + evidence, both at logit 0
     off = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig(weights={**LossConfig().weights, "touch_map": 0.0}))
     assert "touch_map" not in off
+
+
+def test_sensor_peaks_take_each_sensors_largest_taxel_and_only_it_gets_gradient():
+    forces = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.2, 0.0]]], requires_grad=True)  # magnitudes 5, 0.5, 0.2
+    peaks = L.sensor_peaks(forces, TOY_SENSOR, 2)  # taxels 0 and 1 on sensor 0, taxel 2 on sensor 1
+    assert torch.allclose(peaks, torch.tensor([[5.0, 0.2]]))
+    peaks.sum().backward()
+    assert torch.allclose(forces.grad[0, 0], torch.tensor([0.6, 0.8, 0.0]))  # d|f|/df = f / |f|
+    assert forces.grad[0, 1].abs().sum() == 0
+    zero = torch.zeros(1, 3, 3, requires_grad=True)
+    L.sensor_peaks(zero, TOY_SENSOR, 2).sum().backward()
+    assert torch.isfinite(zero.grad).all()
+
+
+def test_peak_loss_is_a_balanced_hinge_on_both_sides():
+    contact = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+    # touched peaks 1.5 and 3 against high 2: hinge 0.5 and 0; untouched 0.7 and 0.1 against low 0.5: 0.2 and 0
+    peaks = torch.tensor([[1.5, 0.7], [3.0, 0.1]])
+    assert L.peak_loss(peaks, contact, 2.0, 0.5).item() == pytest.approx(0.5 * 0.25 + 0.5 * 0.1)
+    # nothing touched: all of it on the untouched sensors
+    assert L.peak_loss(torch.tensor([[0.9, 0.1]]), torch.zeros(1, 2), 2.0, 0.5).item() == pytest.approx(0.2)
+    # peaks past their margins cost nothing
+    assert L.peak_loss(torch.tensor([[2.5, 0.4]]), torch.tensor([[1.0, 0.0]]), 2.0, 0.5).item() == 0.0
+
+
+def test_peak_term_is_off_by_default_and_averages_the_visual_and_tactile_paths():
+    forces, contact = _targets()
+    assert "peak" not in mtnet_losses(_fake_output(), forces, contact, TOY_SENSOR, LossConfig())
+    cfg = LossConfig(weights={**LossConfig().weights, "peak": 2.0}, force_scale=0.5, prior_decode=0.0)
+    out = _fake_output()
+    terms = mtnet_losses(out, forces, contact, TOY_SENSOR, cfg)
+
+    def hinge(f):
+        return L.peak_loss(L.sensor_peaks(f / 0.5, TOY_SENSOR, 2), contact, 2.0, 0.5)
+
+    assert terms["peak"].item() == pytest.approx(0.5 * (hinge(out.forces_visual) + hinge(out.forces_tactile)).item(), rel=1e-6)
+    cfg.peak_visual = False
+    assert mtnet_losses(out, forces, contact, TOY_SENSOR, cfg)["peak"].item() == pytest.approx(hinge(out.forces_tactile).item(), rel=1e-6)
+    with pytest.raises(ValueError, match="peak margins"):
+        LossConfig(peak_low=1.2)
