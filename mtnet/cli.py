@@ -54,12 +54,13 @@ def data() -> None:
 @click.option("--seed", default=0, show_default=True, help="Dataset seed: same seed, same arrays.")
 @click.option("--width", default=160, show_default=True)
 @click.option("--height", default=120, show_default=True)
+@click.option("--shadows/--no-shadows", default=False, show_default=True, help="The key light casts shadows (off by default: docs/model.md, run 35).")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A hand description JSON [default: the built-in robot hand].")
 @click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
-def data_generate(out, episodes, hand_sequences, seed, width, height, workers, hand_file, force, quiet):
+def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, workers, hand_file, force, quiet):
     """Generate the synthetic VT and Hand datasets (resumable)."""
     import time
 
@@ -68,7 +69,7 @@ def data_generate(out, episodes, hand_sequences, seed, width, height, workers, h
     from mtnet.hand.description import HandDescription
 
     hand = HandDescription.load(hand_file) if hand_file else None
-    cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height)
+    cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height, shadows=shadows)
     start = time.perf_counter()
     generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force)
     if not quiet:

@@ -126,3 +126,20 @@ def test_cli_reports_errors_in_words(tmp_path):
     bad.write_text("[]")
     res = run_cli("data", "generate", "--out", str(tmp_path / "x"), "--episodes", "1", "--hand", str(bad))
     assert res.returncode == 1 and "hand.json: not a hand description" in res.stderr
+
+
+def test_a_dataset_made_before_a_setting_existed_still_resumes(tmp_path):
+    """Manifests written before ``shadows`` existed lack it; they were made
+    without shadows, so the default settings resume them without --force,
+    and shadows on are other settings."""
+    root = tmp_path / "f"
+    cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48)
+    generate(root, cfg, workers=1, progress=False)
+    manifest = fmt.read_manifest(root)
+    del manifest["generator"]["shadows"]
+    fmt.write_manifest(root, manifest)
+    (root / "vt/ep_00000.npz").unlink()
+    generate(root, cfg, workers=1, progress=False)
+    assert dataset_info(root)["complete"]
+    with pytest.raises(FileExistsError, match="other settings"):
+        generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, shadows=True), workers=1, progress=False)

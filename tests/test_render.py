@@ -162,6 +162,57 @@ def test_object_on_index_pad_appears_where_projected(robot_scene, robot_hand):
     assert obj_pixel[0] > obj_pixel[1] + 40
 
 
+def _key_lit(cast_shadow: bool) -> SceneLook:
+    """The nominal look lit by one key light from the camera's side, 36 degrees
+    off the vertical (the generator's key lights lie 5-40 degrees off it)."""
+    return SceneLook(lights=[render.Light([0.6, -0.4, -1.0], [0.6, 0.6, 0.6], 0.2, cast_shadow=cast_shadow)])
+
+
+def test_shadow_parts_from_a_held_object_and_meets_it_at_contact(robot_hand):
+    """The cue the shadows add: an object held off a pad darkens pixels a light
+    without shadows leaves alone, some of them apart from the object (more
+    than 2 pixels from it), and as the object comes down to touch, its shadow
+    joins it."""
+    from scipy import ndimage
+
+    q = np.zeros(robot_hand.n_joints)
+    centre, normal = pad_centre(robot_hand, "middle_middle", q)
+    radius = 0.005
+    sphere = ObjectSpec("sphere", "sphere", (radius,), (0.85, 0.2, 0.15, 1.0))
+    apart = []
+    with SceneRenderer(robot_hand, [sphere], _key_lit(True), W, H) as lit, SceneRenderer(robot_hand, [sphere], _key_lit(False), W, H) as plain:
+        bare_lit, bare_plain = (r.render(q, IDENTITY, HIDDEN[None]) for r in (lit, plain))
+        for gap in (0.012, 0.006, 0.003, -0.0005):  # the last presses 0.5 mm into the pad
+            pose = np.concatenate([centre + normal * (radius + gap), [1, 0, 0, 0]])[None]
+            img_lit, img_plain = lit.render(q, IDENTITY, pose), plain.render(q, IDENTITY, pose)
+            obj = differs(img_plain, bare_plain)
+            shadow = differs(img_lit, bare_lit) & ~obj
+            assert shadow.any() and (img_lit[shadow].astype(int).sum(-1) < bare_lit[shadow].astype(int).sum(-1)).all(), gap
+            apart.append(int((shadow & ~ndimage.binary_dilation(obj, iterations=2)).sum()))
+    assert apart[0] >= 10 and apart[-1] <= 3, apart  # the object covers about 26 pixels
+    assert apart == sorted(apart, reverse=True), apart
+
+
+def test_shadows_change_only_the_key_light(robot_hand):
+    """``shadows`` draws no random numbers: the same seed gives the same look
+    with the key light alone casting; looks saved before the field existed
+    load without shadows; the scene asks for a shadow map only when a light casts."""
+    for seed in range(5):
+        with_, without = (SceneLook.sample(np.random.default_rng(seed), "robot", shadows=s) for s in (True, False))
+        assert [light.cast_shadow for light in with_.lights] == [True] + [False] * (len(with_.lights) - 1)
+        assert not any(light.cast_shadow for light in without.lights)
+        for light in with_.lights:
+            light.cast_shadow = False
+        assert with_ == without
+    old = SceneLook.sample(np.random.default_rng(0), "robot", shadows=False).to_dict()
+    for light in old["lights"]:
+        del light["cast_shadow"]
+    assert not any(light.cast_shadow for light in SceneLook.from_dict(old).lights)
+    assert 'shadowsize="0"' in render.build_mjcf(robot_hand, [], _key_lit(False))
+    xml = render.build_mjcf(robot_hand, [], _key_lit(True))
+    assert f'shadowsize="{render.SHADOW_MAP_SIZE}"' in xml and 'castshadow="true"' in xml and 'directional="false"' in xml
+
+
 def test_every_object_kind_renders_where_projected(robot_hand):
     specs = [
         ObjectSpec("sphere", "sphere", (0.006,)),

@@ -42,6 +42,10 @@ class GenerateConfig:
     test_fraction: float = 0.15
     unseen_fraction_of_test: float = 0.5
     compress: bool = True
+    # the key light casts shadows: an object held off a pad shows its shadow beside
+    # it. Off by default: the demo preset trained on them scored T-IoU 0.370 on 800
+    # unseen episodes against 0.415 without (docs/model.md, run 35)
+    shadows: bool = False
 
     def validate(self) -> None:
         if self.episodes < 1:
@@ -58,6 +62,10 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
 
 
 STREAM_PLAN, STREAM_SCRIPT, STREAM_LOOK, STREAM_HUMAN = 0, 1, 2, 3
+
+# GenerateConfig fields added after datasets were made without them, each with the
+# value that made those datasets, so that they still resume without --force
+SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False}
 
 
 def make_plan(cfg: GenerateConfig) -> dict:
@@ -142,7 +150,7 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
 
     compliance = ComplianceParams()
     script = replace(script, q=yielded_joints(Kinematics(hand), script.q, script.base, forces, compliance))
-    look = SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot")
+    look = SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot", shadows=cfg.shadows)
     frames, extra = _render(hand, script, look, cfg)
     stats = _episode_stats(hand, forces, contact)
     meta = {
@@ -190,7 +198,7 @@ def generate_human_sequence(root: str, hand_dict: dict, cfg_dict: dict, item: di
     rng = _rng(cfg.seed, STREAM_HUMAN, item["id"])
     human = human_hand(rng)
     rep = reproduce_by_human(robot, human, script, rng)
-    look = SceneLook.sample(rng, "human")
+    look = SceneLook.sample(rng, "human", shadows=cfg.shadows)
     frames, extra = _render(human, rep.script, look, cfg)
     pairs = rep.pairs(script.n_frames).astype(np.int32)
     truth = {
@@ -270,7 +278,8 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         old = fmt.read_manifest(root)
         if any(e.get("source") == "imported" for e in old.get("episodes", [])) and not force:
             raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out")
-        if {"generator": old.get("generator"), "hand_identity": old.get("hand", {}).get("identity")} != settings:
+        old_generator = {**SETTINGS_BEFORE_THEY_EXISTED, **(old.get("generator") or {})}
+        if {"generator": old_generator, "hand_identity": old.get("hand", {}).get("identity")} != settings:
             if not force:
                 raise FileExistsError(
                     f"{root} already holds a dataset made with other settings "

@@ -52,6 +52,11 @@ CAMERA_DIRECTION = (-0.6, -0.1, 1.0)
 CAMERA_UP = (-1.0, 0.0, 0.0)
 CAMERA_FOVY = 39.0  # degrees
 BACKDROP_Z = -0.06
+# a shadow-casting light (Light.cast_shadow) is a spotlight this far from the
+# camera's target, wide enough to light the whole view; its shadow map's size
+SPOT_DISTANCE = 0.6
+SPOT_CUTOFF_DEG = 45
+SHADOW_MAP_SIZE = 512
 BACKDROP_HALF_SIZE = 0.6
 
 #: Where hidden objects (and a hidden hand) go: far behind the camera and
@@ -168,11 +173,19 @@ def _floats(v) -> list[float]:
 
 @dataclass
 class Light:
-    """A directional light: ``dir`` points from the light into the scene."""
+    """A light: ``dir`` points from the light into the scene.
+
+    A plain light is directional and casts no shadow. ``cast_shadow`` makes
+    it a spotlight from the same direction, ``SPOT_DISTANCE`` from the hand
+    centre, that casts shadows (MuJoCo renders shadow maps for spotlights on
+    llvmpipe, not for directional lights): an object held off a pad then
+    shows its shadow beside it, which meets the object only at contact.
+    """
 
     dir: list[float]
     diffuse: list[float]
     specular: float = 0.2
+    cast_shadow: bool = False
 
 
 @dataclass
@@ -239,10 +252,15 @@ class SceneLook:
 
     # -------------------------------------------------------------- sampling
     @classmethod
-    def sample(cls, rng: np.random.Generator, domain: str = "robot", centre: Sequence[float] = HAND_CENTRE) -> "SceneLook":
+    def sample(cls, rng: np.random.Generator, domain: str = "robot", centre: Sequence[float] = HAND_CENTRE, shadows: bool = False) -> "SceneLook":
         """Draw one episode's look: the nominal camera jittered by a few mm
         and 1-2 degrees, 1-3 lights, a textured backdrop with up to 3 clutter
-        shapes, and (robot) a shell finish and pad colour."""
+        shapes, and (robot) a shell finish and pad colour.
+
+        With ``shadows`` the key light casts shadows (off by default: a
+        model trained with them did worse, docs/model.md run 35). It draws
+        no extra random numbers, so a seed gives the same look either way,
+        lit with or without the key light's shadows."""
         if domain not in ("robot", "human"):
             raise ValueError(f"domain must be 'robot' or 'human', got {domain!r}")
         deg = math.pi / 180
@@ -266,7 +284,7 @@ class SceneLook:
             d = [math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), -math.sin(elevation)]
             level = key_level if k == 0 else key_level * rng.uniform(0.2, 0.5)
             tint = 1 + rng.uniform(-0.08, 0.08, 3)  # slightly warm or cool
-            lights.append(Light(_floats(d), _floats(np.clip(level * tint, 0, 1)), float(rng.uniform(0.1, 0.4) if k == 0 else 0.0)))
+            lights.append(Light(_floats(d), _floats(np.clip(level * tint, 0, 1)), float(rng.uniform(0.1, 0.4) if k == 0 else 0.0), cast_shadow=shadows and k == 0))
         ambient = float(rng.uniform(0.12, 0.25))
         headlight = float(rng.uniform(0.05, 0.15))
 
@@ -346,6 +364,18 @@ def _name(text: str) -> str:
 
 def _fmt(values) -> str:
     return " ".join(f"{float(v):.9g}" for v in values)
+
+
+def _light_xml(k: int, light: Light, target) -> str:
+    d = _unit(light.dir)
+    common = f'dir="{_fmt(d)}" diffuse="{_fmt(light.diffuse)}" specular="{_fmt([light.specular] * 3)}" ambient="0 0 0"'
+    if not light.cast_shadow:
+        return f'    <light name="mt_light{k}" directional="true" castshadow="false" pos="0 0 1" {common}/>'
+    pos = np.asarray(target, dtype=np.float64) - SPOT_DISTANCE * d
+    return (
+        f'    <light name="mt_light{k}" directional="false" castshadow="true" pos="{_fmt(pos)}" {common} '
+        f'cutoff="{SPOT_CUTOFF_DEG}" exponent="0" attenuation="1 0 0"/>'
+    )
 
 
 def _camera_axes(look: SceneLook) -> tuple[np.ndarray, np.ndarray]:
@@ -442,11 +472,8 @@ def build_mjcf(hand, objects, look: SceneLook, width: int = 160, height: int = 1
             f'    <geom name="mt_clutter{k}" type="{c.kind}" size="{_fmt(c.size)}" pos="{_fmt(c.pos)}" '
             f'quat="{_fmt(c.quat)}" material="{material(c.rgba, 0.2, 0.2)}"/>'
         )
-    light_lines = [
-        f'    <light name="mt_light{k}" directional="true" castshadow="false" pos="0 0 1" dir="{_fmt(_unit(l.dir))}" '
-        f'diffuse="{_fmt(l.diffuse)}" specular="{_fmt([l.specular] * 3)}" ambient="0 0 0"/>'
-        for k, l in enumerate(look.lights)
-    ]
+    light_lines = [_light_xml(k, l, look.camera_target) for k, l in enumerate(look.lights)]
+    shadow_size = SHADOW_MAP_SIZE if any(l.cast_shadow for l in look.lights) else 0
     rot, eye = _camera_axes(look)
     xyaxes = _fmt([*rot[:, 0], *rot[:, 1]])
     a, h = look.ambient, look.headlight
@@ -458,7 +485,7 @@ def build_mjcf(hand, objects, look: SceneLook, width: int = 160, height: int = 1
             '  <option gravity="0 0 0"/>',
             '  <statistic extent="1" center="0 0 0"/>',
             "  <visual>",
-            '    <quality offsamples="0" shadowsize="0" numslices="16" numstacks="8" numquads="1"/>',
+            f'    <quality offsamples="0" shadowsize="{shadow_size}" numslices="16" numstacks="8" numquads="1"/>',
             f'    <global offwidth="{int(width)}" offheight="{int(height)}"/>',
             '    <map znear="0.01" zfar="10"/>',
             f'    <headlight active="1" ambient="{_fmt([a] * 3)}" diffuse="{_fmt([h] * 3)}" specular="0 0 0"/>',
@@ -605,6 +632,8 @@ class SceneRenderer:
         flags = mujoco.mjtRndFlag
         for flag in (flags.mjRND_SHADOW, flags.mjRND_REFLECTION, flags.mjRND_SKYBOX, flags.mjRND_FOG, flags.mjRND_HAZE):
             self._scene.flags[flag] = 0
+        # shadow maps only where a light casts one (they cost a depth pass per such light)
+        self._scene.flags[flags.mjRND_SHADOW] = int(any(l.cast_shadow for l in look.lights))
         self._opt = mujoco.MjvOption()
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
