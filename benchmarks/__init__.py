@@ -153,7 +153,7 @@ def dir_size(root: Path) -> int:
 # ------------------------------------------------------------------ the document
 DOC_HEAD = """# Benchmarks
 
-Measured by `python -m benchmarks [generate|loader|all]` (or `make bench`);
+Measured by `python -m benchmarks [generate|render|loader|model|server|viewer|all]` (or `make bench`);
 every section below is rewritten by the run that measured it, with its date,
 machine and the load average around it (other work on the machine slows the
 figures down). Figures are medians over repeated runs, with the range.
@@ -171,7 +171,7 @@ def write_doc(results: list[Result], path: Path = DOC) -> Path:
             sections[m.group(1)] = m.group(0)
     for r in results:
         sections[r.key] = f"<!-- bench:{r.key} -->\n{r.markdown()}<!-- /bench:{r.key} -->\n"
-    order = ["generate", "generate-quick", "loader"]
+    order = ["generate", "generate-quick", "render", "loader"]
     keys = [k for k in order if k in sections] + sorted(k for k in sections if k not in order)
     text = DOC_HEAD + "".join("\n" + sections[k] for k in keys)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""``python -m benchmarks [generate|loader|model|server|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
+"""``python -m benchmarks [generate|render|loader|model|server|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from benchmarks import DOC, write_doc
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
-    p.add_argument("which", nargs="?", default="all", choices=["generate", "loader", "model", "server", "viewer", "all"])
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "render", "loader", "model", "server", "viewer", "all"])
     p.add_argument("--quick", action="store_true", help="generate: 50 episodes + 10 sequences instead of 500 + 100, and extrapolate the full time")
     p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
@@ -27,6 +27,13 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks import bench_generate
 
         results.append(bench_generate.run(quick=args.quick, repeats=args.repeats, workers=args.workers, keep=args.keep))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("render", "all"):
+        from benchmarks import bench_render
+
+        results.append(bench_render.run())
         print(results[-1].markdown(), flush=True)
         if not args.no_write:
             write_doc(results[-1:])
