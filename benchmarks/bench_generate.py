@@ -1,10 +1,10 @@
 """How long ``generate()`` takes for the default VT + Hand datasets (goal: <= 5 minutes).
 
-Full mode generates the default datasets (500 VT episodes + 100 Hand
+Full mode generates the default datasets (2,000 VT episodes + 100 Hand
 sequences, the ``GenerateConfig`` defaults) with one worker per core into a
 temporary directory, ``repeats`` times. ``--quick`` generates a tenth
-(50 + 10) and reports the full-size time as a clearly labelled linear
-extrapolation (time per file x 600 files; start-up is scaled too, so the
+(200 + 10) and reports the full-size time as a clearly labelled linear
+extrapolation (time per file x 2,100 files; start-up is scaled too, so the
 extrapolation errs slightly high).
 """
 
