@@ -17,23 +17,6 @@ import numpy as np
 from benchmarks import Result, load, machine, median, now, spread
 
 
-def _episode(hand, index: int):
-    """One generator-drawn robot scene: its script (after the fingers give way) and look seed."""
-    from dataclasses import replace
-
-    from mtnet.data.generate import STREAM_LOOK, STREAM_SCRIPT, _rng
-    from mtnet.hand.kinematics import Kinematics
-    from mtnet.sim.compliance import ComplianceParams, yielded_joints
-    from mtnet.sim.contact import ContactModel
-    from mtnet.sim.episode import script_episode, simulate_forces
-    from mtnet.sim.objects import SEEN_OBJECTS
-
-    script = script_episode(hand, _rng(0, STREAM_SCRIPT, index), SEEN_OBJECTS[index % len(SEEN_OBJECTS)])
-    forces = simulate_forces(hand, script, ContactModel(hand, script.objects))
-    script = replace(script, q=yielded_joints(Kinematics(hand), script.q, script.base, forces, ComplianceParams()))
-    return script, _rng(0, STREAM_LOOK, index)
-
-
 def _ms_per_frame(hand, script, look) -> float:
     from mtnet.geometry import matrix_to_pose
     from mtnet.hand.kinematics import Kinematics
@@ -51,21 +34,21 @@ def _ms_per_frame(hand, script, look) -> float:
 
 
 def run(episodes: int = 12) -> Result:
+    from mtnet.data.generate import GenerateConfig, simulate_vt_episode, vt_look
     from mtnet.hand.robot import default_robot_hand
-    from mtnet.sim.render import SHADOW_MAP_SIZE, SceneLook
+    from mtnet.sim.objects import SEEN_OBJECTS
+    from mtnet.sim.render import SHADOW_MAP_SIZE
 
     info = machine()
     date = now()
     hand = default_robot_hand()
+    without, with_ = GenerateConfig(), GenerateConfig(shadows=True)
     plain, shadowed = [], []
     frames = 0
     for i in range(episodes):
-        script, look_rng = _episode(hand, i)
-        state = look_rng.bit_generator.state
-        looks = []
-        for shadows in (False, True):
-            look_rng.bit_generator.state = state  # the same look, drawn twice
-            looks.append(SceneLook.sample(look_rng, "robot", shadows=shadows))
+        item = {"id": i, "object": SEEN_OBJECTS[i % len(SEEN_OBJECTS)]}
+        script = simulate_vt_episode(hand, without, item)[0]
+        looks = [vt_look(cfg, item) for cfg in (without, with_)]  # the same look, with and without shadows
         plain.append(_ms_per_frame(hand, script, looks[0]))
         shadowed.append(_ms_per_frame(hand, script, looks[1]))
         frames += script.n_frames

@@ -1,13 +1,13 @@
 """The same episodes rendered without and with the key light's shadows: a figure for docs/model.md.
 
 `mtnet data generate` with the same seed makes the same scenes with or without
-shadows (`--no-shadows`), so two such datasets differ in their frames alone.
+shadows (`--shadows`), so two such datasets differ in their frames alone.
 For a few episodes this lays out, without shadows above and with them below,
 the frames where the object approaches (3 frames before the first press),
 holds the press, and has retreated to where it stays parked, each cropped
 around the touched pad and enlarged:
 
-    python scripts/shadow_figure.py data/vt2k_v1 data/vt2k docs/images/shadows.png
+    python scripts/shadow_figure.py data/vt2k data/vt2k_shadow docs/images/shadows.png
 """
 
 from __future__ import annotations

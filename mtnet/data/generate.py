@@ -132,25 +132,40 @@ def _render(hand, script, look, cfg) -> tuple[np.ndarray, dict]:
     return frames, {"camera": camera, "object_pose": object_pose, "hand_pose": hand_pose}
 
 
-def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) -> dict:
-    """Worker: simulate, render and write one VT episode; return its summary."""
+def simulate_vt_episode(hand: HandDescription, cfg: GenerateConfig, item: dict):
+    """VT episode ``item`` of the plan, simulated but not rendered: its script
+    (with the pressed fingers' give), forces, contact states, contact model
+    and compliance parameters."""
+    from mtnet.hand.kinematics import Kinematics
+    from mtnet.sim.compliance import ComplianceParams, yielded_joints
     from mtnet.sim.contact import ContactModel
-    from mtnet.sim.episode import FPS, simulate_forces
-    from mtnet.sim.render import SceneLook
+    from mtnet.sim.episode import simulate_forces
 
-    hand = HandDescription.from_dict(hand_dict)
-    cfg = GenerateConfig(**cfg_dict)
     script = _robot_script(hand, cfg, item)
     contact_model = ContactModel(hand, script.objects)
     forces = simulate_forces(hand, script, contact_model)
     contact = contact_model.sensor_contact(forces)
     # the pressed fingers give way (and the objects held in their frames follow)
-    from mtnet.hand.kinematics import Kinematics
-    from mtnet.sim.compliance import ComplianceParams, yielded_joints
-
     compliance = ComplianceParams()
     script = replace(script, q=yielded_joints(Kinematics(hand), script.q, script.base, forces, compliance))
-    look = SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot", shadows=cfg.shadows)
+    return script, forces, contact, contact_model, compliance
+
+
+def vt_look(cfg: GenerateConfig, item: dict):
+    """The look VT episode ``item`` is rendered in."""
+    from mtnet.sim.render import SceneLook
+
+    return SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot", shadows=cfg.shadows)
+
+
+def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) -> dict:
+    """Worker: simulate, render and write one VT episode; return its summary."""
+    from mtnet.sim.episode import FPS
+
+    hand = HandDescription.from_dict(hand_dict)
+    cfg = GenerateConfig(**cfg_dict)
+    script, forces, contact, contact_model, compliance = simulate_vt_episode(hand, cfg, item)
+    look = vt_look(cfg, item)
     frames, extra = _render(hand, script, look, cfg)
     stats = _episode_stats(hand, forces, contact)
     meta = {

@@ -630,7 +630,7 @@ class SceneRenderer:
 
         self._scene = mujoco.MjvScene(m, maxgeom=int(m.ngeom) + 16)
         flags = mujoco.mjtRndFlag
-        for flag in (flags.mjRND_SHADOW, flags.mjRND_REFLECTION, flags.mjRND_SKYBOX, flags.mjRND_FOG, flags.mjRND_HAZE):
+        for flag in (flags.mjRND_REFLECTION, flags.mjRND_SKYBOX, flags.mjRND_FOG, flags.mjRND_HAZE):
             self._scene.flags[flag] = 0
         # shadow maps only where a light casts one (they cost a depth pass per such light)
         self._scene.flags[flags.mjRND_SHADOW] = int(any(l.cast_shadow for l in look.lights))
