@@ -15,6 +15,12 @@ sensor's true contact (AUROC) and as contact states at a few logit
 thresholds (T-IoU, W-F1). Evidence no better than the prior's decode says
 the per-frame encoder, not the fusion or the prior, caps the contact states.
 
+The harder half of that detection is told apart too: touched sensor-frames
+against those *near* a touch (an object within 30 mm of the pad but not
+touching it; :mod:`mtnet.data.proximity`), where most false alarms are. A
+model with a proximity head has its closeness scored the same way, and
+against the true closeness (mean absolute error, correlation).
+
 Also reported: the posterior's standard deviation against the spread of its
 means over frames (noise against signal, per latent dimension), and how far
 the prior's mean lies from the tactile posterior's, in units of that spread.
@@ -43,6 +49,8 @@ PATHS = {
 def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: int | None = 100, seed: int = 0, progress: bool = True) -> dict:
     from tqdm import tqdm
 
+    from mtnet.data.proximity import closeness, episode_clearance
+    from mtnet.hand.kinematics import Kinematics
     from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, auroc, sensor_contact
     from mtnet.predict import Predictor, preprocess
 
@@ -57,7 +65,9 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     generator = torch.Generator().manual_seed(seed)
     acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for p in PATHS}
     evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for t in EVIDENCE_LOGITS}
-    evidence, touched = [], []
+    evidence, touched, near, predicted_closeness, true_closeness = [], [], [], [], []
+    proximity_head = model.proximity_head is not None
+    kin = Kinematics(hand)
     means = {"prior": [], "tactile": []}
     tactile_sd = []
     for e in tqdm(chosen, desc=f"paths {split}", unit="ep", disable=not progress):
@@ -77,12 +87,40 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         for t in EVIDENCE_LOGITS:  # the prior's forces, the evidence's contact states
             evidence_acc[t].add_episode(out.forces_prior.numpy(), true, pred_contact=ev > t)
         evidence.append(ev.ravel())
-        touched.append(sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]).ravel())
+        hit = sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]).ravel()
+        touched.append(hit)
+        if "object_pose" in ep.meta.get("missing", ()):  # an imported recording: no gap to compute
+            near.append(np.zeros_like(hit))
+            true_closeness.append(np.full(hit.shape, np.nan))
+        else:
+            c = closeness(episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"]))[k - 1 :].ravel()
+            near.append(~hit & (c > 0))
+            true_closeness.append(c)
+        if proximity_head:
+            predicted_closeness.append(model.proximity(feats[k - 1 :]).numpy().ravel())
         means["prior"].append(out.prior.mean)
         means["tactile"].append(q_t.mean)
         tactile_sd.append(torch.exp(0.5 * q_t.logvar))
     if not tactile_sd:
         raise ValueError(f"{data}: no episode of split {split!r} has the {k} frames of one window")
+    touched_all, near_all, truth = np.concatenate(touched), np.concatenate(near), np.concatenate(true_closeness)
+    hard = touched_all | near_all  # touched, or within reach of an object without touching
+
+    def hard_auroc(score):
+        return auroc(score[hard], touched_all[hard]) if hard.any() else None
+
+    evidence_all = np.concatenate(evidence)
+    proximity = None
+    if proximity_head:
+        logit = np.concatenate(predicted_closeness)
+        known = np.isfinite(truth)
+        pred = 1.0 / (1.0 + np.exp(-logit))
+        proximity = {
+            "auroc": auroc(logit, touched_all),
+            "auroc_touch_vs_near": hard_auroc(logit),
+            "mae": float(np.abs(pred - truth)[known].mean()) if known.any() else None,
+            "pearson": float(np.corrcoef(pred[known], truth[known])[0, 1]) if known.sum() > 1 and truth[known].std() > 0 else None,
+        }
     prior, tactile, sd = torch.cat(means["prior"]), torch.cat(means["tactile"]), torch.cat(tactile_sd)
     spread = tactile.std(0)  # per latent dimension, over frames
     used = spread > max(0.1 * float(spread.max()), 1e-8)  # dimensions the tactile code varies in
@@ -93,9 +131,12 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         "episodes": len(chosen),
         "paths": {p: acc[p].result() for p in PATHS},
         "touch_evidence": {
-            "auroc": auroc(np.concatenate(evidence), np.concatenate(touched)),
+            "auroc": auroc(evidence_all, touched_all),
+            "auroc_touch_vs_near": hard_auroc(evidence_all),
+            "near_sensor_frames": int(near_all.sum()),
             "thresholds": [{"logit": t, **{m: evidence_acc[t].result()[m] for m in ("t_iou", "w_f1")}} for t in EVIDENCE_LOGITS],
         },
+        "proximity": proximity,
         "latent": {
             "dims": int(len(spread)),
             "dims_used_by_q_t": int(used.sum()),
@@ -121,9 +162,18 @@ def paths_table(result: dict) -> str:
     ev = result["touch_evidence"]
     lines += [
         "",
-        f"Touch evidence of the last frame (the touch maps' maximum), as a contact detector: AUROC {cell(ev['auroc'])}; "
+        f"Touch evidence of the last frame (the touch maps' maximum), as a contact detector: AUROC {cell(ev['auroc'])} "
+        f"(touched against near, an object within 30 mm of the pad: {cell(ev.get('auroc_touch_vs_near'))} over {ev.get('near_sensor_frames', 0)} near sensor-frames); "
         "as contact states, " + ", ".join(f"logit > {r['logit']:g}: T-IoU {cell(r['t_iou'])}, W-F1 {cell(r['w_f1'])}" for r in ev["thresholds"]) + ".",
     ]
+    prox = result.get("proximity")
+    if prox:
+        lines += [
+            "",
+            f"Closeness of the last frame (the proximity head): as a contact detector AUROC {cell(prox['auroc'])}, "
+            f"touched against near {cell(prox['auroc_touch_vs_near'])}; against the true closeness, mean absolute error "
+            f"{cell(prox['mae'])}, correlation {cell(prox['pearson'])}.",
+        ]
     lat = result["latent"]
     ratio, distance = (lat[key] for key in ("q_t_sd_over_spread_median", "prior_to_q_t_distance_over_spread_median"))
     if ratio is None or distance is None:  # q_t's means did not vary (too few frames, or a collapsed posterior)

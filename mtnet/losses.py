@@ -21,7 +21,10 @@ weight 0 turns it off). No ablation switches it: every variant has it.
 A second, ``peak`` (off by default), is a hinge on each sensor's largest
 predicted taxel force, the quantity the contact threshold is applied to:
 above ``peak_high`` thresholds where the sensor is touched, below
-``peak_low`` where it is not.
+``peak_low`` where it is not. A third, ``proximity`` (off by default; it
+needs the model's proximity head), is the BCE of each frame's per-sensor
+closeness logits against how near the sensor is to an object
+(:mod:`mtnet.data.proximity`: 1 at contact, 0 at 30 mm or more).
 
 Ablations (Table S1) switch groups off: ``no_distribution`` drops 8-9,
 ``no_representational`` drops 10, ``no_relational`` drops 11, ``unaligned``
@@ -51,7 +54,7 @@ LOSS_NAMES = (
     "infonce",
     "relational",
 )
-AUX_LOSSES = ("touch_map", "peak")
+AUX_LOSSES = ("touch_map", "peak", "proximity")
 GROUPS = {
     "reconstruction": LOSS_NAMES[:5],
     "distribution": LOSS_NAMES[5:9],
@@ -84,6 +87,7 @@ class LossConfig:
             "relational": 0.1,
             "touch_map": 1.0,
             "peak": 0.0,
+            "proximity": 0.0,
         }
     )
     contact_weight: float = 10.0  # weight of taxels on sensors in contact, background 1
@@ -246,6 +250,17 @@ def peak_loss(peaks: torch.Tensor, contact: torch.Tensor, high: float, low: floa
     return 0.5 * F.relu(high - peaks)[touched].mean() + 0.5 * negatives
 
 
+def proximity_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """BCE of per-frame, per-sensor closeness logits (F, S) against soft
+    targets in [0, 1] (NaN where unknown: an imported recording has no
+    object poses; those entries are left out, and with none known the loss
+    is zero)."""
+    known = torch.isfinite(target)
+    if not bool(known.any()):
+        return logits.sum() * 0.0  # zero, with a gradient path
+    return F.binary_cross_entropy_with_logits(logits[known], target[known].to(logits.dtype))
+
+
 # ----------------------------------------------------------------- all together
 def _scaled(x: torch.Tensor | None, s: float) -> torch.Tensor | None:
     return None if x is None else x / s
@@ -302,5 +317,7 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
         terms["peak"] = 0.5 * (visual(hinge, out.forces_visual, out.forces_prior) + tactile_peak) if cfg.peak_visual else tactile_peak
     if want("touch_map") and "touch_logits" in out.extra:
         terms["touch_map"] = touch_map_loss(out.extra["touch_logits"], out.extra["touch_target"])
+    if want("proximity") and "proximity_logits" in out.extra:
+        terms["proximity"] = proximity_loss(out.extra["proximity_logits"], out.extra["proximity_target"])
     terms["total"] = sum(cfg.weights[name] * value for name, value in terms.items())
     return terms

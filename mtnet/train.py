@@ -119,27 +119,30 @@ class RunSampler:
 
 def run_windows(model: MTNet, frames: torch.Tensor, touch: bool = False):
     """(R, L + K - 1, 3, H, W) runs -> Z_v of every window (R * L, D), each
-    frame encoded once; with ``touch`` also every frame's touch-map logits."""
+    frame encoded once; with ``touch`` also every frame's touch-map logits
+    and features (R * (L + K - 1), ...)."""
     r, n = frames.shape[:2]
     k = model.config.k
     encoded = model.encode_frames(frames.flatten(0, 1), touch=touch)
     feats, maps = encoded if touch else (encoded, None)
     windows = feats.view(r, n, -1).unfold(1, k, 1).permute(0, 1, 3, 2)  # (R, L, K, C)
     z_v = model.fuse(windows.flatten(0, 1))
-    return (z_v, maps) if touch else z_v
+    return (z_v, maps, feats) if touch else z_v
 
 
 def forward_runs(model: MTNet, batch: dict, unaligned: bool):
     """A training pass over a batch of runs (see :meth:`MTNet.forward`);
-    the touch maps come along when the batch has them."""
-    touch = "touch" in batch
+    the touch maps (and closeness) come along when the batch has them."""
+    touch = "touch" in batch or "proximity" in batch
     z_v = run_windows(model, batch["frames"], touch=touch)
     if touch:
-        z_v, maps = z_v
+        z_v, maps, feats = z_v
     forces = batch["forces"].flatten(0, 1)
     out = model.forward_features(z_v, forces, unaligned=unaligned)
-    if touch:
+    if "touch" in batch:
         out.extra.update(touch_logits=maps, touch_target=batch["touch"].flatten(0, 1))
+    if "proximity" in batch:
+        out.extra.update(proximity_logits=model.proximity(feats), proximity_target=batch["proximity"].flatten(0, 1))
     return out, forces, batch["contact"].flatten(0, 1)
 
 
@@ -200,12 +203,15 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     from mtnet.checkpoint import load_training_state, save_training_state
     from mtnet.data.windows import WindowDataset
 
+    active = cfg.loss.active()
+    if "proximity" in active and not cfg.model.proximity_head:
+        raise ValueError('the proximity loss needs the model\'s proximity head: add "model": {"proximity_head": true} to the config')
     dist = Distributed.from_env()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank
-    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity="proximity" in active)
     hand = train_set.hand
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
@@ -264,7 +270,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             with open(log_path, "a", newline="") as fh:
                 csv.writer(fh).writerows(log_rows)
             log_rows = []
-            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map") if k in running})
+            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map", "proximity") if k in running})
         bar.update(1)
         validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
         if validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:

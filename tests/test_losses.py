@@ -504,3 +504,34 @@ def test_peak_term_is_off_by_default_and_averages_the_visual_and_tactile_paths()
     assert mtnet_losses(out, forces, contact, TOY_SENSOR, cfg)["peak"].item() == pytest.approx(hinge(out.forces_tactile).item(), rel=1e-6)
     with pytest.raises(ValueError, match="peak margins"):
         LossConfig(peak_low=1.2)
+
+
+def test_proximity_loss_is_bce_on_soft_targets_leaving_unknown_out():
+    logits = torch.tensor([[0.0, 2.0], [-1.0, 0.5]], requires_grad=True)
+    target = torch.tensor([[0.25, 1.0], [float("nan"), 0.0]])
+
+    def bce(x, y):
+        p = 1 / (1 + math.exp(-x))
+        return -(y * math.log(p) + (1 - y) * math.log(1 - p))
+
+    expected = (bce(0.0, 0.25) + bce(2.0, 1.0) + bce(0.5, 0.0)) / 3
+    value = L.proximity_loss(logits, target)
+    assert value.item() == pytest.approx(expected, rel=1e-6)
+    value.backward()
+    assert logits.grad[1, 0] == 0  # the unknown entry gets no gradient
+    # nothing known: zero, and backward still runs
+    none = L.proximity_loss(logits, torch.full((2, 2), float("nan")))
+    assert none.item() == 0.0
+    none.backward()
+
+
+def test_proximity_term_is_off_by_default_and_taken_when_weighted():
+    forces, contact = _targets()
+    out = _fake_output()
+    out.extra.update(proximity_logits=torch.zeros(6, 2), proximity_target=torch.full((6, 2), 0.5))
+    assert "proximity" not in mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig())
+    cfg = LossConfig(weights={**LossConfig().weights, "proximity": 2.0})
+    terms = mtnet_losses(out, forces, contact, TOY_SENSOR, cfg)
+    assert terms["proximity"].item() == pytest.approx(math.log(2), rel=1e-6)
+    without = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig())
+    assert (terms["total"] - without["total"]).item() == pytest.approx(2.0 * math.log(2), rel=1e-5)

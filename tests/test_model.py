@@ -295,6 +295,46 @@ def test_run_windows_equals_visual_on_each_window(robot_hand):
     assert not torch.allclose(shuffled[:2], z[:2], atol=1e-4)
 
 
+def test_proximity_head_adds_closeness_features_before_the_touch_evidence(robot_hand):
+    """The closeness maxima sit between the encoder's features and the touch
+    evidence, which stays last; a loss on the closeness reaches the proximity
+    head and not the touch head; a model without the head says so."""
+    from mtnet.models.mtnet import MTNetConfig
+
+    torch.manual_seed(0)
+    frames = _frames(2)[:, 0]
+    plain = MTNet(robot_hand, tiny_config())
+    assert plain.proximity_head is None and MTNetConfig.from_dict({}).proximity_head is False
+    with pytest.raises(ValueError, match="no proximity head"):
+        plain.proximity(plain.encode_frames(frames))
+    model = MTNet(robot_hand, tiny_config(proximity_head=True))
+    s = robot_hand.n_sensors
+    feats, maps = model.encode_frames(frames, touch=True)
+    assert feats.shape[1] == plain.encode_frames(frames).shape[1] + s
+    assert torch.equal(model.touch_evidence(feats), maps.amax(dim=(2, 3)))
+    closeness = model.proximity(feats)
+    assert closeness.shape == (2, s)
+    closeness.sum().backward()
+    touch_grad = model.touch_head.weight.grad
+    assert model.proximity_head.weight.grad.abs().sum() > 0 and (touch_grad is None or touch_grad.abs().sum() == 0)
+    assert model.visual(_frames(2, k=model.config.k)).shape == (2, model.config.feature_dim)
+
+
+def test_runs_carry_closeness_to_the_proximity_loss(small_dataset):
+    from mtnet.data.windows import WindowDataset
+    from mtnet.train import RunSampler
+
+    ds = WindowDataset(small_dataset, split="train", k=3, threads=1, proximity=True)
+    torch.manual_seed(0)
+    model = MTNet(ds.hand, tiny_config(image_height=ds.height, image_width=ds.width, proximity_head=True))
+    batch = RunSampler(ds, 4, contact_fraction=0.5, seed=0).draw(2)
+    out, forces, contact = forward_runs(model, batch, unaligned=False)
+    assert out.extra["proximity_logits"].shape == out.extra["proximity_target"].shape == (2 * (4 + 3 - 1), ds.n_sensors)
+    cfg = LossConfig(weights={**LossConfig().weights, "proximity": 1.0})
+    terms = mtnet_losses(out, forces, contact, model.taxel_sensor, cfg)
+    assert torch.isfinite(terms["proximity"]) and terms["proximity"] > 0
+
+
 def test_runs_from_a_real_dataset_match_its_windows(small_dataset):
     from mtnet.data.windows import WindowDataset
     from mtnet.train import RunSampler

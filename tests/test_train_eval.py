@@ -217,6 +217,24 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert len(rows) == 1 + 3  # header and one row per step, written once (by rank 0)
 
 
+def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_path):
+    from mtnet.diagnose import diagnose_paths, paths_table
+
+    torch.set_num_threads(1)
+    cfg = tiny_config()
+    cfg.model.proximity_head = True
+    cfg.loss.weights["proximity"] = 1.0
+    run = train(small_dataset, tmp_path / "prox", cfg, progress=False)
+    rows = (run / "losses.csv").read_text().strip().splitlines()
+    last = dict(zip(rows[0].split(","), rows[-1].split(",")))
+    assert float(last["proximity"]) > 0
+    assert load_checkpoint(run)[0].proximity_head is not None
+    result = diagnose_paths(run, small_dataset, split="train", episodes=2, progress=False)
+    prox = result["proximity"]
+    assert 0.0 <= prox["mae"] <= 1.0 and (prox["auroc"] is None or 0.0 <= prox["auroc"] <= 1.0)
+    assert "Closeness of the last frame" in paths_table(result)
+
+
 def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     from mtnet.diagnose import PATHS, diagnose_paths, paths_table
 
@@ -232,6 +250,9 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     ev = result["touch_evidence"]
     assert ev["auroc"] is None or 0.0 <= ev["auroc"] <= 1.0
     assert [r["logit"] for r in ev["thresholds"]] == [-1.0, 0.0, 1.0, 2.0] and all(0.0 <= r["t_iou"] <= 1.0 for r in ev["thresholds"])
+    assert ev["auroc_touch_vs_near"] is None or 0.0 <= ev["auroc_touch_vs_near"] <= 1.0
+    assert ev["near_sensor_frames"] > 0  # generated episodes bring objects within reach without touching
+    assert result["proximity"] is None  # no proximity head
     assert "mean of q_t" in paths_table(result) and "Touch evidence" in paths_table(result)
     res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
     assert res.returncode == 0, res.stderr

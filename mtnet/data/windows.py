@@ -129,6 +129,11 @@ class WindowDataset(Dataset):
         Also build the coarse per-frame maps of where the hand is touched
         (:mod:`mtnet.data.touch_maps`; robot domain with ``cache=True``);
         :meth:`run` then returns them as ``touch``.
+    proximity:
+        Also compute every frame's per-sensor closeness to the nearest object
+        (:mod:`mtnet.data.proximity`: 1 at contact, 0 at 30 mm or more, NaN
+        where the episode has no object poses); robot domain with
+        ``cache=True``. :meth:`run` then returns it as ``proximity``.
     """
 
     def __init__(
@@ -140,6 +145,7 @@ class WindowDataset(Dataset):
         cache: bool = True,
         threads: int | None = None,
         touch_maps: bool = False,
+        proximity: bool = False,
     ):
         t0 = time.perf_counter()
         self.root = Path(root)
@@ -155,6 +161,10 @@ class WindowDataset(Dataset):
         if self.touch_maps and (domain != "robot" or not self.cache):
             raise ValueError("touch_maps need domain='robot' and cache=True")
         self._touch = None
+        self.proximity = bool(proximity)
+        if self.proximity and (domain != "robot" or not self.cache):
+            raise ValueError("proximity needs domain='robot' and cache=True")
+        self._proximity = None
         self._threads = max(1, int(threads or min(8, os.cpu_count() or 1)))
 
         self.manifest = fmt.read_manifest(self.root)
@@ -255,6 +265,13 @@ class WindowDataset(Dataset):
             kin = Kinematics(self.hand)
             self._touch = torch.zeros((n_frames, self.n_sensors, *grid_size(h, w)), dtype=torch.uint8)
             touch_np = self._touch.numpy()
+        if self.proximity:
+            from mtnet.data.proximity import closeness, episode_clearance
+            from mtnet.hand.kinematics import Kinematics
+
+            kin = Kinematics(self.hand)
+            self._proximity = torch.full((n_frames, self.n_sensors), float("nan"), dtype=torch.float32)
+            proximity_np = self._proximity.numpy()
 
         def load_source(i: int) -> None:
             src = self._sources[i]
@@ -268,6 +285,10 @@ class WindowDataset(Dataset):
                 else:
                     touch_np[rows] = episode_touch_maps(
                         kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
+            if self.proximity and "object_pose" not in ep.meta.get("missing", ()):
+                # an imported recording has no object poses: its rows stay NaN (unknown)
+                clearance = episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"])
+                proximity_np[src.offset : src.offset + src.n_frames] = closeness(clearance)
             if same:
                 forces_np[src.offset : src.offset + src.n_frames] = ep.forces
                 contact_np[src.offset : src.offset + src.n_frames] = ep.contact
@@ -511,6 +532,8 @@ class WindowDataset(Dataset):
         }
         if self._touch is not None:  # per frame, like ``frames``
             out["touch"] = self._touch[first_end - self.k + 1 : first_end + length].clone()
+        if self._proximity is not None:  # per frame too
+            out["proximity"] = self._proximity[first_end - self.k + 1 : first_end + length].clone()
         return out
 
     @property

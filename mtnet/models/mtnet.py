@@ -44,6 +44,9 @@ class MTNetConfig:
     blocks_per_stage: int | tuple[int, ...] = 1  # one count for every stage, or one per stage
     spatial_channels: int = 16  # per-frame feature: a 4 x 5 grid of this many channels (0: global pooling)
     touch_map_top_down: bool = False  # the last stage's map, upsampled, added to the one the touch maps read
+    # per-sensor closeness maps beside the touch maps (how near each pad is to
+    # an object, trained by the ``proximity`` loss; docs/model.md, run 36)
+    proximity_head: bool = False
     feature_dim: int = 128
     latent_dim: int = 32
     tactile_hidden: tuple[int, ...] = (64, 128)
@@ -232,7 +235,12 @@ class MTNet(nn.Module):
         # far faster than from a global label); each map's maximum joins the
         # frame's features as that sensor's touch evidence.
         self.touch_head = nn.Conv2d(self.frame_encoder.map_channels, self.n_sensors, 1)
-        c = self.frame_encoder.out_dim + self.n_sensors
+        # Optional closeness maps, read the same way: each map's maximum is how
+        # near that sensor is to an object (1 at contact, 0 at 30 mm or more).
+        # A graded target where the touch maps' is binary: an object parked a
+        # few mm off a pad is "nearly", not just "not touching".
+        self.proximity_head = nn.Conv2d(self.frame_encoder.map_channels, self.n_sensors, 1) if cfg.proximity_head else None
+        c = self.frame_encoder.out_dim + self.n_sensors * (2 if cfg.proximity_head else 1)
         # temporal fusion: the K features in order plus the last frame's change
         self.temporal = mlp([(cfg.k + 1) * c, 2 * d, d])
         self.tactile_encoder = TactileEncoder(cfg.tactile_hidden, d, cfg.taxel_frequencies)
@@ -254,19 +262,33 @@ class MTNet(nn.Module):
     # ------------------------------------------------------------ pathways
     def encode_frames(self, frames: torch.Tensor, touch: bool = False):
         """(B, 3, H, W) uint8 or float in [0, 1] -> per-frame features (B, C);
-        with ``touch`` also the per-sensor touch-map logits (B, S, H/8, W/8)."""
+        with ``touch`` also the per-sensor touch-map logits (B, S, H/8, W/8).
+
+        The features end with the closeness maps' maxima (with a proximity
+        head) and then the touch maps' maxima, S each."""
         if frames.dtype == torch.uint8:
             frames = frames.float() / 255.0
         x = (frames - self.pixel_mean) / self.pixel_std
         feats, fmap = self.frame_encoder(x, with_map=True)
         maps = self.touch_head(fmap)  # (B, S, H/8, W/8) logits
-        feats = torch.cat([feats, maps.amax(dim=(2, 3))], dim=1)
+        parts = [feats]
+        if self.proximity_head is not None:
+            parts.append(self.proximity_head(fmap).amax(dim=(2, 3)))
+        feats = torch.cat([*parts, maps.amax(dim=(2, 3))], dim=1)
         return (feats, maps) if touch else feats
 
     def touch_evidence(self, features: torch.Tensor) -> torch.Tensor:
         """Per-frame features (..., C) -> the per-sensor touch evidence (..., S):
         the touch maps' maximum logits, which :meth:`encode_frames` appends last."""
         return features[..., -self.n_sensors :]
+
+    def proximity(self, features: torch.Tensor) -> torch.Tensor:
+        """Per-frame features (..., C) -> the per-sensor closeness logits (..., S)
+        of the proximity head (sigmoid: 1 at contact, 0 at 30 mm or more)."""
+        if self.proximity_head is None:
+            raise ValueError("this model has no proximity head (MTNetConfig.proximity_head)")
+        s = self.n_sensors
+        return features[..., -2 * s : -s]
 
     def fuse(self, features: torch.Tensor) -> torch.Tensor:
         """(B, K, C) per-frame features, oldest first -> Z_v (B, D)."""
