@@ -49,7 +49,7 @@ PATHS = {
 def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: int | None = 100, seed: int = 0, progress: bool = True) -> dict:
     from tqdm import tqdm
 
-    from mtnet.data.proximity import closeness, episode_clearance
+    from mtnet.data.proximity import episode_closeness
     from mtnet.hand.kinematics import Kinematics
     from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, auroc, sensor_contact
     from mtnet.predict import Predictor, preprocess
@@ -89,13 +89,9 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         evidence.append(ev.ravel())
         hit = sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]).ravel()
         touched.append(hit)
-        if "object_pose" in ep.meta.get("missing", ()):  # an imported recording: no gap to compute
-            near.append(np.zeros_like(hit))
-            true_closeness.append(np.full(hit.shape, np.nan))
-        else:
-            c = closeness(episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"]))[k - 1 :].ravel()
-            near.append(~hit & (c > 0))
-            true_closeness.append(c)
+        c = episode_closeness(kin, ep)[k - 1 :].ravel()  # NaN for an imported recording: never near
+        near.append(~hit & (c > 0))
+        true_closeness.append(c)
         if proximity_head:
             predicted_closeness.append(model.proximity(feats[k - 1 :]).numpy().ravel())
         means["prior"].append(out.prior.mean)

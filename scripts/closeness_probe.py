@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from mtnet.data import format as fmt
-from mtnet.data.proximity import closeness, episode_clearance
+from mtnet.data.proximity import episode_closeness
 from mtnet.hand.kinematics import Kinematics
 from mtnet.metrics import auroc
 from mtnet.predict import Predictor, preprocess
@@ -37,7 +37,7 @@ def features_and_targets(predictor: Predictor, data: Path, episodes: list[dict],
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
         with torch.no_grad():
             feats.append(predictor.features(preprocess(ep.frames, predictor.height, predictor.width)).numpy())
-        targets.append(closeness(episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"])))
+        targets.append(episode_closeness(kin, ep))
         touched.append(ep.contact)
     return np.concatenate(feats), np.concatenate(targets), np.concatenate(touched)
 

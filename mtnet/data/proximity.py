@@ -63,3 +63,11 @@ def episode_clearance(kin: Kinematics, joints: np.ndarray, hand_pose: np.ndarray
 def closeness(clearance: np.ndarray | float) -> np.ndarray:
     """Clearance (metres) -> the training target: 1 at contact, 0 at REACH or beyond."""
     return np.clip(1.0 - np.asarray(clearance, dtype=np.float32) / REACH, 0.0, 1.0)
+
+
+def episode_closeness(kin: Kinematics, ep) -> np.ndarray:
+    """(T, S) float32 closeness of a VT episode as read (:class:`mtnet.data.format.Episode`);
+    NaN throughout for an imported recording, which stores no object poses."""
+    if "object_pose" in ep.meta.get("missing", ()):
+        return np.full((ep.n_frames, kin.hand.n_sensors), np.nan, dtype=np.float32)
+    return closeness(episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"]))

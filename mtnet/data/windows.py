@@ -258,18 +258,18 @@ class WindowDataset(Dataset):
         self._contact = torch.empty((n_targets, self.n_sensors), dtype=torch.float32)
         frames_np, forces_np, contact_np = self._frames.numpy(), self._forces.numpy(), self._contact.numpy()
         pairs: dict[int, np.ndarray] = {}
-        if self.touch_maps:
-            from mtnet.data.touch_maps import UNKNOWN, episode_touch_maps, grid_size
+        if self.touch_maps or self.proximity:  # both pose the hand's taxels frame by frame
             from mtnet.hand.kinematics import Kinematics
 
             kin = Kinematics(self.hand)
+        if self.touch_maps:
+            from mtnet.data.touch_maps import UNKNOWN, episode_touch_maps, grid_size
+
             self._touch = torch.zeros((n_frames, self.n_sensors, *grid_size(h, w)), dtype=torch.uint8)
             touch_np = self._touch.numpy()
         if self.proximity:
-            from mtnet.data.proximity import closeness, episode_clearance
-            from mtnet.hand.kinematics import Kinematics
+            from mtnet.data.proximity import episode_closeness
 
-            kin = Kinematics(self.hand)
             self._proximity = torch.full((n_frames, self.n_sensors), float("nan"), dtype=torch.float32)
             proximity_np = self._proximity.numpy()
 
@@ -285,10 +285,8 @@ class WindowDataset(Dataset):
                 else:
                     touch_np[rows] = episode_touch_maps(
                         kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
-            if self.proximity and "object_pose" not in ep.meta.get("missing", ()):
-                # an imported recording has no object poses: its rows stay NaN (unknown)
-                clearance = episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"])
-                proximity_np[src.offset : src.offset + src.n_frames] = closeness(clearance)
+            if self.proximity:
+                proximity_np[src.offset : src.offset + src.n_frames] = episode_closeness(kin, ep)
             if same:
                 forces_np[src.offset : src.offset + src.n_frames] = ep.forces
                 contact_np[src.offset : src.offset + src.n_frames] = ep.contact
