@@ -110,6 +110,23 @@ def wait_ready(proc, url: str, timeout: float = 300.0) -> None:
     raise RuntimeError("the server did not become ready")
 
 
+def bench_dataset(data: str | None, episodes: int, tmp: Path, tag: str, seed: int = 0) -> tuple[Path, float | None]:
+    """``data``, or (without it) ``episodes`` VT episodes generated into
+    ``tmp`` first; returns the dataset and the generation time (not part of
+    any figure), None when it was given."""
+    if data is not None:
+        return Path(data), None
+    import sys
+
+    from mtnet.data.generate import GenerateConfig, generate
+
+    root = tmp / "dataset"
+    print(f"[{tag}] generating {episodes} VT episodes into {root} (not timed) ...", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    generate(root, GenerateConfig(episodes=episodes, hand_sequences=0, seed=seed), workers=cores(), progress=sys.stderr.isatty())
+    return root, time.perf_counter() - t0
+
+
 def now() -> str:
     return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
 
@@ -153,7 +170,7 @@ def dir_size(root: Path) -> int:
 # ------------------------------------------------------------------ the document
 DOC_HEAD = """# Benchmarks
 
-Measured by `python -m benchmarks [generate|render|loader|model|server|viewer|all]` (or `make bench`);
+Measured by `python -m benchmarks [generate|render|loader|train|model|server|viewer|all]` (or `make bench`);
 every section below is rewritten by the run that measured it, with its date,
 machine and the load average around it (other work on the machine slows the
 figures down). Figures are medians over repeated runs, with the range.
@@ -171,7 +188,7 @@ def write_doc(results: list[Result], path: Path = DOC) -> Path:
             sections[m.group(1)] = m.group(0)
     for r in results:
         sections[r.key] = f"<!-- bench:{r.key} -->\n{r.markdown()}<!-- /bench:{r.key} -->\n"
-    order = ["generate", "generate-quick", "render", "loader"]
+    order = ["generate", "generate-quick", "render", "loader", "train"]
     keys = [k for k in order if k in sections] + sorted(k for k in sections if k not in order)
     text = DOC_HEAD + "".join("\n" + sections[k] for k in keys)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-"""``python -m benchmarks [generate|render|loader|model|server|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
+"""``python -m benchmarks [generate|render|loader|train|model|server|viewer|all] [options]``: run, print, write docs/benchmarks.md."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ from benchmarks import DOC, write_doc
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
-    p.add_argument("which", nargs="?", default="all", choices=["generate", "render", "loader", "model", "server", "viewer", "all"])
+    p.add_argument("which", nargs="?", default="all", choices=["generate", "render", "loader", "train", "model", "server", "viewer", "all"])
     p.add_argument("--quick", action="store_true", help="generate: a tenth of the default episodes and sequences (200 + 10 instead of 2,000 + 100), and extrapolate the full time")
-    p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5)")
+    p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5; train: 15 steps)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
     p.add_argument("--keep", metavar="DIR", default=None, help="generate: keep the (last) generated dataset in DIR, e.g. for `loader --data DIR`")
-    p.add_argument("--data", metavar="DIR", default=None, help="loader: use this dataset instead of generating one")
-    p.add_argument("--episodes", type=int, default=100, help="loader: episodes to generate when --data is not given (default 100)")
+    p.add_argument("--data", metavar="DIR", default=None, help="loader, train: use this dataset instead of generating one")
+    p.add_argument("--episodes", type=int, default=100, help="loader, train: episodes to generate when --data is not given (default 100)")
     p.add_argument("--checkpoint", metavar="RUN", default=None, help="model: the checkpoint to time (default: the shipped demo model)")
     p.add_argument("--soak", type=float, default=None, help="server: seconds of the memory soak, 0 for none (default 600; 20 with --quick)")
     p.add_argument("--no-write", action="store_true", help=f"print only; do not update {DOC.relative_to(DOC.parent.parent)}")
@@ -44,6 +44,13 @@ def main(argv: list[str] | None = None) -> int:
         if data is None and args.which == "all" and args.keep:
             data = args.keep  # measure the loader on the dataset just generated
         results.append(bench_loader.run(data=data, episodes=args.episodes, repeats=args.repeats or 5))
+        print(results[-1].markdown(), flush=True)
+        if not args.no_write:
+            write_doc(results[-1:])
+    if args.which in ("train", "all"):
+        from benchmarks import bench_train
+
+        results.append(bench_train.run(data=args.data or args.keep, episodes=args.episodes, repeats=args.repeats or 15))
         print(results[-1].markdown(), flush=True)
         if not args.no_write:
             write_doc(results[-1:])

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks import Result, cores, human_bytes, load, machine, median, now, spread
+from benchmarks import Result, bench_dataset, cores, human_bytes, load, machine, median, now, spread
 
 BATCH = 32
 K = 5
@@ -95,17 +95,7 @@ def _epoch(ds, seed: int) -> tuple[float, int]:
 def run(data: str | None = None, episodes: int = 100, repeats: int = 5, train_steps: int = 3, seed: int = 0) -> Result:
     torch.set_num_threads(cores())
     with tempfile.TemporaryDirectory(prefix="mtnet-bench-loader-") as tmp:
-        generated = None
-        if data is None:
-            from mtnet.data.generate import GenerateConfig, generate
-
-            root = Path(tmp) / "dataset"
-            print(f"[loader] generating {episodes} VT episodes into {root} (not timed) ...", file=sys.stderr, flush=True)
-            t0 = time.perf_counter()
-            generate(root, GenerateConfig(episodes=episodes, hand_sequences=0, seed=seed), workers=cores(), progress=sys.stderr.isatty())
-            generated = time.perf_counter() - t0
-        else:
-            root = Path(data)
+        root, generated = bench_dataset(data, episodes, Path(tmp), "loader", seed)
         return _measure(root, repeats, train_steps, generated, data is None)
 
 
@@ -169,7 +159,7 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
         ["ratio run sampler / training", f"{median(sampling) / median(train):.0f}x"],
     ]
     notes = [
-        "Training is the real `--preset demo` step (`mtnet/train.py`): 4 runs of 12 consecutive windows, every frame encoded once, all eleven losses, backward, AdamW, EMA update.",
+        f"Training is the `--preset demo` step (`mtnet/train.py`): {per_step} windows a step in runs of consecutive windows, every frame encoded once, all eleven losses (no touch maps: `benchmarks/bench_train.py` times the shipped model's exact step), backward, AdamW, EMA update.",
         f"Same process, torch threads = {info['torch_threads']} ({info['cores']} cores); the first-epoch runs after the first read the files from the page cache.",
         f"Training: {repeats} repeats of {train_steps} steps after 2 warm-up steps; loader: {repeats} full warm epochs.",
     ]

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from mtnet.losses import LossConfig, mtnet_losses
-from mtnet.models.mtnet import MTNet, MTNetOutput
+from mtnet.models.mtnet import MTNet, MTNetOutput, fourier_features
 from mtnet.train import forward_runs, run_windows
 
 torch.set_num_threads(1)  # the CPU is shared: keep the tests light
@@ -212,6 +212,41 @@ def test_gating_follows_the_taxels_sensor_in_a_full_pass(small_hand):
     ts = small_hand.taxel_sensor
     assert out.forces_visual[:, ts == 1].abs().max().item() == 0.0
     assert out.forces_visual[:, ts == 0].abs().max().item() > 0.0
+
+
+# ----------------------------------------------------------------------------- tactile pathway
+def test_tactile_encoder_on_loaded_taxels_equals_running_every_taxel(robot_hand):
+    """The PointNet runs its MLP on the loaded taxels only; the pooled vector,
+    the output and every gradient must be those of running all 1,140."""
+    torch.manual_seed(0)
+    model = MTNet(robot_hand, tiny_config()).double()
+    enc, coords = model.tactile_encoder, model.taxel_coords.double()
+    with torch.no_grad():  # half the channels negative on every taxel: max pooling's floor matters
+        enc.point[-2].bias[::2] = -6.0
+    n = robot_hand.n_taxels
+    g = torch.Generator().manual_seed(1)
+    forces = torch.zeros(4, n, 3, dtype=torch.float64)
+    # window 0 carries no load at all; window 1 loads every taxel; window 2 one taxel, lightly
+    forces[1] = torch.randn(n, 3, generator=g, dtype=torch.float64)
+    forces[2, 17] = torch.tensor([1e-4, 0.0, 0.0])
+    # window 3: a touch's worth, 40 taxels
+    picked = torch.randperm(n, generator=g)[:40]
+    forces[3, picked] = torch.randn(40, 3, generator=g, dtype=torch.float64) * 2
+    weight = torch.randn(4, enc.out[-1].out_features, generator=g, dtype=torch.float64)
+    results = []
+    for run in (enc.forward, enc.forward_every_taxel):
+        enc.zero_grad()
+        out = run(coords, forces)
+        (out * weight).sum().backward()
+        results.append((out.detach(), [p.grad.clone() for p in enc.parameters()]))
+    (sparse, sparse_grads), (dense, dense_grads) = results
+    torch.testing.assert_close(sparse, dense, rtol=1e-12, atol=1e-12)
+    for a, b in zip(sparse_grads, dense_grads):
+        torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
+    assert all(b.abs().max() > 0 for b in dense_grads)
+    # the fully loaded window's max pooling has negative channels; the others take the unloaded taxels' 0
+    h = enc.point(torch.cat([fourier_features(coords, enc.frequencies), forces[1], forces[1].norm(dim=-1, keepdim=True)], dim=-1))
+    assert ((h * torch.tanh(forces[1].norm(dim=-1, keepdim=True) / 0.4)).max(dim=0).values < 0).any()
 
 
 # ----------------------------------------------------------------------------- momentum pathway

@@ -139,6 +139,12 @@ class TactileEncoder(nn.Module):
     mean pooling: otherwise the untouched taxels' coordinate features swamp
     the pooled vector and the encoder learns very slowly. Coordinates enter
     as Fourier features; forces scaled by the 0.05 N contact threshold.
+
+    An unloaded taxel's gated feature is exactly zero, so the shared MLP runs
+    on the loaded taxels alone (about 2 % of a training batch's) and the
+    pooling adds the zero the unloaded ones would give: the same pooled
+    vector and gradients as running every taxel, up to the order of float
+    sums, for a fraction of the work (docs/benchmarks.md, "Training step").
     """
 
     def __init__(self, hidden: tuple[int, ...], out_dim: int, frequencies: int):
@@ -149,10 +155,30 @@ class TactileEncoder(nn.Module):
 
     def forward(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
         """coords (N, 3) normalised; forces (B, N, 3) in units of 0.05 N."""
+        b = forces.shape[0]
+        mag = forces.norm(dim=-1, keepdim=True)
+        gate = torch.tanh(mag / 0.4)  # 0.4 x 0.05 N = 0.02 N
+        loaded = gate[..., 0] > 0  # (B, N)
+        window, taxel = loaded.nonzero(as_tuple=True)
+        x = torch.cat([fourier_features(coords, self.frequencies)[taxel], forces[window, taxel], mag[window, taxel]], dim=-1)
+        h = self.point(x) * gate[window, taxel]  # (P, C): the loaded taxels' gated features
+        width = h.shape[-1]
+        # the max over a window's taxels: a window with any unloaded taxel has a 0 among them
+        floor = torch.zeros(b, 1, dtype=h.dtype, device=h.device).masked_fill(loaded.all(dim=1, keepdim=True), float("-inf"))
+        rows = window[:, None].expand(-1, width)
+        top = floor.expand(b, width).scatter_reduce(0, rows, h, reduce="amax", include_self=True)
+        total = h.new_zeros(b, width).index_add(0, window, h)
+        pooled = torch.cat([top, total / (gate.sum(dim=1) + 1.0)], dim=-1)
+        return self.out(pooled)
+
+    def forward_every_taxel(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
+        """The same encoder run on every taxel, loaded or not: the plain
+        formulation :meth:`forward` must equal (tests/test_model.py) and is
+        timed against (``python -m benchmarks train``)."""
         b, n, _ = forces.shape
         mag = forces.norm(dim=-1, keepdim=True)
         x = torch.cat([fourier_features(coords, self.frequencies).expand(b, n, -1), forces, mag], dim=-1)
-        gate = torch.tanh(mag / 0.4)  # 0.4 x 0.05 N = 0.02 N
+        gate = torch.tanh(mag / 0.4)
         h = self.point(x) * gate
         pooled = torch.cat([h.max(dim=1).values, h.sum(dim=1) / (gate.sum(dim=1) + 1.0)], dim=-1)
         return self.out(pooled)
