@@ -12,6 +12,7 @@ import os
 import platform
 import re
 import statistics
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,8 +117,6 @@ def bench_dataset(data: str | None, episodes: int, tmp: Path, tag: str, seed: in
     any figure), None when it was given."""
     if data is not None:
         return Path(data), None
-    import sys
-
     from mtnet.data.generate import GenerateConfig, generate
 
     root = tmp / "dataset"

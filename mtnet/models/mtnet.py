@@ -144,7 +144,7 @@ class TactileEncoder(nn.Module):
     on the loaded taxels alone (about 2 % of a training batch's) and the
     pooling adds the zero the unloaded ones would give: the same pooled
     vector and gradients as running every taxel, up to the order of float
-    sums, for a fraction of the work (docs/benchmarks.md, "Training step").
+    sums, for a fraction of the work (docs/benchmarks.md, "Demo training step").
     """
 
     def __init__(self, hidden: tuple[int, ...], out_dim: int, frequencies: int):
@@ -156,8 +156,7 @@ class TactileEncoder(nn.Module):
     def forward(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
         """coords (N, 3) normalised; forces (B, N, 3) in units of 0.05 N."""
         b = forces.shape[0]
-        mag = forces.norm(dim=-1, keepdim=True)
-        gate = torch.tanh(mag / 0.4)  # 0.4 x 0.05 N = 0.02 N
+        mag, gate = self._gate(forces)
         loaded = gate[..., 0] > 0  # (B, N)
         window, taxel = loaded.nonzero(as_tuple=True)
         x = torch.cat([fourier_features(coords, self.frequencies)[taxel], forces[window, taxel], mag[window, taxel]], dim=-1)
@@ -171,14 +170,19 @@ class TactileEncoder(nn.Module):
         pooled = torch.cat([top, total / (gate.sum(dim=1) + 1.0)], dim=-1)
         return self.out(pooled)
 
+    @staticmethod
+    def _gate(forces: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each taxel's force magnitude and gate, (B, N, 1) each."""
+        mag = forces.norm(dim=-1, keepdim=True)
+        return mag, torch.tanh(mag / 0.4)  # 0.4 x 0.05 N = 0.02 N
+
     def forward_every_taxel(self, coords: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
         """The same encoder run on every taxel, loaded or not: the plain
         formulation :meth:`forward` must equal (tests/test_model.py) and is
         timed against (``python -m benchmarks train``)."""
         b, n, _ = forces.shape
-        mag = forces.norm(dim=-1, keepdim=True)
+        mag, gate = self._gate(forces)
         x = torch.cat([fourier_features(coords, self.frequencies).expand(b, n, -1), forces, mag], dim=-1)
-        gate = torch.tanh(mag / 0.4)
         h = self.point(x) * gate
         pooled = torch.cat([h.max(dim=1).values, h.sum(dim=1) / (gate.sum(dim=1) + 1.0)], dim=-1)
         return self.out(pooled)
