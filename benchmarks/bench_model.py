@@ -10,8 +10,9 @@ Measured side by side in one run, on the same loaded model:
   ``torch.utils.flop_counter``) against the machine's measured float32
   matrix-multiply peak, so the latencies can be read as a share of what the
   cores could do;
-* a training step of the demo preset, and from it the time of one epoch
-  (every train window once);
+* with ``--data``, the training step of the shipped model's command
+  (``benchmarks/bench_train.py``'s, touch maps included), and from it the
+  time of one epoch (every train window once);
 * what the encoder's first stage costs, timed call by call in turn with the
   model itself: a model of the same config with the other choice of first
   stage (without the full-resolution stage, or with one) and, when a stage
@@ -181,7 +182,7 @@ def fast_agreement(data: str, eager, fast, episodes: int = 20) -> dict:
             "states_changed": changed, "states": states, "largest_force_difference": largest}
 
 
-def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 3) -> Result:
+def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 300, data: str | None = None, train_steps: int = 9) -> Result:
     from mtnet.predict import Predictor, native_bfloat16
 
     torch.set_num_threads(cores())
@@ -234,14 +235,22 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
 
         epoch_row = agreement = None
         if data is not None:
-            from benchmarks.bench_loader import training_rate
-            from mtnet.data.windows import WindowDataset
+            from benchmarks.bench_train import shipped_step
 
-            print("[model] timing the demo training step ...", file=sys.stderr, flush=True)
-            ds = WindowDataset(data, split="train", k=k)
-            rates, _, per_step = training_rate(ds, repeats=3, steps=train_steps)
-            epoch_s = len(ds) / median(rates)
-            epoch_row = ["training epoch (demo preset, every train window once)", f"{epoch_s / 60:.1f} min ({len(ds):,} windows at {median(rates):.1f} windows/s, {per_step} per step)"]
+            print("[model] timing the shipped model's training step ...", file=sys.stderr, flush=True)
+            step, _, sampler, cfg, ds = shipped_step(data)
+            batches = [sampler.draw(cfg.runs_per_batch) for _ in range(4)]
+            per_step = cfg.runs_per_batch * cfg.run_length
+            step_s = []
+            for i in range(train_steps + 2):  # two warm-up steps
+                t0 = time.perf_counter()
+                step(batches[i % len(batches)])
+                step_s.append(time.perf_counter() - t0)
+            step_s = step_s[2:]
+            epoch_s = len(ds) / per_step * median(step_s)
+            epoch_row = ["training epoch (the shipped model's command, `--preset demo --ablate no_distribution`; every train window once)",
+                         f"{epoch_s / 60:.1f} min ({len(ds):,} windows, {per_step} a step, {median(step_s):.3f} s a step, median of {len(step_s)}); the preset's {cfg.steps:,} steps: {cfg.steps * median(step_s) / 60:.1f} min"]
+            del step, sampler, ds, batches
             print("[model] streaming test episodes through the eager and the fast predictor ...", file=sys.stderr, flush=True)
             agreement = fast_agreement(data, predictor, fast)
     info["load_after"] = load()

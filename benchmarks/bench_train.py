@@ -29,20 +29,37 @@ import torch
 from benchmarks import Result, bench_dataset, cores, load, machine, median, now, spread
 
 
-def _step_fn(model, loss_cfg, optimiser, grad_clip: float):
-    from mtnet.train import LossPass
+def shipped_step(root):
+    """The training step of the shipped model's command (``mtnet train --preset
+    demo --ablate no_distribution``) on ``root``'s train split: every frame of a
+    run encoded once, touch maps, the active losses, backward, gradient
+    clipping, AdamW, the EMA update, as ``mtnet/train.py`` runs them.
 
-    step_pass = LossPass(model, loss_cfg)
+    Returns ``(step, model, sampler, cfg, ds)``; ``step(batch)`` runs one step
+    on a batch drawn by ``sampler.draw(cfg.runs_per_batch)``."""
+    from mtnet.data.windows import WindowDataset
+    from mtnet.models.mtnet import MTNet
+    from mtnet.train import LossPass, RunSampler, preset
+
+    cfg = preset("demo")
+    cfg.loss.ablate = "no_distribution"
+    ds = WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+    torch.manual_seed(cfg.seed)
+    model = MTNet(ds.hand, cfg.model)
+    model.train()
+    optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sampler = RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, cfg.seed)
+    step_pass = LossPass(model, cfg.loss)
 
     def step(batch):
         terms = step_pass(batch)
         optimiser.zero_grad(set_to_none=True)
         terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optimiser.step()
         model.update_momentum()
 
-    return step
+    return step, model, sampler, cfg, ds
 
 
 def _use(model, every_taxel: bool) -> None:
@@ -61,20 +78,11 @@ def run(data: str | None = None, episodes: int = 100, repeats: int = 15, seed: i
 
 
 def _measure(root: Path, repeats: int, generated: float | None) -> Result:
-    from mtnet.data.windows import WindowDataset
-    from mtnet.models.mtnet import CONTACT_THRESHOLD, MTNet
-    from mtnet.train import RunSampler, preset
+    from mtnet.models.mtnet import CONTACT_THRESHOLD
 
     info = machine()
     date = now()
-    cfg = preset("demo")
-    cfg.loss.ablate = "no_distribution"
-    ds = WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
-    torch.manual_seed(cfg.seed)
-    model = MTNet(ds.hand, cfg.model)
-    model.train()
-    optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sampler = RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, cfg.seed)
+    step, model, sampler, cfg, ds = shipped_step(root)
     batches = [sampler.draw(cfg.runs_per_batch) for _ in range(6)]
     forces = [b["forces"].flatten(0, 1) / CONTACT_THRESHOLD for b in batches]
     loaded = [float((f.norm(dim=-1) > 0).float().mean()) for f in forces]
@@ -98,7 +106,6 @@ def _measure(root: Path, repeats: int, generated: float | None) -> Result:
     print(f"[train] tactile pathway: {median(tactile['loaded taxels']) * 1e3:.1f} ms against {median(tactile['every taxel']) * 1e3:.1f} ms", file=sys.stderr, flush=True)
 
     # 2. the whole step, step by step in turn
-    step = _step_fn(model, cfg.loss, optimiser, cfg.grad_clip)
     steps: dict[str, list[float]] = {name: [] for name in variants}
     for r in range(repeats + 2):
         for name, every in variants.items():
