@@ -2,15 +2,16 @@
 
 Measured in one run, on the same cores:
 
-* loader, warm: windows per second of ``WindowDataset(split="train", k=5)``
+* loader, warm: windows per second of ``WindowDataset(split="train", k=5,
+  touch_maps=True)`` (as the shipped model's command loads it)
   through ``DataLoader(batch_size=32, shuffle=True, num_workers=0)`` once the
   dataset is in memory (full epochs);
 * loader, first epoch: the time from constructing the dataset (reading and
   decompressing every file) to the end of the first epoch;
 * the run sampler: windows per second of the batches ``mtnet train``
   actually draws (runs of consecutive windows, ``mtnet/train.py``);
-* training: windows per second of the real demo-preset MTNet training step
-  on those batches;
+* training: windows per second of the shipped model's training step
+  (``bench_train.shipped_step``) on those batches;
 * the ratios loader / training and run sampler / training (goal: >= 10x, so
   loading never limits training).
 
@@ -36,31 +37,16 @@ GOAL_RATIO = 10.0
 
 # ------------------------------------------------------------------ what training consumes
 def training_rate(ds, repeats: int, steps: int, warmup: int = 2) -> tuple[list[float], list[float], int]:
-    """The real demo-preset MTNet training step (runs of windows, all eleven
-    losses, backward, AdamW, EMA update) on the dataset's own batches.
+    """The shipped model's training step (``bench_train.shipped_step``: runs of
+    windows, touch maps, the active losses, backward, clipping, AdamW, EMA
+    update) on the dataset's own batches.
 
     Returns windows per second of training and of the run sampler that feeds
     it, one figure per repeat, and the windows per step."""
-    from mtnet.losses import mtnet_losses
-    from mtnet.models.mtnet import MTNet
-    from mtnet.train import RunSampler, forward_runs, preset
+    from benchmarks.bench_train import shipped_step
 
-    cfg = preset("demo")
-    torch.manual_seed(0)
-    model = MTNet(ds.hand, cfg.model)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
-    sampler = RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, seed=0)
+    step, _, sampler, cfg, _ = shipped_step(None, ds=ds)
     per_step = cfg.runs_per_batch * cfg.run_length
-    model.train()
-
-    def step(batch):
-        out, forces, contact = forward_runs(model, batch, unaligned=False)
-        loss = mtnet_losses(out, forces, contact, model.taxel_sensor, cfg.loss)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        model.update_momentum()
-
     batches = [sampler.draw(cfg.runs_per_batch) for _ in range(4)]
     for i in range(warmup):
         step(batches[i % len(batches)])
@@ -113,7 +99,7 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
     for r in range(max(3, repeats // 2 + 1)):
         del ds
         t0 = time.perf_counter()
-        ds = WindowDataset(root, split="train", k=K)
+        ds = WindowDataset(root, split="train", k=K, touch_maps=True)  # as the shipped command loads it
         loads.append(time.perf_counter() - t0)
         _epoch(ds, seed=r)
         first.append(time.perf_counter() - t0)
@@ -154,12 +140,12 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
         ["loader, warm (DataLoader batch 32, shuffle, num_workers=0)", spread(warm, "{:.0f}") + " windows/s"],
         ["indexing only (`ds[i]`, random order, no collate)", spread(index_rates, "{:.0f}") + " windows/s"],
         ["run sampler (what `mtnet train` draws its batches with)", spread(sampling, "{:.0f}") + " windows/s"],
-        [f"demo training step (MTNet, eleven losses, AdamW; {per_step} windows per step)", spread(train, "{:.1f}") + f" windows/s ({per_step / median(train):.2f} s per step)"],
+        [f"the shipped model's training step ({per_step} windows per step)", spread(train, "{:.1f}") + f" windows/s ({per_step / median(train):.2f} s per step)"],
         ["ratio loader / training", f"{ratio:.0f}x (worst/best pairing of runs {lo:.0f}x-{hi:.0f}x): {verdict} the goal of >= {GOAL_RATIO:.0f}x"],
         ["ratio run sampler / training", f"{median(sampling) / median(train):.0f}x"],
     ]
     notes = [
-        f"Training is the `--preset demo` step (`mtnet/train.py`): {per_step} windows a step in runs of consecutive windows, every frame encoded once, all eleven losses (no touch maps: `benchmarks/bench_train.py` times the shipped model's exact step), backward, AdamW, EMA update.",
+        f"Training is the step of `mtnet train --preset demo --ablate no_distribution`, the shipped model's command (`benchmarks/bench_train.py`'s `shipped_step`): {per_step} windows a step in runs of consecutive windows, every frame encoded once, touch maps, the active losses, backward, gradient clipping, AdamW, EMA update. The dataset is loaded with its touch maps, as that command loads it.",
         f"Same process, torch threads = {info['torch_threads']} ({info['cores']} cores); the first-epoch runs after the first read the files from the page cache.",
         f"Training: {repeats} repeats of {train_steps} steps after 2 warm-up steps; loader: {repeats} full warm epochs.",
     ]

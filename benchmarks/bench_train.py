@@ -29,10 +29,11 @@ import torch
 from benchmarks import Result, bench_dataset, cores, load, machine, median, now, spread
 
 
-def shipped_step(root):
+def shipped_step(root, ds=None):
     """The training step of the shipped model's command (``mtnet train --preset
-    demo --ablate no_distribution``) on ``root``'s train split: every frame of a
-    run encoded once, touch maps, the active losses, backward, gradient
+    demo --ablate no_distribution``) on ``root``'s train split (or on ``ds``, a
+    train-split ``WindowDataset`` with touch maps, already loaded): every frame
+    of a run encoded once, touch maps, the active losses, backward, gradient
     clipping, AdamW, the EMA update, as ``mtnet/train.py`` runs them.
 
     Returns ``(step, model, sampler, cfg, ds)``; ``step(batch)`` runs one step
@@ -43,7 +44,8 @@ def shipped_step(root):
 
     cfg = preset("demo")
     cfg.loss.ablate = "no_distribution"
-    ds = WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+    if ds is None:
+        ds = WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
     torch.manual_seed(cfg.seed)
     model = MTNet(ds.hand, cfg.model)
     model.train()
