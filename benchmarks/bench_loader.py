@@ -45,7 +45,7 @@ def training_rate(ds, repeats: int, steps: int, warmup: int = 2) -> tuple[list[f
     it, one figure per repeat, and the windows per step."""
     from benchmarks.bench_train import shipped_step
 
-    step, _, sampler, cfg, _ = shipped_step(None, ds=ds)
+    step, _, sampler, cfg, _ = shipped_step(ds)
     per_step = cfg.runs_per_batch * cfg.run_length
     batches = [sampler.draw(cfg.runs_per_batch) for _ in range(4)]
     for i in range(warmup):
@@ -122,7 +122,7 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
         index_rates.append(len(idx) / (time.perf_counter() - t0))
 
     # 3. the demo training step, and the run sampler that feeds it
-    print("[loader] timing the demo training step ...", file=sys.stderr, flush=True)
+    print("[loader] timing the shipped model's training step ...", file=sys.stderr, flush=True)
     train, sampling, per_step = training_rate(ds, repeats, train_steps)
     print(f"[loader] training: {median(train):.1f} windows/s", file=sys.stderr, flush=True)
     info["load_after"] = load()

@@ -235,22 +235,18 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
 
         epoch_row = agreement = None
         if data is not None:
-            from benchmarks.bench_train import shipped_step
+            from benchmarks.bench_loader import training_rate
+            from mtnet.data.windows import WindowDataset
+            from mtnet.train import preset
 
             print("[model] timing the shipped model's training step ...", file=sys.stderr, flush=True)
-            step, _, sampler, cfg, ds = shipped_step(data)
-            batches = [sampler.draw(cfg.runs_per_batch) for _ in range(4)]
-            per_step = cfg.runs_per_batch * cfg.run_length
-            step_s = []
-            for i in range(train_steps + 2):  # two warm-up steps
-                t0 = time.perf_counter()
-                step(batches[i % len(batches)])
-                step_s.append(time.perf_counter() - t0)
-            step_s = step_s[2:]
-            epoch_s = len(ds) / per_step * median(step_s)
+            ds = WindowDataset(data, split="train", k=k, touch_maps=True)  # as the shipped command loads it
+            rates, _, per_step = training_rate(ds, repeats=train_steps, steps=1)
+            step_s = per_step / median(rates)
+            epoch_s = len(ds) / per_step * step_s
             epoch_row = ["training epoch (the shipped model's command, `--preset demo --ablate no_distribution`; every train window once)",
-                         f"{epoch_s / 60:.1f} min ({len(ds):,} windows, {per_step} a step, {median(step_s):.3f} s a step, median of {len(step_s)}); the preset's {cfg.steps:,} steps: {cfg.steps * median(step_s) / 60:.1f} min"]
-            del step, sampler, ds, batches
+                         f"{epoch_s / 60:.1f} min ({len(ds):,} windows, {per_step} a step, {step_s:.3f} s a step, median of {train_steps}); the preset's {preset('demo').steps:,} steps: {preset('demo').steps * step_s / 60:.1f} min"]
+            del ds
             print("[model] streaming test episodes through the eager and the fast predictor ...", file=sys.stderr, flush=True)
             agreement = fast_agreement(data, predictor, fast)
     info["load_after"] = load()

@@ -29,23 +29,23 @@ import torch
 from benchmarks import Result, bench_dataset, cores, load, machine, median, now, spread
 
 
-def shipped_step(root, ds=None):
+def shipped_step(data):
     """The training step of the shipped model's command (``mtnet train --preset
-    demo --ablate no_distribution``) on ``root``'s train split (or on ``ds``, a
-    train-split ``WindowDataset`` with touch maps, already loaded): every frame
-    of a run encoded once, touch maps, the active losses, backward, gradient
-    clipping, AdamW, the EMA update, as ``mtnet/train.py`` runs them.
+    demo --ablate no_distribution``) on ``data``, a dataset directory (its
+    train split is loaded with touch maps) or such a ``WindowDataset`` already
+    loaded: every frame of a run encoded once, touch maps, the active losses,
+    backward, gradient clipping, AdamW, the EMA update
+    (``mtnet.train.optimiser_step``, what the training loop runs).
 
     Returns ``(step, model, sampler, cfg, ds)``; ``step(batch)`` runs one step
     on a batch drawn by ``sampler.draw(cfg.runs_per_batch)``."""
     from mtnet.data.windows import WindowDataset
     from mtnet.models.mtnet import MTNet
-    from mtnet.train import LossPass, RunSampler, preset
+    from mtnet.train import LossPass, RunSampler, optimiser_step, preset
 
     cfg = preset("demo")
     cfg.loss.ablate = "no_distribution"
-    if ds is None:
-        ds = WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+    ds = data if isinstance(data, WindowDataset) else WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
     torch.manual_seed(cfg.seed)
     model = MTNet(ds.hand, cfg.model)
     model.train()
@@ -54,12 +54,7 @@ def shipped_step(root, ds=None):
     step_pass = LossPass(model, cfg.loss)
 
     def step(batch):
-        terms = step_pass(batch)
-        optimiser.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optimiser.step()
-        model.update_momentum()
+        optimiser_step(step_pass, model, optimiser, batch, cfg.grad_clip)
 
     return step, model, sampler, cfg, ds
 

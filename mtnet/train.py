@@ -191,6 +191,19 @@ class Distributed:
         return cls(dist.get_rank(), dist.get_world_size())
 
 
+def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float) -> dict[str, torch.Tensor]:
+    """One training step on ``batch``: the loss pass (``step_pass``, a
+    :class:`LossPass`, DDP-wrapped or not), backward, gradient clipping, the
+    optimiser step and the momentum pathway's EMA update; returns the terms."""
+    terms = step_pass(batch)
+    optimiser.zero_grad(set_to_none=True)
+    terms["total"].backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    optimiser.step()
+    model.update_momentum()
+    return terms
+
+
 def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
     """Train on ``data``'s train split into run directory ``out``; return it.
 
@@ -251,12 +264,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     for step in range(start, cfg.steps):
         for group in optimiser.param_groups:
             group["lr"] = lr_at(step, cfg)
-        terms = step_pass(sampler.draw(cfg.runs_per_batch))
-        optimiser.zero_grad(set_to_none=True)
-        terms["total"].backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        optimiser.step()
-        model.update_momentum()
+        terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip)
         if not dist.main:
             continue
         values = {k: float(v.detach()) for k, v in terms.items()}
