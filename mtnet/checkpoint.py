@@ -113,16 +113,23 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     return model, info
 
 
-def save_training_state(out: Path, model, optimiser, sampler, step: int) -> None:
+def save_training_state(out: Path, model, optimiser, sampler, step: int, average=None) -> None:
+    state = {"optimiser": optimiser.state_dict(), "model": model.state_dict()}
+    if average is not None:
+        state["average"] = average.state_dict()
     with atomic_path(out / "state.pt") as tmp:
-        torch.save({"optimiser": optimiser.state_dict(), "model": model.state_dict()}, tmp)
+        torch.save(state, tmp)
     atomic_write_text(out / "state.json", json.dumps({"step": step, "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}))
 
 
-def load_training_state(out: Path, model, optimiser, sampler) -> int:
+def load_training_state(out: Path, model, optimiser, sampler, average=None) -> int:
     state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
     model.load_state_dict(state["model"])
     optimiser.load_state_dict(state["optimiser"])
+    if average is not None:
+        if "average" not in state:
+            raise CheckpointError(f"{out / 'state.pt'}: saved without a weight average, but this run's config asks for one (weight_average); resume with the config it was started with")
+        average.load_state_dict(state["average"])
     meta = json.loads((out / "state.json").read_text())
     sampler.rng.bit_generator.state = meta["sampler_rng"]
     torch.set_rng_state(torch.tensor(meta["torch_rng"], dtype=torch.uint8))

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mtnet.averaging import WeightAverage
 from mtnet.checkpoint import save_checkpoint
 from mtnet.data.augment import AugmentConfig, augment_run
 from mtnet.io import atomic_path
@@ -39,6 +40,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 100
     grad_clip: float = 5.0
+    weight_average: float = 0.0  # decay of an EMA of all weights that the checkpoint holds (mtnet/averaging.py; raw weights in RUN/raw/); 0: off. 0.998 was level on unseen scenes (docs/model.md, run 40)
     seed: int = 0
     val_every: int = 2000  # a validation of the default dataset's 200 val episodes takes ~1-3 min on 2 cores
     checkpoint_every: int = 500
@@ -191,16 +193,19 @@ class Distributed:
         return cls(dist.get_rank(), dist.get_world_size())
 
 
-def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float) -> dict[str, torch.Tensor]:
+def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float, average: WeightAverage | None = None) -> dict[str, torch.Tensor]:
     """One training step on ``batch``: the loss pass (``step_pass``, a
     :class:`LossPass`, DDP-wrapped or not), backward, gradient clipping, the
-    optimiser step and the momentum pathway's EMA update; returns the terms."""
+    optimiser step, the momentum pathway's EMA update and, when given, the
+    weight average's; returns the terms."""
     terms = step_pass(batch)
     optimiser.zero_grad(set_to_none=True)
     terms["total"].backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
     optimiser.step()
     model.update_momentum()
+    if average is not None:
+        average.update(model)
     return terms
 
 
@@ -231,9 +236,11 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     model = MTNet(hand, cfg.model)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
+    # rank 0 alone writes checkpoints, so it alone keeps the average
+    average = WeightAverage(model, cfg.weight_average) if cfg.weight_average and dist.main else None
     start = 0
     if resume and (out / "state.pt").exists():
-        start = load_training_state(out, model, optimiser, sampler)
+        start = load_training_state(out, model, optimiser, sampler, average)
         if not dist.main:  # the saved sampler state is rank 0's
             sampler.rng = np.random.default_rng([cfg.seed, dist.rank, start])
     step_pass = LossPass(model, cfg.loss)
@@ -264,7 +271,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     for step in range(start, cfg.steps):
         for group in optimiser.param_groups:
             group["lr"] = lr_at(step, cfg)
-        terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip)
+        terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip, average)
         if not dist.main:
             continue
         values = {k: float(v.detach()) for k, v in terms.items()}
@@ -283,8 +290,12 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
         if validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
             extra = {"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1), "processes": dist.world}
-            save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
-            save_training_state(out, model, optimiser, sampler, step + 1)
+            if average is None:
+                save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
+            else:  # the run's checkpoint is the average; raw/ keeps the last step's weights
+                save_checkpoint(out, average.model, hand, cfg.to_dict(), extra={**extra, "weights": f"average (decay {cfg.weight_average})"})
+                save_checkpoint(out / "raw", model, hand, cfg.to_dict(), extra={**extra, "weights": "the last step's, not averaged"})
+            save_training_state(out, model, optimiser, sampler, step + 1, average)
         if validate and has_val:
             metrics = _validate(out, data, step + 1, writer)
             bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))

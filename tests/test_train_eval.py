@@ -87,6 +87,35 @@ def test_same_seed_same_run(small_dataset, tiny_run, tmp_path):
     assert strip(a) == strip(b)
 
 
+def test_a_run_with_the_average_saves_it_and_trains_the_same_weights(small_dataset, tiny_run, tmp_path):
+    from safetensors.torch import load_file
+
+    run = tmp_path / "averaged"
+    train(small_dataset, run, tiny_config(weight_average=0.9), progress=False)
+    raw, plain, averaged = load_file(str(run / "raw" / "model.safetensors")), load_file(str(tiny_run / "model.safetensors")), load_file(str(run / "model.safetensors"))
+    # averaging only watches: the raw weights are those of the same run without it
+    assert raw.keys() == plain.keys() and all(torch.equal(raw[k], plain[k]) for k in raw)
+    assert any(not torch.equal(averaged[k], raw[k]) for k in raw if raw[k].is_floating_point())
+    assert read_info(run)["weights"].startswith("average") and read_info(run / "raw")["weights"].startswith("the last step")
+    load_checkpoint(run)  # the average is a loadable checkpoint like any other
+
+    # resuming restores the average: 3 steps then 3 more give the 6 steps' average
+    resumed = tmp_path / "resumed"
+    train(small_dataset, resumed, tiny_config(steps=3, weight_average=0.9), progress=False)
+    train(small_dataset, resumed, tiny_config(steps=6, weight_average=0.9), resume=True, progress=False)
+    again = load_file(str(resumed / "model.safetensors"))
+    assert all(torch.allclose(again[k].float(), averaged[k].float(), atol=1e-6) for k in averaged)
+
+
+def test_resuming_an_unaveraged_run_with_an_average_is_refused(small_dataset, tmp_path):
+    from mtnet.checkpoint import CheckpointError
+
+    run = tmp_path / "plain"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    with pytest.raises(CheckpointError, match="without a weight average"):
+        train(small_dataset, run, tiny_config(steps=6, weight_average=0.9), resume=True, progress=False)
+
+
 def test_unaligned_logs_only_reconstruction(small_dataset, tmp_path):
     cfg = tiny_config(steps=2)
     cfg.loss.ablate = "unaligned"
