@@ -87,7 +87,7 @@ def run(data: str | None = None, episodes: int = 100, repeats: int = 5, train_st
 
 def _measure(root: Path, repeats: int, train_steps: int, generated: float | None, temp: bool) -> Result:
     from mtnet.data import format as fmt
-    from mtnet.data.windows import WindowDataset
+    from benchmarks.bench_train import shipped_dataset
 
     info = machine()
     date = now()
@@ -99,7 +99,7 @@ def _measure(root: Path, repeats: int, train_steps: int, generated: float | None
     for r in range(max(3, repeats // 2 + 1)):
         del ds
         t0 = time.perf_counter()
-        ds = WindowDataset(root, split="train", k=K, touch_maps=True)  # as the shipped command loads it
+        ds = shipped_dataset(root)
         loads.append(time.perf_counter() - t0)
         _epoch(ds, seed=r)
         first.append(time.perf_counter() - t0)

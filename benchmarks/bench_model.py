@@ -236,16 +236,16 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         epoch_row = agreement = None
         if data is not None:
             from benchmarks.bench_loader import training_rate
-            from mtnet.data.windows import WindowDataset
-            from mtnet.train import preset
+            from benchmarks.bench_train import shipped_config, shipped_dataset
 
             print("[model] timing the shipped model's training step ...", file=sys.stderr, flush=True)
-            ds = WindowDataset(data, split="train", k=k, touch_maps=True)  # as the shipped command loads it
+            ds = shipped_dataset(data)
             rates, _, per_step = training_rate(ds, repeats=train_steps, steps=1)
             step_s = per_step / median(rates)
+            preset_steps = shipped_config().steps
             epoch_s = len(ds) / per_step * step_s
             epoch_row = ["training epoch (the shipped model's command, `--preset demo --ablate no_distribution`; every train window once)",
-                         f"{epoch_s / 60:.1f} min ({len(ds):,} windows, {per_step} a step, {step_s:.3f} s a step, median of {train_steps}); the preset's {preset('demo').steps:,} steps: {preset('demo').steps * step_s / 60:.1f} min"]
+                         f"{epoch_s / 60:.1f} min ({len(ds):,} windows, {per_step} a step, {step_s:.3f} s a step, median of {train_steps}); the preset's {preset_steps:,} steps: {preset_steps * step_s / 60:.1f} min"]
             del ds
             print("[model] streaming test episodes through the eager and the fast predictor ...", file=sys.stderr, flush=True)
             agreement = fast_agreement(data, predictor, fast)

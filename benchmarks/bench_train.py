@@ -29,6 +29,25 @@ import torch
 from benchmarks import Result, bench_dataset, cores, load, machine, median, now, spread
 
 
+def shipped_config():
+    """The training configuration of the shipped model's command (``mtnet
+    train --preset demo --ablate no_distribution``)."""
+    from mtnet.train import preset
+
+    cfg = preset("demo")
+    cfg.loss.ablate = "no_distribution"
+    return cfg
+
+
+def shipped_dataset(root):
+    """``root``'s train split loaded as the shipped model's command loads it
+    (with the touch maps its active losses need)."""
+    from mtnet.data.windows import WindowDataset
+
+    cfg = shipped_config()
+    return WindowDataset(root, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+
+
 def shipped_step(data):
     """The training step of the shipped model's command (``mtnet train --preset
     demo --ablate no_distribution``) on ``data``, a dataset directory (its
@@ -41,11 +60,10 @@ def shipped_step(data):
     on a batch drawn by ``sampler.draw(cfg.runs_per_batch)``."""
     from mtnet.data.windows import WindowDataset
     from mtnet.models.mtnet import MTNet
-    from mtnet.train import LossPass, RunSampler, optimiser_step, preset
+    from mtnet.train import LossPass, RunSampler, optimiser_step
 
-    cfg = preset("demo")
-    cfg.loss.ablate = "no_distribution"
-    ds = data if isinstance(data, WindowDataset) else WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in cfg.loss.active())
+    cfg = shipped_config()
+    ds = data if isinstance(data, WindowDataset) else shipped_dataset(data)
     torch.manual_seed(cfg.seed)
     model = MTNet(ds.hand, cfg.model)
     model.train()
