@@ -122,13 +122,22 @@ def save_training_state(out: Path, model, optimiser, sampler, step: int, average
     atomic_write_text(out / "state.json", json.dumps({"step": step, "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}))
 
 
-def load_training_state(out: Path, model, optimiser, sampler, average=None) -> int:
+def load_training_state(out: Path, model, optimiser, sampler, average=None, averaged: bool | None = None) -> int:
+    """Restore a run's training state; returns the step it was saved at.
+    ``averaged``: whether the resuming config keeps a weight average (every
+    rank says so, though rank 0 alone holds ``average``); by default, whether
+    ``average`` is given. A run saved with an average and resumed without one,
+    or the other way round, is refused: it would carry on with a checkpoint
+    and a ``raw/`` that no longer say what they hold."""
+    averaged = average is not None if averaged is None else averaged
     state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
+    if averaged and "average" not in state:
+        raise CheckpointError(f"{out / 'state.pt'}: saved without a weight average, but this run's config asks for one (weight_average); resume with the config it was started with")
+    if not averaged and "average" in state:
+        raise CheckpointError(f"{out / 'state.pt'}: saved with a weight average, but this run's config has none (weight_average 0); resume with the config it was started with")
     model.load_state_dict(state["model"])
     optimiser.load_state_dict(state["optimiser"])
     if average is not None:
-        if "average" not in state:
-            raise CheckpointError(f"{out / 'state.pt'}: saved without a weight average, but this run's config asks for one (weight_average); resume with the config it was started with")
         average.load_state_dict(state["average"])
     meta = json.loads((out / "state.json").read_text())
     sampler.rng.bit_generator.state = meta["sampler_rng"]

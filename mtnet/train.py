@@ -240,7 +240,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     average = WeightAverage(model, cfg.weight_average) if cfg.weight_average and dist.main else None
     start = 0
     if resume and (out / "state.pt").exists():
-        start = load_training_state(out, model, optimiser, sampler, average)
+        start = load_training_state(out, model, optimiser, sampler, average, averaged=bool(cfg.weight_average))
         if not dist.main:  # the saved sampler state is rank 0's
             sampler.rng = np.random.default_rng([cfg.seed, dist.rank, start])
     step_pass = LossPass(model, cfg.loss)
