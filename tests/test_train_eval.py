@@ -121,11 +121,12 @@ def test_resuming_an_averaged_run_without_its_average_is_refused(small_dataset, 
 
     run = tmp_path / "averaged"
     train(small_dataset, run, tiny_config(steps=3, weight_average=0.9), progress=False)
-    saved = {str(p): p.read_bytes() for p in (run / "model.safetensors", run / "raw" / "model.safetensors", run / "state.pt")}
+    stored = (run / "model.safetensors", run / "raw" / "model.safetensors", run / "state.pt")
+    saved = [p.read_bytes() for p in stored]
     with pytest.raises(CheckpointError, match="saved with a weight average"):
         train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
     # refused before a step: the average, raw/ and the state are as they were
-    assert saved == {str(p): p.read_bytes() for p in (run / "model.safetensors", run / "raw" / "model.safetensors", run / "state.pt")}
+    assert saved == [p.read_bytes() for p in stored]
 
 
 def test_unaligned_logs_only_reconstruction(small_dataset, tmp_path):
