@@ -24,7 +24,10 @@ above ``peak_high`` thresholds where the sensor is touched, below
 ``peak_low`` where it is not. A third, ``proximity`` (off by default; it
 needs the model's proximity head), is the BCE of each frame's per-sensor
 closeness logits against how near the sensor is to an object
-(:mod:`mtnet.data.proximity`: 1 at contact, 0 at 30 mm or more).
+(:mod:`mtnet.data.proximity`: 1 at contact, 0 at 30 mm or more). The same
+closeness can instead weight the frames' touch decisions
+(``hard_negative_weight``, off by default): touch-free sensor-frames near an
+object count more in the touch evidence's and the visual contact BCE.
 
 Ablations (Table S1) switch groups off: ``no_distribution`` drops 8-9,
 ``no_representational`` drops 10, ``no_relational`` drops 11, ``unaligned``
@@ -106,6 +109,11 @@ class LossConfig:
     # False takes the peak hinge on the tactile path alone: it then shapes
     # the shared decoder without pushing the frames' own contact decisions
     peak_visual: bool = True
+    # hard negatives: how much more a touch-free sensor-frame counts in the
+    # frames' touch decisions (the touch maps' per-sensor evidence and the
+    # visual and prior contact BCE) per unit of its closeness to an object
+    # (mtnet.data.proximity: 1 at contact, 0 at 30 mm or more); 0 is off
+    hard_negative_weight: float = 0.0
     ablate: str = "none"
 
     def __post_init__(self) -> None:
@@ -114,6 +122,8 @@ class LossConfig:
         unknown = set(self.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ValueError(f"unknown loss weights: {', '.join(sorted(unknown))}")
+        if self.hard_negative_weight < 0:
+            raise ValueError(f"hard_negative_weight must be >= 0, got {self.hard_negative_weight}")
         if not 0.0 <= self.peak_low < 1.0 < self.peak_high:
             raise ValueError(f"peak margins must satisfy 0 <= peak_low < 1 < peak_high (in contact thresholds); got {self.peak_low}, {self.peak_high}")
 
@@ -142,8 +152,26 @@ def weighted_mae(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor
     return ((pred - target).abs() * weights[..., None]).sum() / (3 * weights.sum())
 
 
-def contact_bce(logits: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
-    return F.binary_cross_entropy_with_logits(logits, contact.to(logits.dtype))
+def contact_bce(logits: torch.Tensor, contact: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """BCE of (B, S) contact logits; ``weight`` (B, S), if given, weights
+    each entry (see :func:`hard_negative_weights`)."""
+    return F.binary_cross_entropy_with_logits(logits, contact.to(logits.dtype), weight=weight)
+
+
+def hard_negative_weights(contact: torch.Tensor, closeness: torch.Tensor, strength: float) -> torch.Tensor:
+    """Per-entry weights for a touch decision's BCE, (..., S) like
+    ``contact``: 1 where touched; ``1 + strength * closeness`` where not,
+    then scaled so the touch-free entries keep a mean weight of 1. So the
+    near-but-not-touching sensor-frames count more than the far ones while
+    touched against touch-free keeps the balance it had. Unknown closeness
+    (NaN: a recording without object poses) counts as far."""
+    touched = contact.bool()
+    c = torch.nan_to_num(closeness.to(torch.float32), nan=0.0).clamp(0.0, 1.0)
+    raw = torch.where(touched, torch.zeros_like(c), 1.0 + strength * c)
+    n_free = (~touched).sum()
+    if n_free == 0:
+        return torch.ones_like(c)
+    return torch.where(touched, torch.ones_like(c), raw * (n_free / raw.sum()))
 
 
 # ----------------------------------------------------------------- distribution
@@ -200,16 +228,19 @@ def relational_loss(z_v: torch.Tensor, z_t: torch.Tensor) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------- auxiliary
-def touch_map_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def touch_map_loss(logits: torch.Tensor, target: torch.Tensor, evidence_weight: torch.Tensor | None = None) -> torch.Tensor:
     """Class-balanced BCE of per-sensor touch-map logits (F, S, h, w) against
     0/1 maps: the mean over touched cells and the mean over the others, half
     each. Touched cells are about one in 10,000 of a batch's; a plain (or a
     fixed-weight) BCE is then minimised by predicting no touch anywhere.
     Frames whose map is unknown (every cell ``UNKNOWN``: a recording without
-    a camera calibration) are left out; with none known the loss is zero."""
+    a camera calibration) are left out; with none known the loss is zero.
+    ``evidence_weight`` (F, S), if given, weights the per-sensor evidence
+    term (:func:`hard_negative_weights`)."""
     known = (target != UNKNOWN).flatten(1).all(1)
     if not bool(known.all()):
         logits, target = logits[known], target[known]
+        evidence_weight = None if evidence_weight is None else evidence_weight[known]
         if target.numel() == 0:
             return logits.sum() * 0.0  # zero, with a gradient path, so the step's backward still runs
     target = target.to(logits.dtype)
@@ -223,7 +254,7 @@ def touch_map_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     # and per (frame, sensor): the map's maximum is the sensor's touch
     # evidence, so it must say "touched" exactly when the sensor is
     # (multiple-instance learning; a stray hot cell costs here, not above)
-    evidence = F.binary_cross_entropy_with_logits(logits.amax(dim=(2, 3)), target.amax(dim=(2, 3)))
+    evidence = F.binary_cross_entropy_with_logits(logits.amax(dim=(2, 3)), target.amax(dim=(2, 3)), weight=evidence_weight)
     return dense + evidence
 
 
@@ -280,6 +311,8 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
         return name in active
 
     a = cfg.prior_decode if out.forces_prior is not None else 0.0
+    hard = cfg.hard_negative_weight > 0 and "window_closeness" in out.extra
+    contact_weight = hard_negative_weights(target_contact, out.extra["window_closeness"], cfg.hard_negative_weight) if hard else None
 
     def visual(loss, pred_visual, pred_prior, *rest):
         value = loss(pred_visual, *rest)
@@ -294,7 +327,8 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
     if want("wmae_tactile"):
         terms["wmae_tactile"] = weighted_mae(out.forces_tactile / s, t, w)
     if want("bce_contact"):
-        terms["bce_contact"] = 0.5 * (visual(contact_bce, out.contact_visual, out.contact_prior, target_contact) + contact_bce(out.contact_tactile, target_contact))
+        # the tactile path sees the true forces, where a near miss has none: its negatives stay unweighted
+        terms["bce_contact"] = 0.5 * (visual(contact_bce, out.contact_visual, out.contact_prior, target_contact, contact_weight) + contact_bce(out.contact_tactile, target_contact))
     qv, qt, qb, pv = out.posterior_visual, out.posterior_tactile, out.posterior_momentum, out.prior
     if want("kl_visual") and qv is not None:
         terms["kl_visual"] = kl_gaussians(qv.mean, qv.logvar, pv.mean, pv.logvar)
@@ -316,7 +350,11 @@ def mtnet_losses(out, target_forces: torch.Tensor, target_contact: torch.Tensor,
         tactile_peak = hinge(out.forces_tactile)
         terms["peak"] = 0.5 * (visual(hinge, out.forces_visual, out.forces_prior) + tactile_peak) if cfg.peak_visual else tactile_peak
     if want("touch_map") and "touch_logits" in out.extra:
-        terms["touch_map"] = touch_map_loss(out.extra["touch_logits"], out.extra["touch_target"])
+        evidence_weight = None
+        if hard:
+            touched = (out.extra["touch_target"] == 1).flatten(2).any(2)  # (F, S); UNKNOWN frames are dropped inside
+            evidence_weight = hard_negative_weights(touched, out.extra["closeness"], cfg.hard_negative_weight)
+        terms["touch_map"] = touch_map_loss(out.extra["touch_logits"], out.extra["touch_target"], evidence_weight)
     if want("proximity") and "proximity_logits" in out.extra:
         terms["proximity"] = proximity_loss(out.extra["proximity_logits"], out.extra["proximity_target"])
     terms["total"] = sum(cfg.weights[name] * value for name, value in terms.items())

@@ -143,8 +143,11 @@ def forward_runs(model: MTNet, batch: dict, unaligned: bool):
     out = model.forward_features(z_v, forces, unaligned=unaligned)
     if "touch" in batch:
         out.extra.update(touch_logits=maps, touch_target=batch["touch"].flatten(0, 1))
-    if "proximity" in batch:
-        out.extra.update(proximity_logits=model.proximity(feats), proximity_target=batch["proximity"].flatten(0, 1))
+    if "proximity" in batch:  # every frame's closeness, and each window's last frame's
+        k = model.config.k
+        out.extra.update(closeness=batch["proximity"].flatten(0, 1), window_closeness=batch["proximity"][:, k - 1 :].flatten(0, 1))
+        if model.proximity_head is not None:
+            out.extra.update(proximity_logits=model.proximity(feats), proximity_target=out.extra["closeness"])
     return out, forces, batch["contact"].flatten(0, 1)
 
 
@@ -229,7 +232,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank
-    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity="proximity" in active)
+    closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
+    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness)
     hand = train_set.hand
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width

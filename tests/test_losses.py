@@ -466,6 +466,49 @@ def test_touch_map_term_present_when_the_output_has_maps():
     assert "touch_map" not in off
 
 
+def test_hard_negative_weights_favour_near_misses_and_keep_the_balance():
+    contact = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    closeness = torch.tensor([[1.0, 0.5, 0.0], [float("nan"), 1.0, 1.0]])
+    w = L.hard_negative_weights(contact, closeness, strength=2.0)
+    # touch-free raw weights 1 + 2c: 2, 1, 1 (NaN counts as far), 3; scaled by 4 / 7 to a mean of 1
+    expected = torch.tensor([[1.0, 8 / 7, 4 / 7], [4 / 7, 12 / 7, 1.0]])
+    assert torch.allclose(w, expected, atol=1e-6)
+    assert w[contact == 0].mean().item() == pytest.approx(1.0, rel=1e-6)
+    assert torch.equal(L.hard_negative_weights(contact, closeness, 0.0), torch.ones(2, 3))
+    assert torch.equal(L.hard_negative_weights(torch.ones(2, 3), closeness, 2.0), torch.ones(2, 3))
+    with pytest.raises(ValueError, match="hard_negative_weight"):
+        LossConfig(hard_negative_weight=-1.0)
+
+
+def test_hard_negatives_weight_the_visual_contact_bce_and_the_touch_evidence_only():
+    forces, contact = _targets()
+    g = _gen(3)
+    out = _fake_output()
+    maps = torch.randn(2, 6, 2, 2, 2, generator=g)  # two "runs" of 6 frames, 2 sensors, 2 x 2 cells
+    target = (torch.rand(2, 6, 2, 2, 2, generator=g) < 0.3).to(torch.uint8)
+    closeness = torch.rand(2, 6, 2, generator=g)
+    window_closeness = closeness[:, 3:].flatten(0, 1)  # windows of 4 frames: the last 3 frames of each run
+    out.extra.update(touch_logits=maps.flatten(0, 1), touch_target=target.flatten(0, 1),
+                     closeness=closeness.flatten(0, 1), window_closeness=window_closeness)
+    plain = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig())
+    hard = mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig(hard_negative_weight=3.0))
+
+    def bce(x, y, w=None):
+        return F.binary_cross_entropy_with_logits(x, y, weight=w).item()
+
+    cw = L.hard_negative_weights(contact, window_closeness, 3.0)
+    assert hard["bce_contact"].item() == pytest.approx(0.5 * (bce(out.contact_visual, contact, cw) + bce(out.contact_tactile, contact)), rel=1e-6)
+    assert plain["bce_contact"].item() == pytest.approx(0.5 * (bce(out.contact_visual, contact) + bce(out.contact_tactile, contact)), rel=1e-6)
+    touched = target.flatten(0, 1).flatten(2).amax(2).float()
+    ew = L.hard_negative_weights(touched, closeness.flatten(0, 1), 3.0)
+    assert hard["touch_map"].item() == pytest.approx(L.touch_map_loss(maps.flatten(0, 1), target.flatten(0, 1), ew).item(), rel=1e-6)
+    assert hard["touch_map"].item() != pytest.approx(plain["touch_map"].item(), rel=1e-4)
+    for name in ("wmse_visual", "infonce", "kl_visual"):  # nothing else moves
+        assert hard[name].item() == plain[name].item()
+    del out.extra["window_closeness"]  # no closeness in the batch: the weighting has nothing to act on
+    assert mtnet_losses(out, forces, contact, TOY_SENSOR, LossConfig(hard_negative_weight=3.0))["bce_contact"].item() == plain["bce_contact"].item()
+
+
 def test_sensor_peaks_take_each_sensors_largest_taxel_and_only_it_gets_gradient():
     forces = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.2, 0.0]]], requires_grad=True)  # magnitudes 5, 0.5, 0.2
     peaks = L.sensor_peaks(forces, TOY_SENSOR, 2)  # taxels 0 and 1 on sensor 0, taxel 2 on sensor 1

@@ -370,6 +370,25 @@ def test_runs_carry_closeness_to_the_proximity_loss(small_dataset):
     assert torch.isfinite(terms["proximity"]) and terms["proximity"] > 0
 
 
+def test_runs_carry_closeness_for_hard_negatives_without_a_proximity_head(small_dataset):
+    from mtnet.data.windows import WindowDataset
+    from mtnet.train import RunSampler
+
+    ds = WindowDataset(small_dataset, split="train", k=3, threads=1, proximity=True)
+    torch.manual_seed(0)
+    model = MTNet(ds.hand, tiny_config(image_height=ds.height, image_width=ds.width))
+    batch = RunSampler(ds, 4, contact_fraction=0.5, seed=0).draw(2)
+    out, forces, contact = forward_runs(model, batch, unaligned=False)
+    assert "proximity_logits" not in out.extra
+    assert out.extra["closeness"].shape == (2 * (4 + 3 - 1), ds.n_sensors)
+    # each window's closeness is its last frame's
+    assert torch.equal(out.extra["window_closeness"], batch["proximity"][:, 2:].flatten(0, 1))
+    assert out.extra["window_closeness"].shape == contact.shape
+    terms = mtnet_losses(out, forces, contact, model.taxel_sensor, LossConfig(hard_negative_weight=4.0))
+    assert torch.isfinite(terms["total"])
+    terms["total"].backward()
+
+
 def test_runs_from_a_real_dataset_match_its_windows(small_dataset):
     from mtnet.data.windows import WindowDataset
     from mtnet.train import RunSampler

@@ -277,6 +277,21 @@ def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_p
     assert "Closeness of the last frame" in paths_table(result)
 
 
+def test_hard_negatives_reach_the_training_loop_without_a_proximity_head(small_dataset, tmp_path):
+    torch.set_num_threads(1)
+    runs = {}
+    for name, strength in (("plain", 0.0), ("hard", 4.0)):
+        cfg = tiny_config(steps=2, log_every=1, checkpoint_every=2)
+        cfg.loss.hard_negative_weight = strength
+        run = train(small_dataset, tmp_path / name, cfg, progress=False)
+        rows = (run / "losses.csv").read_text().strip().splitlines()
+        runs[name] = dict(zip(rows[0].split(","), rows[1].split(",")))  # step 1: the same weights, the same batch
+    assert json.loads((tmp_path / "hard" / "checkpoint.json").read_text())["train_config"]["loss"]["hard_negative_weight"] == 4.0
+    assert runs["hard"]["wmse_visual"] == runs["plain"]["wmse_visual"]
+    assert runs["hard"]["bce_contact"] != runs["plain"]["bce_contact"]
+    assert runs["hard"]["touch_map"] != runs["plain"]["touch_map"]
+
+
 def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     from mtnet.diagnose import PATHS, diagnose_paths, paths_table
 
