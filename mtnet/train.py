@@ -15,7 +15,7 @@ import math
 import os
 import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 100
     grad_clip: float = 5.0
+    # the step from which loss.hard_negative_weight applies (before it, off):
+    # weighted from the start, run 44's touch maps left their early plateau later
+    hard_negative_from: int = 0
     weight_average: float = 0.0  # decay of an EMA of all weights that the checkpoint holds (mtnet/averaging.py; raw weights in RUN/raw/); 0: off. 0.998 was level on unseen scenes (docs/model.md, run 40)
     seed: int = 0
     val_every: int = 2000  # a validation of the default dataset's 200 val episodes takes ~1-3 min on 2 cores
@@ -164,9 +167,15 @@ class LossPass(torch.nn.Module):
     DistributedDataParallel wraps (it synchronises gradients of whatever its
     ``forward`` touched, and the run pass uses several of MTNet's methods)."""
 
-    def __init__(self, model: MTNet, loss: LossConfig):
+    def __init__(self, model: MTNet, loss: LossConfig, hard_negative_from: int = 0):
         super().__init__()
-        self.model, self.loss = model, loss
+        self.model, self.hard_negative_from = model, hard_negative_from
+        self._losses = (replace(loss, hard_negative_weight=0.0), loss)  # before and from hard_negative_from
+        self.step = 0  # the training loop sets it before each pass
+
+    @property
+    def loss(self) -> LossConfig:
+        return self._losses[self.step >= self.hard_negative_from]
 
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
         output, forces, contact = forward_runs(self.model, batch, self.loss.ablate == "unaligned")
@@ -247,12 +256,13 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         start = load_training_state(out, model, optimiser, sampler, average, averaged=bool(cfg.weight_average))
         if not dist.main:  # the saved sampler state is rank 0's
             sampler.rng = np.random.default_rng([cfg.seed, dist.rank, start])
-    step_pass = LossPass(model, cfg.loss)
+    loss_pass = LossPass(model, cfg.loss, cfg.hard_negative_from)
+    step_pass = loss_pass
     if dist.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
         # ablations and the unaligned variant leave some heads unused
-        step_pass = DistributedDataParallel(step_pass, find_unused_parameters=True)
+        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=True)
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
     writer = None
@@ -275,6 +285,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     for step in range(start, cfg.steps):
         for group in optimiser.param_groups:
             group["lr"] = lr_at(step, cfg)
+        loss_pass.step = step
         terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip, average)
         if not dist.main:
             continue

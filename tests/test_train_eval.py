@@ -280,16 +280,20 @@ def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_p
 def test_hard_negatives_reach_the_training_loop_without_a_proximity_head(small_dataset, tmp_path):
     torch.set_num_threads(1)
     runs = {}
-    for name, strength in (("plain", 0.0), ("hard", 4.0)):
-        cfg = tiny_config(steps=2, log_every=1, checkpoint_every=2)
+    for name, strength, start in (("plain", 0.0, 0), ("hard", 4.0, 0), ("late", 4.0, 1)):
+        cfg = tiny_config(steps=2, log_every=1, checkpoint_every=2, hard_negative_from=start)
         cfg.loss.hard_negative_weight = strength
         run = train(small_dataset, tmp_path / name, cfg, progress=False)
         rows = (run / "losses.csv").read_text().strip().splitlines()
-        runs[name] = dict(zip(rows[0].split(","), rows[1].split(",")))  # step 1: the same weights, the same batch
+        runs[name] = [dict(zip(rows[0].split(","), row.split(","))) for row in rows[1:3]]  # steps 1 and 2
     assert json.loads((tmp_path / "hard" / "checkpoint.json").read_text())["train_config"]["loss"]["hard_negative_weight"] == 4.0
-    assert runs["hard"]["wmse_visual"] == runs["plain"]["wmse_visual"]
-    assert runs["hard"]["bce_contact"] != runs["plain"]["bce_contact"]
-    assert runs["hard"]["touch_map"] != runs["plain"]["touch_map"]
+    plain, hard, late = runs["plain"], runs["hard"], runs["late"]
+    # step 1: the same weights and batch, so only the touch decisions' terms move
+    assert hard[0]["wmse_visual"] == plain[0]["wmse_visual"]
+    assert hard[0]["bce_contact"] != plain[0]["bce_contact"] and hard[0]["touch_map"] != plain[0]["touch_map"]
+    # switched on from step index 1: step 1 is the plain run's, step 2 is weighted
+    assert {k: v for k, v in late[0].items() if k != "seconds"} == {k: v for k, v in plain[0].items() if k != "seconds"}
+    assert late[1]["wmse_visual"] == plain[1]["wmse_visual"] and late[1]["bce_contact"] != plain[1]["bce_contact"]
 
 
 def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
