@@ -112,7 +112,8 @@ class LossConfig:
     # hard negatives: how much more a touch-free sensor-frame counts in the
     # frames' touch decisions (the touch maps' per-sensor evidence and the
     # visual and prior contact BCE) per unit of its closeness to an object
-    # (mtnet.data.proximity: 1 at contact, 0 at 30 mm or more); 0 is off
+    # (mtnet.data.proximity: 1 at contact, 0 at 30 mm or more); 0 is off.
+    # At 4 it cost 0.035 T-IoU on unseen scenes, 0.022 from step 1,500 (docs/model.md, runs 44-45)
     hard_negative_weight: float = 0.0
     ablate: str = "none"
 

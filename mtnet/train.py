@@ -41,7 +41,8 @@ class TrainConfig:
     warmup_steps: int = 100
     grad_clip: float = 5.0
     # the step from which loss.hard_negative_weight applies (before it, off):
-    # weighted from the start, run 44's touch maps left their early plateau later
+    # weighted from the start, run 44's touch maps left their early plateau later;
+    # from step 1,500 (run 45) it still cost T-IoU
     hard_negative_from: int = 0
     weight_average: float = 0.0  # decay of an EMA of all weights that the checkpoint holds (mtnet/averaging.py; raw weights in RUN/raw/); 0: off. 0.998 was level on unseen scenes (docs/model.md, run 40)
     seed: int = 0
