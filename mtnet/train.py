@@ -32,7 +32,7 @@ from mtnet.models.mtnet import MTNet, MTNetConfig
 @dataclass
 class TrainConfig:
     preset: str = "demo"
-    steps: int = 4000  # docs/model.md: better than 3,000 (run 12), 8,000 only fits the training scenes (run 16); ~40-50 min on 2 cores
+    steps: int = 4000  # docs/model.md: better than 3,000 (run 12; run 46 at twice the lr too), 8,000 only fits the training scenes (run 16); ~40-50 min on 2 cores
     runs_per_batch: int = 8  # runs of consecutive windows per batch (more runs: more scenes per batch)
     run_length: int = 6  # windows per run
     contact_run_fraction: float = 0.6  # share of runs drawn around a contact; 0 (their natural 45 %) cost 0.03 T-IoU on unseen scenes (docs/model.md, run 39); 0.8 was level over two seeds (runs 41-42)
