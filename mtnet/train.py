@@ -36,7 +36,7 @@ class TrainConfig:
     runs_per_batch: int = 8  # runs of consecutive windows per batch (more runs: more scenes per batch)
     run_length: int = 6  # windows per run
     contact_run_fraction: float = 0.6  # share of runs drawn around a contact; 0 (their natural 45 %) cost 0.03 T-IoU on unseen scenes (docs/model.md, run 39); 0.8 was level over two seeds (runs 41-42)
-    lr: float = 1e-3
+    lr: float = 1e-3  # 2e-3 level at 4,000 steps (run 15), 5e-4 worse (run 47)
     weight_decay: float = 1e-4
     warmup_steps: int = 100
     grad_clip: float = 5.0
