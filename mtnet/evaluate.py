@@ -37,7 +37,8 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     from tqdm import tqdm
 
     from mtnet.metrics import (DEFAULT_THRESHOLD, ERROR_CLASSES, FALSE_ALARM_CAUSES, MetricAccumulator, contact_error_masks,
-                               contact_errors, contact_map_shape, episode_scene, map_shape_summary, sensor_contact)
+                               contact_errors, contact_map_shape, contact_timing, episode_scene, map_shape_summary,
+                               sensor_contact, timing_summary)
     from mtnet.predict import Predictor
 
     data = Path(data)
@@ -55,6 +56,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     scored = with_scene = 0
     errors: dict[str, int] = {}
     shapes = []
+    onset_lags, offset_lags = [], []
     shown = []
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
@@ -73,6 +75,9 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         errors = {key: errors.get(key, 0) + v for key, v in found.items()}
         masks = contact_error_masks(pred_contact, true_contact, scene)
         shapes.append(contact_map_shape(pred.forces, true, hand.taxel_sensor, threshold, hand.n_sensors))
+        on, off = contact_timing(pred_contact, true_contact)
+        onset_lags.append(on)
+        offset_lags.append(off)
         for name, a in budget.items():
             a.add_episode(pred.forces, true, pred_contact=pred_contact ^ masks[name] if name in masks else pred_contact)
         if figures is not None and len(shown) < n_figures and ep.contact.any():
@@ -95,6 +100,8 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
         "map_shape": map_shape_summary(np.concatenate(shapes) if shapes else np.zeros((0, 4))),
+        "contact_timing": timing_summary(np.concatenate(onset_lags) if onset_lags else [], np.concatenate(offset_lags) if offset_lags else [],
+                                         fps=float(manifest.get("fps", 30.0))),
         "error_budget": error_budget,
         "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
@@ -156,6 +163,18 @@ def markdown_table(result: dict) -> str:
             f"sum / largest taxel {'n/a' if shape['pred_spread'] is None else format(shape['pred_spread'], '.1f')} predicted, "
             f"{shape['true_spread']:.1f} true "
             "(a map spread thinner than the truth's puts its largest taxel near the contact threshold).",
+            "",
+        ]
+    timing = result.get("contact_timing")
+    if timing and timing.get("onset"):
+        on, off = timing["onset"], timing["offset"]
+        tol = timing["tolerance_frames"]
+        lines += [
+            f"Timing of the {timing['touches']} touches found (predicted minus true, frames; negative is early): "
+            f"contact begins a median {on['median_frames']:+.0f} (quartiles {on['quartiles_frames'][0]:+.0f} to {on['quartiles_frames'][1]:+.0f}), "
+            f"{100 * on['within_tolerance']:.0f} % within {tol} frames, {100 * on['early']:.0f} % earlier, {100 * on['late']:.0f} % later; "
+            f"it ends a median {off['median_frames']:+.0f} (quartiles {off['quartiles_frames'][0]:+.0f} to {off['quartiles_frames'][1]:+.0f}), "
+            f"{100 * off['within_tolerance']:.0f} % within {tol} frames, {100 * off['early']:.0f} % earlier, {100 * off['late']:.0f} % later.",
             "",
         ]
     budget = result.get("error_budget")

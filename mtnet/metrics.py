@@ -527,6 +527,60 @@ def contact_errors(pred_contact: np.ndarray, true_contact: np.ndarray, tolerance
     return {"segments": int(segments), "segments_detected": int(detected), "tp_frames": int((pc & gc).sum()), **counts}
 
 
+def contact_timing(pred_contact: np.ndarray, true_contact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How early or late the predicted contact begins and ends around each
+    true touch of one episode (a diagnostic, not one of the five metrics).
+
+    ``pred_contact``, ``true_contact``: ``(T, S)`` bool. For every run of
+    true contact of one sensor that a predicted run of the same sensor
+    overlaps, the predicted runs overlapping it are taken together, and
+    returned are ``(onset_lags, offset_lags)``, frames each (int arrays, one
+    entry per such touch): where that predicted contact starts minus where
+    the touch starts, and where it ends minus where the touch ends, so
+    negative is early and positive late. A lag can only reach as far as the
+    episode's scored frames. Touches no prediction overlaps are left out
+    (:func:`contact_errors` counts them).
+    """
+    from scipy import ndimage
+
+    pc, gc = _contact_pair(pred_contact, true_contact)
+    onsets, offsets = [], []
+    for s in range(gc.shape[1]):
+        if not gc[:, s].any() or not pc[:, s].any():
+            continue
+        true_runs, n = ndimage.label(gc[:, s])
+        pred_runs, _ = ndimage.label(pc[:, s])
+        for i in range(1, n + 1):
+            frames = np.flatnonzero(true_runs == i)
+            hit = np.setdiff1d(np.unique(pred_runs[frames]), [0])
+            if not len(hit):
+                continue
+            covered = np.flatnonzero(np.isin(pred_runs, hit))
+            onsets.append(covered[0] - frames[0])
+            offsets.append(covered[-1] - frames[-1])
+    return np.asarray(onsets, dtype=np.int64), np.asarray(offsets, dtype=np.int64)
+
+
+def timing_summary(onset_lags, offset_lags, tolerance: int = DEFAULT_TOLERANCE, fps: float = 30.0) -> dict:
+    """Medians, quartiles and shares over :func:`contact_timing`'s lags (frames):
+    for onsets and offsets each, the share within ``tolerance`` frames (W-F1's
+    window for onsets), the shares earlier and later than that, and the
+    median in milliseconds at ``fps``."""
+    out: dict = {"touches": int(len(onset_lags)), "tolerance_frames": int(tolerance)}
+    for name, lags in (("onset", onset_lags), ("offset", offset_lags)):
+        lags = np.asarray(lags, dtype=np.float64)
+        if not len(lags):
+            out[name] = None
+            continue
+        q1, med, q3 = np.percentile(lags, [25, 50, 75])
+        out[name] = {
+            "median_frames": float(med), "quartiles_frames": [float(q1), float(q3)], "median_ms": float(med * 1000.0 / fps),
+            "within_tolerance": float((np.abs(lags) <= tolerance).mean()),
+            "early": float((lags < -tolerance).mean()), "late": float((lags > tolerance).mean()),
+        }
+    return out
+
+
 def contact_map_shape(pred_forces: np.ndarray, true_forces: np.ndarray, taxel_sensor, threshold: float = DEFAULT_THRESHOLD,
                       num_sensors: int | None = None) -> np.ndarray:
     """How the predicted force maps compare with the true ones where there is contact (a diagnostic).

@@ -382,6 +382,36 @@ def test_contact_errors_sorts_false_positives_by_kind():
         contact_errors(p[:, :2], g)
 
 
+def test_contact_timing_on_a_hand_made_episode():
+    g = np.zeros((30, 3), bool)
+    g[5:10, 0] = True  # touch A of sensor 0 (frames 5-9)
+    g[20:24, 0] = True  # touch B of sensor 0 (frames 20-23)
+    g[12:15, 1] = True  # a touch of sensor 1, never predicted: left out
+    g[25:28, 2] = True  # a touch of sensor 2
+    p = np.zeros_like(g)
+    p[3:12, 0] = True  # A: begins 2 early, ends 2 late
+    p[21:23, 0] = True  # B: two predicted runs inside it, taken together:
+    p[23, 0] = False  # ... begins 1 late, ends 1 early
+    p[26, 2] = p[28, 2] = True  # sensor 2: frame 26 overlaps it (1 late, ends 1 early); frame 28 does not touch it
+    p[0, 1] = True  # a false alarm away from any touch: no timing
+    on, off = M.contact_timing(p, g)
+    assert sorted(zip(on.tolist(), off.tolist())) == [(-2, 2), (1, -1), (1, -1)]
+    # one predicted run across two touches gives each of them its ends
+    p2 = np.zeros_like(g)
+    p2[4:25, 0] = True
+    on, off = M.contact_timing(p2, g)
+    assert on.tolist() == [-1, -16] and off.tolist() == [15, 1]
+    summary = M.timing_summary([-2, 1, 1, -5], [2, -1, -1, 7], tolerance=3, fps=30.0)
+    assert summary["touches"] == 4 and summary["onset"]["median_frames"] == -0.5  # of -5, -2, 1, 1
+    assert summary["onset"]["median_ms"] == pytest.approx(-500 / 30) and summary["onset"]["quartiles_frames"] == [-2.75, 1.0]
+    assert summary["onset"]["within_tolerance"] == 0.75 and summary["onset"]["early"] == 0.25 and summary["onset"]["late"] == 0.0
+    assert summary["offset"]["late"] == 0.25 and summary["offset"]["median_frames"] == 0.5
+    assert summary["offset"]["median_ms"] == pytest.approx(500 / 30)
+    assert M.timing_summary([], [])["onset"] is None
+    with pytest.raises(ValueError, match="same"):
+        M.contact_timing(p[:, :2], g)
+
+
 def test_auroc_on_hand_made_cases():
     assert M.auroc([0.1, 0.2, 0.8, 0.9], [0, 0, 1, 1]) == 1.0
     assert M.auroc([0.9, 0.8, 0.2, 0.1], [0, 0, 1, 1]) == 0.0

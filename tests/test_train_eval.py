@@ -164,6 +164,13 @@ def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
     table = markdown_table(result)
     assert "T-IoU" in table and "paper" in table and "Touches found" in table and "What the scene held" in table and "Error budget" in table
     assert "Predicted maps where there is contact" in table
+    # a timing for each touch found, and no other
+    timing = result["contact_timing"]
+    assert timing["touches"] == err["segments_detected"]
+    if timing["touches"]:
+        assert 0.0 <= timing["onset"]["within_tolerance"] <= 1.0 and "Timing of the" in table
+        on = timing["onset"]
+        assert on["early"] + on["late"] + on["within_tolerance"] == pytest.approx(1.0)
 
 
 def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
@@ -275,6 +282,26 @@ def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_p
     prox = result["proximity"]
     assert 0.0 <= prox["mae"] <= 1.0 and (prox["auroc"] is None or 0.0 <= prox["auroc"] <= 1.0)
     assert "Closeness of the last frame" in paths_table(result)
+
+
+def test_a_run_with_touch_maps_at_stride_4_trains_and_predicts(small_dataset, tmp_path):
+    """``touch_map_stride`` 4 reaches the dataset (maps of 4-pixel cells) and
+    the loss, also with the augmentation's shift (4 pixels a cell), and its
+    checkpoint predicts with the same encoder."""
+    from mtnet.predict import Predictor
+
+    torch.set_num_threads(1)
+    cfg = tiny_config(steps=2, log_every=1, checkpoint_every=2, augment={"on": True, "shift_probability": 1.0})
+    cfg.model.channels, cfg.model.touch_map_stride = (4, 8, 8), 4
+    run = train(small_dataset, tmp_path / "ts4", cfg, progress=False)
+    rows = (run / "losses.csv").read_text().strip().splitlines()
+    last = dict(zip(rows[0].split(","), rows[-1].split(",")))
+    assert np.isfinite(float(last["touch_map"])) and float(last["touch_map"]) > 0
+    model = load_checkpoint(run)[0]
+    assert model.config.touch_map_stride == 4 and model.frame_encoder.lateral is not None
+    ep = fmt.read_episode(small_dataset / fmt.read_manifest(small_dataset)["episodes"][0]["file"], fmt.hand_sizes(fmt.load_hand(small_dataset)))
+    pred = Predictor(run, hand=fmt.load_hand(small_dataset)).predict_video(ep.frames[:8])
+    assert pred.forces.shape[0] == 8 - cfg.model.k + 1 and np.isfinite(pred.forces).all()
 
 
 def test_hard_negatives_reach_the_training_loop_without_a_proximity_head(small_dataset, tmp_path):
