@@ -119,7 +119,7 @@ class RunSampler:
         for _ in range(n_runs):
             pool = self.contact_starts if self.rng.random() < self.contact_fraction else self.starts
             run = self.ds.run(int(pool[self.rng.integers(len(pool))]), self.length)
-            runs.append(augment_run(run, self.rng, self.augment) if self.augment else run)
+            runs.append(augment_run(run, self.rng, self.augment, cell=getattr(self.ds, "touch_cell", 8)) if self.augment else run)
         return {k: torch.stack([r[k] for r in runs]) for k in runs[0]}
 
 
@@ -243,7 +243,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank
     closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
-    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness)
+    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
+                              touch_cell=cfg.model.touch_map_stride)
     hand = train_set.hand
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width

@@ -149,6 +149,33 @@ def test_touch_map_top_down_path_brings_the_last_stage_into_the_touch_maps(robot
         MTNet(robot_hand, tiny_config(channels=(4, 8, 8), touch_map_top_down=True))
 
 
+def test_touch_maps_at_stride_4_read_the_stride_4_stage(robot_hand):
+    """``touch_map_stride`` 4 gives maps of 4-pixel cells, built from the
+    stride-8 map and the stride-4 stage's own output (its lateral convolution
+    gets a gradient from the maps); the stride-8 maps have no such path."""
+    from mtnet.models.mtnet import MTNetConfig
+
+    frames = _frames(2)[:, 0]
+    for stride in (8, 4):
+        torch.manual_seed(0)
+        cfg = tiny_config(channels=(4, 8, 8), touch_map_stride=stride)
+        model = MTNet(robot_hand, cfg)
+        feats, maps = model.encode_frames(frames, touch=True)
+        assert maps.shape == (2, robot_hand.n_sensors, -(-H // stride), -(-W // stride))
+        assert torch.isfinite(feats).all()
+        # the touch evidence is each map's maximum, at either stride
+        assert torch.equal(model.touch_evidence(feats), maps.amax(dim=(2, 3)))
+        assert (model.frame_encoder.lateral is not None) == (stride == 4)
+        assert MTNetConfig.from_dict(cfg.to_dict()) == cfg
+    maps.square().sum().backward()
+    assert model.frame_encoder.lateral.weight.grad.abs().sum() > 0
+    assert MTNetConfig.from_dict({}).touch_map_stride == 8  # checkpoints from before the option
+    with pytest.raises(ValueError, match="map_stride must be 4 or 8"):
+        MTNet(robot_hand, tiny_config(channels=(4, 8, 8), touch_map_stride=2))
+    with pytest.raises(ValueError, match="map_stride 4 needs a stride-8 stage"):
+        MTNet(robot_hand, tiny_config(channels=(4, 8), touch_map_stride=4))
+
+
 def test_decoder_basis_is_reused_at_inference_and_follows_weight_changes(robot_hand):
     torch.manual_seed(0)
     model = MTNet(robot_hand, tiny_config()).eval()

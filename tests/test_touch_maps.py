@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from mtnet.data import format as fmt
 from mtnet.data.touch_maps import CELL, episode_touch_maps, grid_size, project
@@ -57,3 +58,20 @@ def test_runs_carry_the_maps_per_frame(small_dataset):
     assert run["touch"].shape[0] == run["frames"].shape[0] == 4 + 3 - 1
     with pytest.raises(ValueError, match="touch_maps"):
         WindowDataset(small_dataset, split=None, k=3, cache=False, touch_maps=True)
+
+
+def test_maps_of_4_pixel_cells_pool_to_the_8_pixel_ones(small_dataset):
+    """A model with touch maps at stride 4 trains on maps of 4-pixel cells:
+    the same touched taxels, so each 8-pixel cell is marked exactly when one
+    of its four 4-pixel cells is."""
+    coarse = WindowDataset(small_dataset, split=None, k=3, touch_maps=True)
+    fine = WindowDataset(small_dataset, split=None, k=3, touch_maps=True, touch_cell=4)
+    start = int(coarse.run_starts(4)[0])
+    a, b = coarse.run(start, 4)["touch"], fine.run(start, 4)["touch"]
+    h, w = coarse.height, coarse.width
+    assert a.shape[-2:] == grid_size(h, w) and b.shape[-2:] == grid_size(h, w, 4)
+    assert h % 8 == 0 and w % 8 == 0  # so the 4-pixel grid tiles the 8-pixel one exactly
+    pooled = b.view(*b.shape[:2], a.shape[-2], 2, a.shape[-1], 2).amax(dim=(3, 5))
+    assert torch.equal(pooled, a)
+    with pytest.raises(ValueError, match="touch_cell must be 4 or 8"):
+        WindowDataset(small_dataset, split=None, k=3, touch_maps=True, touch_cell=6)

@@ -129,6 +129,9 @@ class WindowDataset(Dataset):
         Also build the coarse per-frame maps of where the hand is touched
         (:mod:`mtnet.data.touch_maps`; robot domain with ``cache=True``);
         :meth:`run` then returns them as ``touch``.
+    touch_cell:
+        Pixels per cell of those maps: 8 (the encoder's stride-8 stage) or 4
+        (a model with ``touch_map_stride`` 4).
     proximity:
         Also compute every frame's per-sensor closeness to the nearest object
         (:mod:`mtnet.data.proximity`: 1 at contact, 0 at 30 mm or more, NaN
@@ -146,6 +149,7 @@ class WindowDataset(Dataset):
         threads: int | None = None,
         touch_maps: bool = False,
         proximity: bool = False,
+        touch_cell: int = 8,
     ):
         t0 = time.perf_counter()
         self.root = Path(root)
@@ -160,6 +164,9 @@ class WindowDataset(Dataset):
         self.touch_maps = bool(touch_maps)
         if self.touch_maps and (domain != "robot" or not self.cache):
             raise ValueError("touch_maps need domain='robot' and cache=True")
+        if touch_cell not in (4, 8):
+            raise ValueError(f"touch_cell must be 4 or 8 pixels, got {touch_cell!r}")
+        self.touch_cell = int(touch_cell)
         self._touch = None
         self.proximity = bool(proximity)
         if self.proximity and (domain != "robot" or not self.cache):
@@ -265,7 +272,7 @@ class WindowDataset(Dataset):
         if self.touch_maps:
             from mtnet.data.touch_maps import UNKNOWN, episode_touch_maps, grid_size
 
-            self._touch = torch.zeros((n_frames, self.n_sensors, *grid_size(h, w)), dtype=torch.uint8)
+            self._touch = torch.zeros((n_frames, self.n_sensors, *grid_size(h, w, self.touch_cell)), dtype=torch.uint8)
             touch_np = self._touch.numpy()
         if self.proximity:
             from mtnet.data.proximity import episode_closeness
@@ -284,7 +291,8 @@ class WindowDataset(Dataset):
                     touch_np[rows] = UNKNOWN
                 else:
                     touch_np[rows] = episode_touch_maps(
-                        kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)))
+                        kin, ep.forces, ep.joints, ep.hand_pose, ep.meta["camera"], h, w, float(ep.meta.get("contact_threshold_n", 0.05)),
+                        cell=self.touch_cell)
             if self.proximity:
                 proximity_np[src.offset : src.offset + src.n_frames] = episode_closeness(kin, ep)
             if same:

@@ -44,6 +44,9 @@ class MTNetConfig:
     blocks_per_stage: int | tuple[int, ...] = 1  # one count for every stage, or one per stage
     spatial_channels: int = 16  # per-frame feature: a 4 x 5 grid of this many channels (0: global pooling)
     touch_map_top_down: bool = False  # the last stage's map, upsampled, added to the one the touch maps read
+    # pixels per touch-map cell: 8 reads the stride-8 stage; 4 a finer map, the
+    # stride-8 one upsampled plus the stride-4 stage's (docs/model.md, run 48)
+    touch_map_stride: int = 8
     # per-sensor closeness maps beside the touch maps (how near each pad is to
     # an object, trained by the ``proximity`` loss; docs/model.md, run 36)
     proximity_head: bool = False
@@ -258,7 +261,7 @@ class MTNet(nn.Module):
         d, latent = cfg.feature_dim, cfg.latent_dim
 
         self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage, spatial_channels=cfg.spatial_channels,
-                                           map_top_down=cfg.touch_map_top_down)
+                                           map_top_down=cfg.touch_map_top_down, map_stride=cfg.touch_map_stride)
         # Per-sensor touch maps from the stride-8 feature map: where in the
         # image each sensor is touched. Trained by the touch-map loss (dense
         # supervision: a CNN learns "an object presses this pad here" locally
@@ -292,7 +295,8 @@ class MTNet(nn.Module):
     # ------------------------------------------------------------ pathways
     def encode_frames(self, frames: torch.Tensor, touch: bool = False):
         """(B, 3, H, W) uint8 or float in [0, 1] -> per-frame features (B, C);
-        with ``touch`` also the per-sensor touch-map logits (B, S, H/8, W/8).
+        with ``touch`` also the per-sensor touch-map logits (B, S, H/s, W/s),
+        s the config's ``touch_map_stride``.
 
         The features end with the closeness maps' maxima (with a proximity
         head) and then the touch maps' maxima, S each."""

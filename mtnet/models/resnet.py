@@ -52,10 +52,17 @@ class ResNetEncoder(nn.Module):
     and nearest upsampling, to the stride-8 map (a feature pyramid's top-down
     path): that map's cells then see the whole frame's context for a few
     MFLOP, where each extra stride-8 block widens their view by ~32 pixels.
+
+    ``map_stride=4`` returns the map at stride 4 instead (a feature pyramid's
+    next level down): the stride-8 map, nearest-upsampled, plus a 1x1
+    convolution of the stride-4 stage's output, normalised. Its cells are
+    4 pixels, so a touch map read from it can tell an object pressing a pad
+    from one a few pixels off it, which an 8-pixel cell covers both of.
     """
 
     def __init__(self, channels: tuple[int, ...] = (16, 32, 64, 128), blocks_per_stage: int | tuple[int, ...] = 1, stem_stride: int = 2,
-                 spatial_channels: int = 16, grid: tuple[int, int] = (4, 5), map_top_down: bool = False):
+                 spatial_channels: int = 16, grid: tuple[int, int] = (4, 5), map_top_down: bool = False,
+                 map_stride: int = 8):
         super().__init__()
         self.stem = nn.Sequential(
             nn.Conv2d(3, channels[0], 5, stem_stride, 2, bias=False),
@@ -80,6 +87,15 @@ class ResNetEncoder(nn.Module):
         if map_top_down and len(channels) < 4:
             raise ValueError(f"map_top_down needs a stage after the stride-8 one to come down from; channels {tuple(channels)} has {len(channels)} stages")
         self.top_down = nn.Conv2d(cin, self.map_channels, 1) if map_top_down else None
+        if map_stride not in (4, 8):
+            raise ValueError(f"map_stride must be 4 or 8 (pixels per touch-map cell), got {map_stride!r}")
+        if map_stride == 4 and len(channels) < 3:
+            raise ValueError(f"map_stride 4 needs a stride-8 stage to come down from; channels {tuple(channels)} has {len(channels)} stages")
+        self.map_stride = map_stride
+        # the stride-4 stage (second): its last block's output joins the upsampled stride-8 map
+        self.fine_block = sum(blocks[:2]) - 1
+        self.lateral = nn.Conv2d(channels[1], self.map_channels, 1, bias=False) if map_stride == 4 else None
+        self.fine_norm = nn.Sequential(norm(self.map_channels), nn.ReLU(inplace=True)) if map_stride == 4 else None
         if spatial_channels:
             self.head = nn.Sequential(nn.Conv2d(cin, spatial_channels, 1), nn.ReLU(inplace=True), nn.AdaptiveAvgPool2d(grid), nn.Flatten())
             self.out_dim = spatial_channels * grid[0] * grid[1]
@@ -88,14 +104,19 @@ class ResNetEncoder(nn.Module):
             self.out_dim = cin
 
     def forward(self, x: torch.Tensor, with_map: bool = False):
-        """Features (B, out_dim); with ``with_map`` also the stride-8 map (B, C8, H/8, W/8)."""
+        """Features (B, out_dim); with ``with_map`` also the touch maps' feature
+        map (B, C8, H/s, W/s) at ``map_stride`` s."""
         h = self.stem(x)
-        fmap = None
+        fmap = fine = None
         for i, block in enumerate(self.stages):
             h = block(h)
             if i == self.map_block:
                 fmap = h
+            if i == self.fine_block:
+                fine = h
         out = self.head(h)
         if with_map and self.top_down is not None:
             fmap = fmap + F.interpolate(self.top_down(h), size=fmap.shape[-2:], mode="nearest")
+        if with_map and self.lateral is not None:
+            fmap = self.fine_norm(self.lateral(fine) + F.interpolate(fmap, size=fine.shape[-2:], mode="nearest"))
         return (out, fmap) if with_map else out
