@@ -564,9 +564,11 @@ def contact_timing(pred_contact: np.ndarray, true_contact: np.ndarray) -> tuple[
 def timing_summary(onset_lags, offset_lags, tolerance: int = DEFAULT_TOLERANCE, fps: float = 30.0) -> dict:
     """Medians, quartiles and shares over :func:`contact_timing`'s lags (frames):
     for onsets and offsets each, the share within ``tolerance`` frames (W-F1's
-    window for onsets), the shares earlier and later than that, and the
-    median in milliseconds at ``fps``."""
-    out: dict = {"touches": int(len(onset_lags)), "tolerance_frames": int(tolerance)}
+    window for onsets), the shares earlier and later than that, the median
+    in milliseconds at ``fps``, and the count of each lag (``histogram``,
+    lag -> touches), from which several sets' summaries pool exactly
+    (:func:`lags_from_histogram`)."""
+    out: dict = {"touches": len(onset_lags), "tolerance_frames": int(tolerance)}
     for name, lags in (("onset", onset_lags), ("offset", offset_lags)):
         lags = np.asarray(lags, dtype=np.float64)
         if not len(lags):
@@ -577,8 +579,14 @@ def timing_summary(onset_lags, offset_lags, tolerance: int = DEFAULT_TOLERANCE, 
             "median_frames": float(med), "quartiles_frames": [float(q1), float(q3)], "median_ms": float(med * 1000.0 / fps),
             "within_tolerance": float((np.abs(lags) <= tolerance).mean()),
             "early": float((lags < -tolerance).mean()), "late": float((lags > tolerance).mean()),
+            "histogram": {str(int(v)): int(c) for v, c in zip(*np.unique(lags, return_counts=True))},
         }
     return out
+
+
+def lags_from_histogram(histogram: dict) -> np.ndarray:
+    """The lags a :func:`timing_summary` histogram counts, as an int array."""
+    return np.repeat(np.array([int(k) for k in histogram], dtype=np.int64), [int(v) for v in histogram.values()])
 
 
 def contact_map_shape(pred_forces: np.ndarray, true_forces: np.ndarray, taxel_sensor, threshold: float = DEFAULT_THRESHOLD,

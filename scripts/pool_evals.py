@@ -3,8 +3,10 @@
 The experiment log (docs/model.md) compares runs over several datasets at once
 (every split of seeds 777 and 4242, say). This prints, for each run, the five
 metrics averaged over its JSONs with each set weighted by its episode count,
-the touches found and the touch-free false alarms summed, and a per-set table,
-so a figure in the log can be recomputed from the committed JSONs:
+the touches found and the touch-free false alarms summed, a per-set table, and,
+where every JSON of a run has it (`mtnet eval` since 2026-12-22), the contact
+timing of all its touches found together, so a figure in the log can be
+recomputed from the committed JSONs:
 
     python scripts/pool_evals.py \\
         --run "run 20" docs/experiments/run20/run20_channels24_vt_s*.json \\
@@ -31,7 +33,7 @@ import sys
 from pathlib import Path
 
 from mtnet.evaluate import LABELS, METRICS
-
+from mtnet.metrics import lags_from_histogram, timing_summary
 
 FRAME_SIZE_SUFFIX = re.compile(r"_\d+x\d+$")
 
@@ -65,6 +67,41 @@ def pool(results: list[dict]) -> dict:
     return pooled
 
 
+def pooled_timing(results: list[dict]) -> dict | None:
+    """The contact timing of every touch found in ``results`` together (from
+    each JSON's lag histograms: exact, not a mean of medians); None unless
+    every JSON has one."""
+    timings = [r.get("contact_timing") for r in results]
+    if not all(t and "touches" in t for t in timings):
+        return None
+    lags = {}
+    for end in ("onset", "offset"):
+        parts = [lags_from_histogram(t[end]["histogram"]) for t in timings if t.get(end)]
+        lags[end] = [int(v) for part in parts for v in part]
+    return timing_summary(lags["onset"], lags["offset"], tolerance=timings[0].get("tolerance_frames", 3))
+
+
+def timing_table(runs: dict[str, list[dict]]) -> list[str]:
+    """Lines of the pooled contact-timing table, for the runs that have it."""
+    rows = []
+    for name, results in runs.items():
+        t = pooled_timing(results)
+        if t is None or t["onset"] is None:
+            continue
+        cells = []
+        for end in ("onset", "offset"):
+            e = t[end]
+            q1, q3 = e["quartiles_frames"]
+            cells.append(f"{e['median_frames']:+.1f} ({q1:+.1f} to {q3:+.1f}) | {100 * e['within_tolerance']:.0f} / {100 * e['early']:.0f} / {100 * e['late']:.0f} %")
+        rows.append(f"| {name} | {t['touches']:,} | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    title = ("Contact timing of the touches found (predicted minus true, frames; median and quartiles; "
+             "within / earlier / later than 3 frames):")
+    return ["", title, "",
+            "| run | touches | onset | onset within / early / late | offset | offset within / early / late |", "|---" * 6 + "|", *rows]
+
+
 def table(runs: dict[str, list[dict]]) -> str:
     lines = ["| run | episodes | " + " | ".join(LABELS[k] for k in METRICS) + " | touches found | touch-free false alarms |",
              "|---" * (len(METRICS) + 4) + "|"]
@@ -81,6 +118,7 @@ def table(runs: dict[str, list[dict]]) -> str:
             hit = [r for r in results if set_name(r) == s]
             cells.append(" / ".join(f"{hit[0][k]:.3f}" for k in ("t_iou", "w_f1", "s_ccc")) if hit else "-")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines += timing_table(runs)
     return "\n".join(lines)
 
 

@@ -407,6 +407,8 @@ def test_contact_timing_on_a_hand_made_episode():
     assert summary["onset"]["within_tolerance"] == 0.75 and summary["onset"]["early"] == 0.25 and summary["onset"]["late"] == 0.0
     assert summary["offset"]["late"] == 0.25 and summary["offset"]["median_frames"] == 0.5
     assert summary["offset"]["median_ms"] == pytest.approx(500 / 30)
+    assert summary["onset"]["histogram"] == {"-5": 1, "-2": 1, "1": 2}
+    assert sorted(M.lags_from_histogram(summary["offset"]["histogram"]).tolist()) == [-1, -1, 2, 7]
     assert M.timing_summary([], [])["onset"] is None
     with pytest.raises(ValueError, match="same"):
         M.contact_timing(p[:, :2], g)

@@ -62,3 +62,26 @@ def test_the_same_scenes_at_another_frame_size_are_the_same_set(tmp_path):
     assert "| vt_s777 test | 0.500 / 0.400 / 0.300 | 0.600 / 0.400 / 0.300 | - |" in out.stdout, out.stdout
     # only a trailing "_WxH" is a frame size: another name stays its own set
     assert "| vt_s777x2 test | - | - | 0.700 / 0.400 / 0.300 |" in out.stdout, out.stdout
+
+
+def test_contact_timing_pools_the_touches_of_every_set(tmp_path):
+    """Each JSON's lag histograms are pooled as one set of touches: the median
+    of all of them, not the mean of the sets' medians."""
+    from mtnet.metrics import timing_summary
+
+    def with_timing(path, onsets, offsets):
+        result = json.loads(path.read_text())
+        result["contact_timing"] = timing_summary(onsets, offsets)
+        path.write_text(json.dumps(result))
+        return path
+
+    a = with_timing(_result(tmp_path / "a.json", "/x/vt_s777", "test", 300, 0.5, 10, 20, 100), [-4, -4, -4], [5, 5, 5])
+    b = with_timing(_result(tmp_path / "b.json", "/x/vt_s4242", "val", 100, 0.1, 5, 10, 50), [0, 1], [0, 1])
+    old = _result(tmp_path / "c.json", "/y/vt_s777", "test", 300, 0.2, 1, 20, 7)  # from before the timing: no row
+    out = _run("--run", "new", str(a), str(b), "--run", "old", str(old))
+    assert out.returncode == 0, out.stderr
+    assert "Contact timing of the touches found" in out.stdout
+    row = next(line for line in out.stdout.splitlines() if line.startswith("| new | 5 |"))
+    # onsets -4, -4, -4, 0, 1: median -4, 2 of 5 within 3 frames, 3 earlier; offsets 0, 1, 5, 5, 5: median +5
+    assert "| -4.0 (-4.0 to +0.0) | 40 / 60 / 0 % | +5.0 (+1.0 to +5.0) | 40 / 0 / 60 % |" in row, out.stdout
+    assert not any(line.startswith("| old | ") and "%" in line for line in out.stdout.splitlines())
