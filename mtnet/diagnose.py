@@ -51,7 +51,14 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
 
     from mtnet.data.proximity import episode_closeness
     from mtnet.hand.kinematics import Kinematics
-    from mtnet.metrics import DEFAULT_THRESHOLD, MetricAccumulator, auroc, sensor_contact
+    from mtnet.metrics import (
+        DEFAULT_THRESHOLD,
+        MetricAccumulator,
+        auroc,
+        contact_timing,
+        sensor_contact,
+        timing_summary,
+    )
     from mtnet.predict import Predictor, preprocess
 
     data = Path(data)
@@ -65,6 +72,13 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     generator = torch.Generator().manual_seed(seed)
     acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for p in PATHS}
     evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for t in EVIDENCE_LOGITS}
+    # (onset lags, offset lags) of each path's and each evidence threshold's contact states
+    lags = {key: ([], []) for key in (*PATHS, *EVIDENCE_LOGITS)}
+
+    def add_lags(key, pred_contact, true_contact):
+        on, off = contact_timing(pred_contact, true_contact)
+        lags[key][0].append(on)
+        lags[key][1].append(off)
     evidence, touched, near, predicted_closeness, true_closeness = [], [], [], [], []
     proximity_head = model.proximity_head is not None
     kin = Kinematics(hand)
@@ -82,12 +96,15 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         q_t = out.posterior_tactile
         noise = torch.randn(q_t.mean.shape, generator=generator) * torch.exp(0.5 * q_t.logvar)
         sampled, _ = model.decode(q_t.mean + noise)
+        true_contact = sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1])
         for path, forces in (("prior_mean", out.forces_prior), ("visual_posterior_mean", out.forces_visual), ("tactile_mean", out.forces_tactile), ("tactile_sample", sampled)):
             acc[path].add_episode(forces.numpy(), true)
+            add_lags(path, sensor_contact(forces.numpy(), hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]), true_contact)
         for t in EVIDENCE_LOGITS:  # the prior's forces, the evidence's contact states
             evidence_acc[t].add_episode(out.forces_prior.numpy(), true, pred_contact=ev > t)
+            add_lags(t, ev > t, true_contact)
         evidence.append(ev.ravel())
-        hit = sensor_contact(true, hand.taxel_sensor, DEFAULT_THRESHOLD, ev.shape[1]).ravel()
+        hit = true_contact.ravel()
         touched.append(hit)
         c = episode_closeness(kin, ep)[k - 1 :].ravel()  # NaN for an imported recording: never near
         near.append(~hit & (c > 0))
@@ -117,6 +134,10 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
             "mae": float(np.abs(pred - truth)[known].mean()) if known.any() else None,
             "pearson": float(np.corrcoef(pred[known], truth[known])[0, 1]) if known.sum() > 1 and truth[known].std() > 0 else None,
         }
+    def timing(key):
+        on, off = lags[key]
+        return timing_summary(np.concatenate(on), np.concatenate(off), fps=float(manifest.get("fps", 30.0)))
+
     prior, tactile, sd = torch.cat(means["prior"]), torch.cat(means["tactile"]), torch.cat(tactile_sd)
     spread = tactile.std(0)  # per latent dimension, over frames
     used = spread > max(0.1 * float(spread.max()), 1e-8)  # dimensions the tactile code varies in
@@ -125,12 +146,12 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         "data": str(data),
         "split": split,
         "episodes": len(chosen),
-        "paths": {p: acc[p].result() for p in PATHS},
+        "paths": {p: {**acc[p].result(), "timing": timing(p)} for p in PATHS},
         "touch_evidence": {
             "auroc": auroc(evidence_all, touched_all),
             "auroc_touch_vs_near": hard_auroc(evidence_all),
             "near_sensor_frames": int(near_all.sum()),
-            "thresholds": [{"logit": t, **{m: evidence_acc[t].result()[m] for m in ("t_iou", "w_f1")}} for t in EVIDENCE_LOGITS],
+            "thresholds": [{"logit": t, **{m: evidence_acc[t].result()[m] for m in ("t_iou", "w_f1")}, "timing": timing(t)} for t in EVIDENCE_LOGITS],
         },
         "proximity": proximity,
         "latent": {
@@ -140,6 +161,20 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
             "prior_to_q_t_distance_over_spread_median": float(((prior - tactile).abs()[:, used] / spread[used]).median()),
         },
     })
+
+
+def timing_line(result: dict) -> str:
+    """One sentence: the median onset and offset lags of each decode path and
+    evidence threshold (predicted minus true, frames)."""
+    def lag(t):
+        if not t or not t.get("onset"):
+            return "no touch found"
+        return f"{t['onset']['median_frames']:+g} / {t['offset']['median_frames']:+g} over {t['touches']} touches"
+
+    parts = [f"{path.replace('_', ' ')} {lag(r.get('timing'))}" for path, r in result["paths"].items()]
+    parts += [f"touch evidence > {r['logit']:g} {lag(r.get('timing'))}" for r in result["touch_evidence"]["thresholds"]]
+    return ("Contact timing of the touches each finds, median onset / offset lag (predicted minus true, frames; "
+            "negative is early): " + "; ".join(parts) + ".")
 
 
 def paths_table(result: dict) -> str:
@@ -162,6 +197,7 @@ def paths_table(result: dict) -> str:
         f"(touched against near, an object within 30 mm of the pad: {cell(ev.get('auroc_touch_vs_near'))} over {ev.get('near_sensor_frames', 0)} near sensor-frames); "
         "as contact states, " + ", ".join(f"logit > {r['logit']:g}: T-IoU {cell(r['t_iou'])}, W-F1 {cell(r['w_f1'])}" for r in ev["thresholds"]) + ".",
     ]
+    lines += ["", timing_line(result)]
     prox = result.get("proximity")
     if prox:
         lines += [

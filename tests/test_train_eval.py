@@ -329,7 +329,8 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     result = diagnose_paths(tiny_run, small_dataset, split="train", episodes=None, progress=False)
     assert set(result["paths"]) == set(PATHS) and result["episodes"] == 4
     # the inference path is exactly what `mtnet eval` scores
-    reference = evaluate(tiny_run, small_dataset, split="train", progress=False)["overall"]
+    evaluated = evaluate(tiny_run, small_dataset, split="train", progress=False)
+    reference = evaluated["overall"]
     for m in ("nrmse", "s_cossim", "t_iou"):
         assert result["paths"]["prior_mean"][m] == pytest.approx(reference[m], abs=1e-6)
     # the tactile path sees the true forces: its error differs from the prior's
@@ -342,6 +343,17 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     assert ev["near_sensor_frames"] > 0  # generated episodes bring objects within reach without touching
     assert result["proximity"] is None  # no proximity head
     assert "mean of q_t" in paths_table(result) and "Touch evidence" in paths_table(result)
+    # the inference path's contact timing is the one `mtnet eval` reports
+    assert result["paths"]["prior_mean"]["timing"] == evaluated["contact_timing"]
+    # every path and threshold times the touches it finds, at most every true touch
+    segments = evaluated["contact_errors"]["segments"]
+    assert all(0 <= r["timing"]["touches"] <= segments for r in (*result["paths"].values(), *ev["thresholds"]))
+    assert "Contact timing" in paths_table(result)
+    from mtnet.diagnose import timing_line
+    from mtnet.metrics import timing_summary
+
+    made = {"paths": {"prior_mean": {"timing": timing_summary([-2, -1], [4, 6])}}, "touch_evidence": {"thresholds": [{"logit": 1.0, "timing": timing_summary([], [])}]}}
+    assert "prior mean -1.5 / +5 over 2 touches" in timing_line(made) and "touch evidence > 1 no touch found" in timing_line(made)
     res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "d.json").read_text())["episodes"] == 1
