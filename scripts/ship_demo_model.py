@@ -85,7 +85,7 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str, val:
         lines += [f"| {r['step']} | {r['s_ccc']} | {r['t_iou']} | {r['w_f1']} |" for r in rows]
     lines += [
         "",
-        "The paper's figures are on its real robot data; ours are on synthetic data, so the comparison is a reference, not a like-for-like test.",
+        "The paper's figures are on its real robot data; ours are on synthetic data, so the comparison is a reference, not a like-for-like test. On the default synthetic data even contact states read straight from the true gap between object and pad score below the paper's T-IoU (`scripts/geometric_oracle.py`; docs/model.md, \"When contact is called, and what geometry alone could do\").",
         "",
         "## Limits",
         "",
