@@ -21,7 +21,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 
 GAPS_MM = (0.0, 0.5, 1.0, 2.0, 5.0, 10.0)
 
