@@ -79,6 +79,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         on, off = contact_timing(pred_contact, true_contact)
         lags[key][0].append(on)
         lags[key][1].append(off)
+
     evidence, touched, near, predicted_closeness, true_closeness = [], [], [], [], []
     proximity_head = model.proximity_head is not None
     kin = Kinematics(hand)
@@ -134,6 +135,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
             "mae": float(np.abs(pred - truth)[known].mean()) if known.any() else None,
             "pearson": float(np.corrcoef(pred[known], truth[known])[0, 1]) if known.sum() > 1 and truth[known].std() > 0 else None,
         }
+
     def timing(key):
         on, off = lags[key]
         return timing_summary(np.concatenate(on), np.concatenate(off), fps=float(manifest.get("fps", 30.0)))

@@ -262,7 +262,7 @@ class MTNet(nn.Module):
 
         self.frame_encoder = ResNetEncoder(cfg.channels, cfg.blocks_per_stage, spatial_channels=cfg.spatial_channels,
                                            map_top_down=cfg.touch_map_top_down, map_stride=cfg.touch_map_stride)
-        # Per-sensor touch maps from the stride-8 feature map: where in the
+        # Per-sensor touch maps from the stride-8 (or 4) feature map: where in the
         # image each sensor is touched. Trained by the touch-map loss (dense
         # supervision: a CNN learns "an object presses this pad here" locally
         # far faster than from a global label); each map's maximum joins the

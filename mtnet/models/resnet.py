@@ -91,7 +91,6 @@ class ResNetEncoder(nn.Module):
             raise ValueError(f"map_stride must be 4 or 8 (pixels per touch-map cell), got {map_stride!r}")
         if map_stride == 4 and len(channels) < 3:
             raise ValueError(f"map_stride 4 needs a stride-8 stage to come down from; channels {tuple(channels)} has {len(channels)} stages")
-        self.map_stride = map_stride
         # the stride-4 stage (second): its last block's output joins the upsampled stride-8 map
         self.fine_block = sum(blocks[:2]) - 1
         self.lateral = nn.Conv2d(channels[1], self.map_channels, 1, bias=False) if map_stride == 4 else None
