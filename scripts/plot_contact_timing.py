@@ -151,7 +151,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.window < 1 or args.episodes < 1:
         ap.error("--window and --episodes must be at least 1")
     torch.set_num_threads(2)
-    episodes, meta = collect(args.checkpoint, args.data, args.split, args.episodes)
+    from mtnet.data.format import DatasetFormatError
+
+    try:
+        episodes, meta = collect(args.checkpoint, args.data, args.split, args.episodes)
+    except DatasetFormatError as e:
+        raise SystemExit(f"error: {e}") from None
     result = {**meta, **touch_aligned(episodes, args.window)}
     if not result["touches"]:
         raise SystemExit(f"error: no true touch in the {meta['episodes']} episodes of {args.split!r}: nothing to line up")

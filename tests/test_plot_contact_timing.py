@@ -45,3 +45,10 @@ def test_the_script_draws_the_shipped_model_on_a_dataset(small_dataset, tmp_path
     # a touch presses the object into the pad
     assert result["onset"]["on_the_pad"][zero] == 1.0 and result["onset"]["gap_mm_median"][zero] == 0.0
     assert "touches" in res.stdout and str(out) in res.stdout
+
+
+def test_a_path_that_is_not_a_dataset_is_named(tmp_path):
+    res = subprocess.run([sys.executable, str(SCRIPT), "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "t.png")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode != 0 and "error:" in res.stderr and "not a Mirror Touch dataset" in res.stderr
+    assert "Traceback" not in res.stderr and not (tmp_path / "t.png").exists()
