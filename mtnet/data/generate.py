@@ -113,6 +113,13 @@ def _robot_script(hand: HandDescription, cfg: GenerateConfig, item: dict):
     return script_episode(hand, _rng(cfg.seed, STREAM_SCRIPT, item["id"]), item["object"])
 
 
+def commanded_joints(hand: HandDescription, cfg: GenerateConfig, item: dict) -> np.ndarray:
+    """(T, J) joint angles VT episode ``item``'s script commands, before the
+    pressed fingers give way (a dataset stores the yielded ones): their
+    difference is what a press visibly moves a finger by."""
+    return _robot_script(hand, cfg, item).q
+
+
 def _render(hand, script, look, cfg) -> tuple[np.ndarray, dict]:
     from mtnet.hand.kinematics import Kinematics
     from mtnet.sim.episode import poses_7
