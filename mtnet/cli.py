@@ -310,7 +310,7 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
         demo_checkpoint()  # a clear error now rather than at start-up
     app = create_app(settings)  # refuses a non-loopback host without a token
     click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets", ws_per_message_deflate=False)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False)
 
 
 @main.command("demo")
@@ -359,7 +359,7 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
         threading.Timer(2.0, webbrowser.open, (urls[0][1],)).start()
     # no permessage-deflate: the 3D view's frames and the stream's JPEGs do not shrink, and
     # (de)compressing them cost the server a quarter of its event loop (benchmarks/bench_viewer.py)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets", ws_per_message_deflate=False)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False)
 
 
 # --------------------------------------------------------------------- hand

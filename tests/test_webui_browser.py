@@ -215,6 +215,24 @@ def test_live_page_with_a_fake_camera(open_page, demo):
     assert errors == []
 
 
+def test_pages_ask_for_nothing_the_server_lacks(open_page, demo):
+    """Every request the pages make on load is answered: no 404 in a user's console (the
+    browser's own favicon request included, which the pages' icon link answers)."""
+    page, errors = open_page()
+    missing = []
+    page.on("response", lambda r: missing.append(f"{r.status} {r.url}") if r.status >= 400 else None)
+    # Chromium's favicon request is not a network event Playwright reports; its 404 shows
+    # only as a console error, as it does to a user
+    page.on("console", lambda m: missing.append(f"{m.text} ({m.location.get('url')})") if m.type == "error" else None)
+    for path in ("/", "/live"):
+        page.goto(demo.base + path)
+        page.wait_for_load_state("networkidle")
+        page.wait_for_timeout(1000)
+    icon = page.request.get(demo.base + "/static/favicon.svg")
+    assert icon.ok and icon.headers["content-type"].startswith("image/svg+xml")
+    assert missing == [] and errors == []
+
+
 def test_live_page_without_a_camera_says_so(open_page, demo):
     # the permission refused: getUserMedia fails, the page explains what to do
     page, _ = open_page()
