@@ -55,6 +55,15 @@ def episode_cues(kin, ep, meta_item: dict, generator) -> dict[str, list[float]]:
     from mtnet.geometry import pose_to_matrix
 
     hand = kin.hand
+    out: dict[str, list[float]] = {k: [] for k in ("px_per_mm", "line_of_sight_deg", "deflection_px", "pad_motion_steady_px",
+                                                   "pad_motion_onset_px", "pad_motion_offset_px", "approach_mm_per_frame",
+                                                   "retreat_mm_per_frame")}
+    for k in LEADS:
+        out.update({f"gap_mm_before_onset_{k}": [], f"gap_px_before_onset_{k}": [],
+                    f"gap_mm_after_offset_{k}": [], f"gap_px_after_offset_{k}": []})
+    contact = np.asarray(ep.contact, dtype=bool)
+    if not contact.any():  # nothing to measure: skip the kinematics
+        return out
     camera = ep.meta["camera"]
     K, W = np.asarray(camera["intrinsics"]), np.asarray(camera["world_to_camera"])
     eye = -W[:3, :3].T @ W[:3, 3]
@@ -67,15 +76,8 @@ def episode_cues(kin, ep, meta_item: dict, generator) -> dict[str, list[float]]:
     q_cmd = commanded_joints(hand, GenerateConfig(**generator), meta_item)
     pix_cmd, _ = _project(np.stack([kin.taxel_frames(q_cmd[t], base[t])[0] for t in range(T)]), K, W)
     gap_mm = episode_clearance(kin, ep.joints, ep.hand_pose, ep.object_pose, ep.meta["objects"]) * 1000.0
-    contact = np.asarray(ep.contact, dtype=bool)
     sensor = np.asarray(hand.taxel_sensor)
 
-    out: dict[str, list[float]] = {k: [] for k in ("px_per_mm", "line_of_sight_deg", "deflection_px", "pad_motion_steady_px",
-                                                   "pad_motion_onset_px", "pad_motion_offset_px", "approach_mm_per_frame",
-                                                   "retreat_mm_per_frame")}
-    for k in LEADS:
-        out.update({f"gap_mm_before_onset_{k}": [], f"gap_px_before_onset_{k}": [],
-                    f"gap_mm_after_offset_{k}": [], f"gap_px_after_offset_{k}": []})
     for s in range(hand.n_sensors):
         m = sensor == s
         c = contact[:, s]
