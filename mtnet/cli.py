@@ -55,12 +55,13 @@ def data() -> None:
 @click.option("--width", default=160, show_default=True)
 @click.option("--height", default=120, show_default=True)
 @click.option("--shadows/--no-shadows", default=False, show_default=True, help="The key light casts shadows (off by default: docs/model.md, run 35).")
+@click.option("--antialias", default=0, show_default=True, type=click.IntRange(0, 16), help="Multisamples per pixel: edges shaded by the share of each pixel they cover, as a camera integrates light (0: off, aliased).")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A hand description JSON [default: the built-in robot hand].")
 @click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
-def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, workers, hand_file, force, quiet):
+def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, antialias, workers, hand_file, force, quiet):
     """Generate the synthetic VT and Hand datasets (resumable)."""
     import time
 
@@ -69,7 +70,7 @@ def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, w
     from mtnet.hand.description import HandDescription
 
     hand = HandDescription.load(hand_file) if hand_file else None
-    cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height, shadows=shadows)
+    cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height, shadows=shadows, antialias=antialias)
     start = time.perf_counter()
     generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force)
     if not quiet:

@@ -46,7 +46,7 @@ LABELS = {
     37: "PointNet on loaded taxels (shipped)", 38: "proximity loss 0.2", 39: "no contact oversampling",
     40: "weight averaging", 41: "80 % contact runs", 42: "80 % contact runs, seed 1",
     43: "12 x 4 batches", 44: "hard negatives", 45: "hard negatives from 1,500",
-    46: "3,000 steps at lr 2e-3", 47: "lr 5e-4", 48: "touch maps of 4-pixel cells", 49: "contact BCE weight 3", 50: "prior_decode 0.75",
+    46: "3,000 steps at lr 2e-3", 47: "lr 5e-4", 48: "touch maps of 4-pixel cells", 49: "contact BCE weight 3", 50: "prior_decode 0.75", 51: "anti-aliased renders",
 }
 
 

@@ -16,9 +16,10 @@ recomputed from the committed JSONs:
 
 Sets are matched across runs by their `data` directory's name and split, so
 every run should be given the same sets (a set one run lacks shows as "-").
-A trailing frame size in the name is left out of the match (`vt_s777_240x180`
-is the set `vt_s777`): `mtnet data generate --width W --height H` with the same
-seed renders the same scenes at another size, and such runs compare on them.
+A trailing frame size or `_aa` in the name is left out of the match
+(`vt_s777_240x180` and `vt_s777_aa` are the set `vt_s777`): `mtnet data
+generate --width W --height H` or `--antialias 4` with the same seed renders
+the same scenes at another size or anti-aliased, and such runs compare on them.
 The weighting is by episodes, not by frames or contact segments: it is the
 log's convention, close to but not the same as one evaluation of all the
 episodes together.
@@ -35,11 +36,12 @@ from pathlib import Path
 from mtnet.evaluate import LABELS, METRICS
 from mtnet.metrics import lags_from_histogram, timing_summary
 
-FRAME_SIZE_SUFFIX = re.compile(r"_\d+x\d+$")
+# another rendering of the same scenes: another frame size, or anti-aliased
+RENDERING_SUFFIX = re.compile(r"_(\d+x\d+|aa)$")
 
 
 def set_name(result: dict) -> str:
-    name = FRAME_SIZE_SUFFIX.sub("", Path(str(result.get("data", "?"))).name)
+    name = RENDERING_SUFFIX.sub("", Path(str(result.get("data", "?"))).name)
     return f"{name} {result.get('split', '?')}"
 
 

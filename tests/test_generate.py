@@ -126,20 +126,26 @@ def test_cli_reports_errors_in_words(tmp_path):
     bad.write_text("[]")
     res = run_cli("data", "generate", "--out", str(tmp_path / "x"), "--episodes", "1", "--hand", str(bad))
     assert res.returncode == 1 and "hand.json: not a hand description" in res.stderr
+    res = run_cli("data", "generate", "--out", str(tmp_path / "y"), "--episodes", "1", "--antialias", "17")
+    assert res.returncode == 2 and "--antialias" in res.stderr and "0<=x<=16" in res.stderr
 
 
 def test_a_dataset_made_before_a_setting_existed_still_resumes(tmp_path):
-    """Manifests written before ``shadows`` existed lack it; they were made
-    without shadows, so the default settings resume them without --force,
-    and shadows on are other settings."""
+    """Manifests written before ``shadows`` and ``antialias`` existed lack
+    them; they were made without shadows and aliased, so those settings resume
+    them without --force, and shadows or multisampling on are other settings."""
     root = tmp_path / "f"
-    cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48)
+    cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, antialias=0)
     generate(root, cfg, workers=1, progress=False)
     manifest = fmt.read_manifest(root)
-    del manifest["generator"]["shadows"]
+    del manifest["generator"]["shadows"], manifest["generator"]["antialias"]
     fmt.write_manifest(root, manifest)
     (root / "vt/ep_00000.npz").unlink()
     generate(root, cfg, workers=1, progress=False)
     assert dataset_info(root)["complete"]
     with pytest.raises(FileExistsError, match="other settings"):
-        generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, shadows=True), workers=1, progress=False)
+        generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, antialias=0, shadows=True), workers=1, progress=False)
+    with pytest.raises(FileExistsError, match="other settings"):
+        generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, antialias=4), workers=1, progress=False)
+    with pytest.raises(ValueError, match="--antialias"):
+        GenerateConfig(antialias=17).validate()

@@ -53,15 +53,16 @@ def test_the_same_set_twice_in_one_run_is_refused(tmp_path):
     assert out.returncode != 0 and "vt_s777 test" in out.stderr
 
 
-def test_the_same_scenes_at_another_frame_size_are_the_same_set(tmp_path):
+def test_the_same_scenes_rendered_otherwise_are_the_same_set(tmp_path):
     small = _result(tmp_path / "small.json", "/x/vt_s777", "test", 300, 0.5, 10, 20, 100)
     large = _result(tmp_path / "large.json", "/x/vt_s777_240x180", "test", 300, 0.6, 10, 20, 100)
+    smooth = _result(tmp_path / "smooth.json", "/x/vt_s777_aa", "test", 300, 0.55, 10, 20, 100)
     other = _result(tmp_path / "other.json", "/x/vt_s777x2", "test", 300, 0.7, 10, 20, 100)
-    out = _run("--run", "160", str(small), "--run", "240", str(large), "--run", "other", str(other))
+    out = _run("--run", "160", str(small), "--run", "240", str(large), "--run", "aa", str(smooth), "--run", "other", str(other))
     assert out.returncode == 0, out.stderr
-    assert "| vt_s777 test | 0.500 / 0.400 / 0.300 | 0.600 / 0.400 / 0.300 | - |" in out.stdout, out.stdout
-    # only a trailing "_WxH" is a frame size: another name stays its own set
-    assert "| vt_s777x2 test | - | - | 0.700 / 0.400 / 0.300 |" in out.stdout, out.stdout
+    assert "| vt_s777 test | 0.500 / 0.400 / 0.300 | 0.600 / 0.400 / 0.300 | 0.550 / 0.400 / 0.300 | - |" in out.stdout, out.stdout
+    # only a trailing "_WxH" or "_aa" is another rendering: another name stays its own set
+    assert "| vt_s777x2 test | - | - | - | 0.700 / 0.400 / 0.300 |" in out.stdout, out.stdout
 
 
 def test_contact_timing_pools_the_touches_of_every_set(tmp_path):

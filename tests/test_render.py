@@ -348,3 +348,38 @@ def test_close_is_idempotent_and_final(robot_hand):
     r.close()
     with pytest.raises(RuntimeError):
         r.render(np.zeros(robot_hand.n_joints))
+
+
+def test_antialias_shades_edges_by_coverage(robot_hand):
+    """With multisampling an edge pixel takes the share of the object that
+    covers it, as a camera's pixel integrates the light: the shade-weighted
+    centre of a small sphere then follows a sub-pixel move (steps of 0.05 px)
+    much more closely than the aliased render's, whose edges jump by whole
+    pixels. Same scenes, so 0 stays the renders of datasets made before."""
+    sphere = ObjectSpec("sphere", "sphere", (0.004,), (0.85, 0.2, 0.15, 1.0))
+    q = np.zeros(robot_hand.n_joints)
+    ys, xs = np.mgrid[:H, :W]
+    rms = {}
+    for samples in (0, 4):
+        with SceneRenderer(robot_hand, [sphere], SceneLook(), W, H, antialias=samples) as r:
+            assert f'offsamples="{samples}"' in r.xml
+            empty = r.render(q, HIDDEN, HIDDEN[None]).astype(float)
+            centre = np.array([0.04, 0.09, 0.0])
+            across = r.world_to_camera()[0, :3]  # the camera's x axis, in the world
+            per_px = 0.001 / np.linalg.norm(r.project((centre + 0.001 * across)[None])[0] - r.project(centre[None])[0])
+            errors = []
+            for k in range(21):
+                p = centre + across * per_px * 0.05 * k
+                weight = np.abs(r.render(q, HIDDEN, np.concatenate([p, [1, 0, 0, 0]])[None]) - empty).sum(-1)
+                errors.append((weight * xs).sum() / weight.sum() - r.project(p[None])[0][0])
+        errors = np.asarray(errors) - np.mean(errors)
+        rms[samples] = float(np.sqrt(np.mean(errors**2)))
+    assert rms[4] < 0.12 and rms[4] < 0.7 * rms[0], rms  # measured 0.08 against 0.18 px
+
+
+def test_antialias_is_checked():
+    from mtnet.hand.robot import default_robot_hand
+
+    for bad in (-1, render.MAX_ANTIALIAS + 1):
+        with pytest.raises(ValueError, match="antialias"):
+            SceneRenderer(default_robot_hand(), [], SceneLook(), antialias=bad)

@@ -46,6 +46,9 @@ class GenerateConfig:
     # it. Off by default: the demo preset trained on them scored T-IoU 0.370 on 800
     # unseen episodes against 0.415 without (docs/model.md, run 35)
     shadows: bool = False
+    # multisamples per pixel (MuJoCo's offsamples): edges shaded by how much of
+    # each pixel they cover, as a camera integrates light, instead of aliased
+    antialias: int = 0
 
     def validate(self) -> None:
         if self.episodes < 1:
@@ -54,6 +57,8 @@ class GenerateConfig:
             raise ValueError(f"--hand-sequences must lie in [0, episodes={self.episodes}] (each reproduces a distinct VT episode)")
         if self.width < 32 or self.height < 24:
             raise ValueError("images must be at least 32 x 24 pixels")
+        if not 0 <= self.antialias <= 16:
+            raise ValueError(f"--antialias must be 0 (off) to 16 samples per pixel, not {self.antialias}")
 
 
 # ------------------------------------------------------------------ the plan
@@ -65,7 +70,7 @@ STREAM_PLAN, STREAM_SCRIPT, STREAM_LOOK, STREAM_HUMAN = 0, 1, 2, 3
 
 # GenerateConfig fields added after datasets were made without them, each with the
 # value that made those datasets, so that they still resume without --force
-SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False}
+SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False, "antialias": 0}
 
 
 def make_plan(cfg: GenerateConfig) -> dict:
@@ -130,7 +135,7 @@ def _render(hand, script, look, cfg) -> tuple[np.ndarray, dict]:
     frames = np.empty((script.n_frames, cfg.height, cfg.width, 3), dtype=np.uint8)
     object_pose = np.empty((script.n_frames, len(script.objects), 7), dtype=np.float32)
     hand_pose = np.empty((script.n_frames, 7), dtype=np.float32)
-    with SceneRenderer(hand, script.objects, look, width=cfg.width, height=cfg.height) as renderer:
+    with SceneRenderer(hand, script.objects, look, width=cfg.width, height=cfg.height, antialias=cfg.antialias) as renderer:
         for t in range(script.n_frames):
             object_pose[t] = poses_7(script.object_world(kin, t))
             hand_pose[t] = matrix_to_pose(script.base[t])

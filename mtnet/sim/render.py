@@ -11,8 +11,11 @@ objects and a look into an MJCF scene and renders frames of it.
 The scene is kinematic only: no contacts, no dynamics. Each frame sets the
 joint angles (by joint *name*), the hand's base pose and the objects' poses
 (mocap bodies), runs ``mj_kinematics`` + ``mj_camlight`` and renders with
-shadows, reflections and skybox off and no multisampling (about 2-3 ms per
-160x120 frame on llvmpipe).
+shadows, reflections and skybox off (about 2-3 ms per 160x120 frame on
+llvmpipe). ``antialias`` multisamples each pixel, as a camera's sensor
+integrates the light over each pixel's area: a sub-pixel move of an edge then
+shows as a change of the edge pixels' shade instead of nothing or a whole
+pixel (docs/model.md, run 51).
 
 GL: ``import mtnet.sim.render`` never touches GL or imports MuJoCo. The GL
 context is created by :class:`SceneRenderer`, so create renderers inside each
@@ -57,6 +60,8 @@ BACKDROP_Z = -0.06
 SPOT_DISTANCE = 0.6
 SPOT_CUTOFF_DEG = 45
 SHADOW_MAP_SIZE = 512
+#: the most multisamples per pixel a scene may ask for (MuJoCo's offsamples)
+MAX_ANTIALIAS = 16
 BACKDROP_HALF_SIZE = 0.6
 
 #: Where hidden objects (and a hidden hand) go: far behind the camera and
@@ -383,8 +388,9 @@ def _camera_axes(look: SceneLook) -> tuple[np.ndarray, np.ndarray]:
     return look_at(look.camera_eye, look.camera_target, look.camera_up), np.asarray(look.camera_eye, dtype=np.float64)
 
 
-def build_mjcf(hand, objects, look: SceneLook, width: int = 160, height: int = 120) -> str:
-    """The MJCF scene of ``hand`` with ``objects`` in ``look`` (a string)."""
+def build_mjcf(hand, objects, look: SceneLook, width: int = 160, height: int = 120, antialias: int = 0) -> str:
+    """The MJCF scene of ``hand`` with ``objects`` in ``look`` (a string),
+    rendered with ``antialias`` multisamples per pixel (0: one sample, aliased)."""
     materials: dict[tuple, str] = {}
     mat_lines: list[str] = []
 
@@ -485,7 +491,7 @@ def build_mjcf(hand, objects, look: SceneLook, width: int = 160, height: int = 1
             '  <option gravity="0 0 0"/>',
             '  <statistic extent="1" center="0 0 0"/>',
             "  <visual>",
-            f'    <quality offsamples="0" shadowsize="{shadow_size}" numslices="16" numstacks="8" numquads="1"/>',
+            f'    <quality offsamples="{int(antialias)}" shadowsize="{shadow_size}" numslices="16" numstacks="8" numquads="1"/>',
             f'    <global offwidth="{int(width)}" offheight="{int(height)}"/>',
             '    <map znear="0.01" zfar="10"/>',
             f'    <headlight active="1" ambient="{_fmt([a] * 3)}" diffuse="{_fmt([h] * 3)}" specular="0 0 0"/>',
@@ -581,7 +587,7 @@ class SceneRenderer:
     frees.
     """
 
-    def __init__(self, hand, objects, look: SceneLook, width: int = 160, height: int = 120, *, share_gl: bool = True):
+    def __init__(self, hand, objects, look: SceneLook, width: int = 160, height: int = 120, *, antialias: int = 0, share_gl: bool = True):
         backend = gl_backend()
         import mujoco  # after gl_backend() exported MUJOCO_GL
 
@@ -594,7 +600,9 @@ class SceneRenderer:
         self.objects = list(objects)
         self.look = look
         self.width, self.height = int(width), int(height)
-        self.xml = build_mjcf(hand, self.objects, look, self.width, self.height)
+        if not 0 <= int(antialias) <= MAX_ANTIALIAS:
+            raise ValueError(f"antialias must be 0 to {MAX_ANTIALIAS} samples per pixel, not {antialias}")
+        self.xml = build_mjcf(hand, self.objects, look, self.width, self.height, antialias=int(antialias))
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
