@@ -8,7 +8,7 @@ import pytest
 
 from mtnet.data import format as fmt
 from mtnet.data.generate import GenerateConfig, generate, make_plan
-from mtnet.data.info import dataset_info
+from mtnet.data.info import dataset_info, format_info
 from mtnet.sim.objects import UNSEEN_OBJECTS
 
 
@@ -41,6 +41,8 @@ def test_small_dataset_manifest_and_info(small_dataset):
     info = dataset_info(small_dataset)
     assert info["complete"] and info["episodes"] == 6 and info["taxels"] == 1140
     assert info["sensors"] == 11 and info["fingers"] == 4 and info["hand_sequences"] == 2
+    assert info["rendering"] == {"shadows": False, "antialias": 0}
+    assert "160x120 at 30 Hz, aliased" in format_info(info)
     assert sum(info[f"{s}_episodes"] for s in fmt.SPLITS) == 6
     assert info["frames"] == sum(fmt.read_episode(small_dataset / e["file"], frames=False).n_frames for e in fmt.read_manifest(small_dataset)["episodes"])
     pairs = fmt.read_pairs(small_dataset)
@@ -142,10 +144,27 @@ def test_a_dataset_made_before_a_setting_existed_still_resumes(tmp_path):
     fmt.write_manifest(root, manifest)
     (root / "vt/ep_00000.npz").unlink()
     generate(root, cfg, workers=1, progress=False)
-    assert dataset_info(root)["complete"]
+    assert dataset_info(root)["complete"] and dataset_info(root)["rendering"] == {"shadows": False, "antialias": 0}
     with pytest.raises(FileExistsError, match="other settings"):
         generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, antialias=0, shadows=True), workers=1, progress=False)
     with pytest.raises(FileExistsError, match="other settings"):
         generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48, antialias=4), workers=1, progress=False)
     with pytest.raises(ValueError, match="--antialias"):
         GenerateConfig(antialias=17).validate()
+
+
+def test_antialias_changes_the_frames_only(tmp_path):
+    """``antialias`` draws no random numbers: the same seed gives the same
+    episode (forces, contact, joints, poses), only the edges shaded otherwise."""
+    made = {}
+    for samples in (0, 4):
+        root = tmp_path / f"aa{samples}"
+        generate(root, GenerateConfig(episodes=1, hand_sequences=0, seed=5, width=64, height=48, antialias=samples), workers=1, progress=False)
+        made[samples] = fmt.read_episode(root / fmt.episode_file(0))
+        assert dataset_info(root)["rendering"]["antialias"] == samples
+    aliased, smooth = made[0], made[4]
+    for key in ("forces", "contact", "joints", "object_pose", "hand_pose"):
+        assert np.array_equal(aliased.arrays[key], smooth.arrays[key]), key
+    change = np.abs(aliased.frames.astype(int) - smooth.frames).max(-1) > 0
+    assert 0.005 < change.mean() < 0.3, change.mean()  # edge pixels, not the whole image
+    assert "anti-aliased (4 samples a pixel)" in format_info(dataset_info(tmp_path / "aa4"))

@@ -22,6 +22,7 @@ def dataset_info(root: str | Path) -> dict:
     missing = [e["id"] for e in episodes if "frames" not in e]
     info = {
         "path": str(root),
+        "rendering": rendering(manifest),
         "format_version": manifest["version"],
         "source": manifest.get("source"),
         "complete": bool(manifest.get("complete")) and not missing,
@@ -74,13 +75,32 @@ def dataset_info(root: str | Path) -> dict:
     return info
 
 
+def rendering(manifest: dict) -> dict | None:
+    """How a synthetic dataset's frames were rendered (None for imported
+    recordings): shadows on or off, multisamples per pixel. Manifests made
+    before a setting existed were made with its old value."""
+    from mtnet.data.generate import SETTINGS_BEFORE_THEY_EXISTED
+
+    if manifest.get("source") != "synthetic":
+        return None
+    generator = {**SETTINGS_BEFORE_THEY_EXISTED, **(manifest.get("generator") or {})}
+    return {"shadows": bool(generator["shadows"]), "antialias": int(generator["antialias"])}
+
+
+def _rendering_words(r: dict | None) -> str:
+    if r is None:
+        return ""
+    return (f", anti-aliased ({r['antialias']} samples a pixel)" if r["antialias"] else ", aliased") + (", shadows" if r["shadows"] else "")
+
+
 def format_info(info: dict) -> str:
     lines = [
         f"dataset      {info['path']}  (format v{info['format_version']}, {info['source']}"
         + ("" if info["complete"] else f", INCOMPLETE: {info['unfinished_episodes']} episodes unfinished") + ")",
         f"hand         {info['taxels']} taxels, {info['sensors']} sensors, {info['fingers']} fingers  (identity {info['hand_identity']})",
         f"VT           {info['episodes']} episodes, {info['frames']} frames"
-        + (f", {info['image']['width']}x{info['image']['height']} at {info['fps']} Hz" if info.get("image") else ""),
+        + (f", {info['image']['width']}x{info['image']['height']} at {info['fps']} Hz" if info.get("image") else "")
+        + _rendering_words(info.get("rendering")),
         f"Hand         {info['hand_sequences']} human sequences, {info['hand_frames']} frames, {info['pairs']} frame pairs",
         "splits       " + "   ".join(f"{k}: {v['episodes']} ep / {v['frames']} fr ({v['unseen_object_episodes']} unseen-object, {v['hand_sequences']} human)" for k, v in info["splits"].items()),
         "objects      " + ", ".join(f"{k} {sum(v.values())}" + (" (test only)" if v["train"] == v["val"] == 0 and v["test"] else "") for k, v in sorted(info["objects"].items())),
