@@ -21,6 +21,7 @@ import numpy as np
 from mtnet.data import format as fmt
 from mtnet.hand.description import HandDescription
 from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
+from mtnet.sim.render import MAX_ANTIALIAS  # a constant: importing the module touches no GL
 
 # 2,000 rather than the first 500: with 375 training scenes the visual pathway overfitted
 # (57 % of validation touches missed, 22 % of training ones); on 1,500 the demo preset's model
@@ -57,8 +58,8 @@ class GenerateConfig:
             raise ValueError(f"--hand-sequences must lie in [0, episodes={self.episodes}] (each reproduces a distinct VT episode)")
         if self.width < 32 or self.height < 24:
             raise ValueError("images must be at least 32 x 24 pixels")
-        if not 0 <= self.antialias <= 16:
-            raise ValueError(f"--antialias must be 0 (off) to 16 samples per pixel, not {self.antialias}")
+        if not 0 <= self.antialias <= MAX_ANTIALIAS:
+            raise ValueError(f"--antialias must be 0 (off) to {MAX_ANTIALIAS} samples per pixel, not {self.antialias}")
 
 
 # ------------------------------------------------------------------ the plan
@@ -71,6 +72,12 @@ STREAM_PLAN, STREAM_SCRIPT, STREAM_LOOK, STREAM_HUMAN = 0, 1, 2, 3
 # GenerateConfig fields added after datasets were made without them, each with the
 # value that made those datasets, so that they still resume without --force
 SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False, "antialias": 0}
+
+
+def generator_settings(manifest: dict) -> dict:
+    """The generator settings a dataset's manifest records, with the settings
+    added since it was made filled in with the values that made it."""
+    return {**SETTINGS_BEFORE_THEY_EXISTED, **(manifest.get("generator") or {})}
 
 
 def make_plan(cfg: GenerateConfig) -> dict:
@@ -305,8 +312,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         old = fmt.read_manifest(root)
         if any(e.get("source") == "imported" for e in old.get("episodes", [])) and not force:
             raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out")
-        old_generator = {**SETTINGS_BEFORE_THEY_EXISTED, **(old.get("generator") or {})}
-        if {"generator": old_generator, "hand_identity": old.get("hand", {}).get("identity")} != settings:
+        if {"generator": generator_settings(old), "hand_identity": old.get("hand", {}).get("identity")} != settings:
             if not force:
                 raise FileExistsError(
                     f"{root} already holds a dataset made with other settings "

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnet.data import format as fmt
+from mtnet.data.generate import generator_settings
 
 
 def dataset_info(root: str | Path) -> dict:
@@ -79,11 +80,9 @@ def rendering(manifest: dict) -> dict | None:
     """How a synthetic dataset's frames were rendered (None for imported
     recordings): shadows on or off, multisamples per pixel. Manifests made
     before a setting existed were made with its old value."""
-    from mtnet.data.generate import SETTINGS_BEFORE_THEY_EXISTED
-
     if manifest.get("source") != "synthetic":
         return None
-    generator = {**SETTINGS_BEFORE_THEY_EXISTED, **(manifest.get("generator") or {})}
+    generator = generator_settings(manifest)
     return {"shadows": bool(generator["shadows"]), "antialias": int(generator["antialias"])}
 
 
