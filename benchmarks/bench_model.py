@@ -5,6 +5,9 @@ Measured side by side in one run, on the same loaded model:
 * one window of K frames (the REST endpoint's work), median and p99;
 * one new frame pushed to the streaming predictor (the live stream's work),
   which re-encodes only that frame; the ratio of the two;
+* one window of a client that slides it a frame at a time (what a REST
+  client of a camera sends), with the predictor's frame-feature cache, which
+  encodes only the frame it has not seen, against the same windows without it;
 * a whole video predicted in batches (frames per second);
 * the model's FLOPs per window and per streamed frame (counted by
   ``torch.utils.flop_counter``) against the machine's measured float32
@@ -28,6 +31,7 @@ Goal (issue 3): a window in <= 10 ms, so a 30 Hz camera has >= 3x headroom.
 
 from __future__ import annotations
 
+import copy
 import sys
 import tempfile
 import time
@@ -126,6 +130,23 @@ def _timed_in_blocks(fns: dict, repeats: int, block: int = 20, warmup: int = 3) 
     return times
 
 
+def _sliding(predictor, frames: np.ndarray):
+    """A call that predicts the next window of ``frames`` (one frame further
+    on at each call, round and round), as a client sliding its window sends them."""
+    k, n = predictor.k, len(frames) - predictor.k + 1
+    step = iter(range(10**9))
+    return lambda: predictor.predict_window(frames[(i := next(step) % n) : i + k])
+
+
+def _with_cache(predictor, frames: int):
+    """The same predictor (model, compiled graphs) with a frame-feature cache of its own."""
+    from mtnet.predict import FrameFeatureCache
+
+    cached = copy.copy(predictor)
+    cached.cache = FrameFeatureCache(frames)
+    return cached
+
+
 def _encoder_variants(predictor) -> dict:
     """Window predictors for the encoder comparison: the model itself, the
     same config with the other choice of first stage (none if the model has
@@ -200,16 +221,22 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
             stream.push(f)
         frame = window[-1]
         x = torch.from_numpy(window).permute(0, 3, 1, 2).contiguous()
+        # a clip longer than the cache: each window of it brings one frame the cache has not seen
+        clip = rng.integers(0, 256, (400, h, w, 3), dtype=np.uint8)
+        cached = _with_cache(predictor, 64)
         variants = _encoder_variants(predictor)
         # Timed call by call in turn, so that the machine's changing speed (a
         # shared host: the same call varies by up to half between minutes)
         # hits every figure of the table alike.
         print(f"[model] timing one window ({k} frames {w}x{h}), a streamed frame and the encoder variants, in turn ...", file=sys.stderr, flush=True)
-        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame)}
+        calls = {"window": lambda: predictor.predict_window(window), "stream": lambda: stream.push(frame),
+                 "sliding": _sliding(predictor, clip), "sliding_cached": _sliding(cached, clip)}
         calls.update({name: (lambda m=m: m.predict(x[None])) for name, m in variants.items()})
         with torch.no_grad():
             timed = _timed_in_turn(calls, repeats)
         t_window, t_stream = timed.pop("window"), timed.pop("stream")
+        t_sliding, t_sliding_cached = timed.pop("sliding"), timed.pop("sliding_cached")
+        cache_stats = cached.cache.stats()
         # compiled only now: the plain figures above are timed as before
         print("[model] compiling the fast predictor's encoder ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
@@ -220,7 +247,9 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
             fast_stream.push(f)
         print("[model] timing the fast predictor against the plain one, in blocks ...", file=sys.stderr, flush=True)
         blocks = _timed_in_blocks({"window": lambda: predictor.predict_window(window), "window_fast": lambda: fast.predict_window(window),
-                                   "stream": lambda: stream.push(frame), "stream_fast": lambda: fast_stream.push(frame)}, repeats)
+                                   "stream": lambda: stream.push(frame), "stream_fast": lambda: fast_stream.push(frame),
+                                   "sliding_cached": _sliding(_with_cache(predictor, 64), clip),
+                                   "sliding_cached_fast": _sliding(_with_cache(fast, 64), clip)}, repeats)
         t_window_fast, t_stream_fast = blocks["window_fast"], blocks["stream_fast"]
         t_window_blocks, t_stream_blocks = blocks["window"], blocks["stream"]
         t_variants = timed
@@ -264,6 +293,11 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["one window (predict_window, K frames)", f"median {win_ms:.2f} ms, p99 {1000 * _percentile(t_window, 99):.2f} ms; {verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {headroom:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
         ["one streamed frame (StreamingPredictor.push)", f"median {stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream, 99):.2f} ms"],
         ["ratio window / streamed frame", f"{win_ms / stream_ms:.1f}x"],
+        ["one window of a client sliding it a frame a request (predict_window), with the frame-feature cache / without",
+         f"median {1000 * median(t_sliding_cached):.2f} / {1000 * median(t_sliding):.2f} ms, p99 {1000 * _percentile(t_sliding_cached, 99):.2f} / "
+         f"{1000 * _percentile(t_sliding, 99):.2f} ms: {median(t_sliding) / median(t_sliding_cached):.1f}x; "
+         f"{'meets' if 1000 * median(t_sliding_cached) <= GOAL_WINDOW_MS else 'misses'} {GOAL_WINDOW_MS:.0f} ms with the cache "
+         f"({cache_stats['hits']:,} of {cache_stats['hits'] + cache_stats['misses']:,} frames found in it)"],
         [f"batched video ({video_frames} frames, predict_video)", f"{video_fps:.0f} frames/s ({video_fps / CAMERA_HZ:.0f}x real time at {CAMERA_HZ:.0f} Hz)"],
         ["FLOPs per window / per streamed frame", f"{flops_window / 1e6:.1f} MFLOP / {flops_frame / 1e6:.1f} MFLOP"],
         ["measured float32 matmul peak (1024x1024)", f"{peak:.1f} GFLOP/s"],
@@ -276,6 +310,9 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
     rows += [
         [f"one window, fast inference (encoder compiled, {precision})", f"median {fast_ms:.2f} ms, p99 {1000 * _percentile(t_window_fast, 99):.2f} ms, against {plain_ms:.2f} ms plain in the same blocks: {plain_ms / fast_ms:.2f}x faster; {fast_verdict} the goal of <= {GOAL_WINDOW_MS:.0f} ms; {(1000.0 / CAMERA_HZ) / fast_ms:.1f}x headroom at {CAMERA_HZ:.0f} Hz"],
         ["one streamed frame, fast inference", f"median {fast_stream_ms:.2f} ms, p99 {1000 * _percentile(t_stream_fast, 99):.2f} ms, against {plain_stream_ms:.2f} ms plain: {plain_stream_ms / fast_stream_ms:.2f}x faster"],
+        ["one window of a sliding client with the feature cache, fast inference",
+         f"median {1000 * median(blocks['sliding_cached_fast']):.2f} ms, p99 {1000 * _percentile(blocks['sliding_cached_fast'], 99):.2f} ms, "
+         f"against {1000 * median(blocks['sliding_cached']):.2f} ms plain with the cache in the same blocks"],
         ["fast inference: compiling at start-up (a window and a streamed frame)", f"{compile_s:.0f} s"],
     ]
     if agreement:
@@ -293,6 +330,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
     notes = [
         f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
         "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32). It and the plain predictor are timed in blocks of 20 calls, the blocks in turn: called alternately call by call, both ran slower (most likely the compiled kernels' OpenMP threads and PyTorch's spin-waiting against each other on 2 cores).",
+        "A sliding client's windows are those of a 400-frame random clip, each one frame on from the last; the cache holds 64 frames, so each window brings one frame it has not seen (the first, and the first after the clip starts over, bring K). Without the cache every window encodes its K frames; it is not the goal's window either way (that is one window from nothing, the row above), but what a camera's REST client costs.",
         "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variants and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the variants are untrained, as their cost does not depend on the weights.",
     ]
     return Result("model", "MTNet inference and training cost", ["measure", "result"], rows, notes, info, date)

@@ -6,8 +6,12 @@ first with batching off and one encoder thread per video job, then with the defa
 2 encoder threads), side by side:
 
 * ``/v1/predict``: predictions per second and p50/p99 latency at 1, 4 and 16 concurrent
-  clients (``max_batch=1`` against ``max_batch=8`` with a 5 ms bounded wait); each client
-  sends its next request when the last one is answered;
+  clients (``max_batch=1`` and no frame-feature cache against the defaults, ``max_batch=8``
+  with a 5 ms bounded wait and the cache); each client sends its next request when the last
+  one is answered, every request a window of frames never sent before;
+* the same for 1 and 4 clients that each slide a window over a clip of their own, one frame
+  further a request, as a camera's REST client does: with the cache the server encodes one
+  frame a request instead of K;
 * a video job: a 60 s, 30 Hz video (160x120, synthetic), ``--repeats`` jobs per setting,
   the median job time against real time (goal: >= 10x faster than real time on 2 cores);
 * the memory soak (``--soak S``, default 600 s; 0 for none), on the defaults' server: 2
@@ -39,6 +43,8 @@ import numpy as np
 from benchmarks import REPO, Result, load, machine, median, now, wait_ready, write_doc
 
 GOAL_VIDEO_SPEEDUP = 10.0
+DISTINCT_CLIENTS = (1, 4, 16)  # independent clients: every window new
+SLIDING_CLIENTS = (1, 4)  # clients sliding a window over a clip of their own
 
 
 # ------------------------------------------------------------------ set-up
@@ -107,19 +113,36 @@ class _Server:
             self.proc.kill()
 
 
-def _window_files(k: int, h: int, w: int, seed: int = 0) -> list:
+def _frame_pngs(n: int, h: int, w: int, seed: int = 0) -> list[bytes]:
+    """``n`` random frames (the cost does not depend on the content) as PNG files."""
     import cv2
 
     rng = np.random.default_rng(seed)
-    files = []
-    for i in range(k):
-        img = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
-        files.append(("frames", (f"{i}.png", cv2.imencode(".png", img)[1].tobytes(), "image/png")))
-    return files
+    return [cv2.imencode(".png", rng.integers(0, 255, (h, w, 3), dtype=np.uint8))[1].tobytes() for _ in range(n)]
+
+
+def _as_files(pngs: list[bytes]) -> list:
+    return [("frames", (f"{i}.png", png, "image/png")) for i, png in enumerate(pngs)]
+
+
+def _distinct_windows(n: int, k: int, h: int, w: int, seed: int = 0) -> list:
+    """``n`` windows of K frames, no frame in two of them: each request costs the server K encodings."""
+    pngs = _frame_pngs(n * k, h, w, seed)
+    return [_as_files(pngs[i * k : (i + 1) * k]) for i in range(n)]
+
+
+def _sliding_windows(clients: int, per_client: int, k: int, h: int, w: int, seed: int = 1) -> list[list]:
+    """Per client, ``per_client`` windows sliding a frame at a time over a clip of its own."""
+    out = []
+    for c in range(clients):
+        clip = _frame_pngs(per_client + k - 1, h, w, seed + c)
+        out.append([_as_files(clip[i : i + k]) for i in range(per_client)])
+    return out
 
 
 # ------------------------------------------------------------------ measurements
-def _load(url: str, files, clients: int, per_client: int) -> dict:
+def _load(url: str, windows: list[list], clients: int, per_client: int) -> dict:
+    """``clients`` clients, each sending its ``per_client`` windows (``windows[c]``) in turn."""
     import httpx
 
     latencies: list[float] = []
@@ -127,9 +150,9 @@ def _load(url: str, files, clients: int, per_client: int) -> dict:
     lock = threading.Lock()
     errors = []
 
-    def client():
+    def client(mine: list):
         with httpx.Client(base_url=url, timeout=300) as c:
-            for _ in range(per_client):
+            for files in mine[:per_client]:
                 t0 = time.perf_counter()
                 r = c.post("/v1/predict", files=files, data={"include_forces": "false"})
                 dt = time.perf_counter() - t0
@@ -140,7 +163,7 @@ def _load(url: str, files, clients: int, per_client: int) -> dict:
                     latencies.append(dt)
                     sizes.append(r.json()["batch"]["size"])
 
-    threads = [threading.Thread(target=client) for _ in range(clients)]
+    threads = [threading.Thread(target=client, args=(windows[c],)) for c in range(clients)]
     t0 = time.perf_counter()
     for t in threads:
         t.start()
@@ -206,9 +229,10 @@ SOAK_WARMUP_S = 60.0
 SOAK_FLAT_MIB_PER_MIN = 0.5  # the rule, fixed before the run: "no growth" when the slope after the warm-up is below this
 
 
-def _soak(server: _Server, files, frame_png: bytes, seconds: float, tmp: Path) -> dict:
-    """Mixed load for ``seconds``: 2 clients predicting back to back, one WebSocket stream at
-    30 frames/s, and a 10 s video job every minute; the server's RSS every 5 s."""
+def _soak(server: _Server, windows: list, frame_png: bytes, seconds: float, tmp: Path) -> dict:
+    """Mixed load for ``seconds``: 2 clients predicting back to back (going round ``windows``,
+    more frames than the feature cache holds, so that it fills and forgets), one WebSocket
+    stream at 30 frames/s, and a 10 s video job every minute; the server's RSS every 5 s."""
     import httpx
     from websockets.sync.client import connect
 
@@ -219,10 +243,12 @@ def _soak(server: _Server, files, frame_png: bytes, seconds: float, tmp: Path) -
     video = _make_video(tmp / "soak.mp4", 10.0)
     t_start = time.monotonic()
 
-    def predictor():
+    def predictor(start: int):
         with httpx.Client(base_url=server.url, timeout=300) as c:
+            i = start
             while not stop.is_set():
-                r = c.post("/v1/predict", files=files, data={"include_forces": "false"})
+                r = c.post("/v1/predict", files=windows[i % len(windows)], data={"include_forces": "false"})
+                i += 1
                 with lock:
                     counts["predict" if r.status_code == 200 else "predict_errors"] += 1
 
@@ -246,7 +272,7 @@ def _soak(server: _Server, files, frame_png: bytes, seconds: float, tmp: Path) -
                 counts["jobs"] += 1
 
     samples = [(0.0, server.rss())]
-    workers = [threading.Thread(target=f, daemon=True) for f in (predictor, predictor, streamer, jobs)]
+    workers = [threading.Thread(target=f, args=a, daemon=True) for f, a in ((predictor, (0,)), (predictor, (len(windows) // 2,)), (streamer, ()), (jobs, ()))]
     for w in workers:
         w.start()
     while time.monotonic() - t_start < seconds:
@@ -298,6 +324,8 @@ def _soak_plot(soak: dict, path: Path) -> Path:
 # ------------------------------------------------------------------ the run
 def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0, video_s: float | None = None,
         repeats: int = 3, plot: Path | None = None) -> Result:  # fmt: skip
+    import httpx
+
     m = machine()
     per_client = 5 if quick else 50
     video_s = video_s if video_s is not None else (3.0 if quick else 60.0)
@@ -310,27 +338,44 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
         from mtnet.checkpoint import read_info
 
         cfg = read_info(ckpt)["model_config"]
-        files = _window_files(cfg["k"], cfg["image_height"], cfg["image_width"])
+        k, h, w = cfg["k"], cfg["image_height"], cfg["image_width"]
+        print("[server] making the requests' frames ...", file=sys.stderr, flush=True)
+        # every request of the independent clients a window never sent before, so that the
+        # feature cache finds nothing: windows for the warm-up, then 1, 4 and 16 clients
+        pool = _distinct_windows(2 + sum(DISTINCT_CLIENTS) * per_client, k, h, w)
+        warm, start, distinct = pool[:2], 2, {}
+        for clients in DISTINCT_CLIENTS:
+            distinct[clients] = [pool[start + c * per_client : start + (c + 1) * per_client] for c in range(clients)]
+            start += clients * per_client
+        sliding = {n: _sliding_windows(n, per_client, k, h, w, seed=100 * (i + 1)) for i, n in enumerate(SLIDING_CLIENTS)}
         video = _make_video(tmp / "bench.mp4", video_s)
-        results, jobs, soaked = {}, {}, None
-        # batching off and one encoder thread per job, then the defaults (batching on, 2 encoder threads)
-        for label, settings in (("off", {"max_batch": 1, "job_threads": 1}), ("on", {"max_batch": 8, "max_batch_wait_ms": 5, "job_threads": 2})):
+        results, jobs, soaked, cache_stats = {}, {}, None, {}
+        # batching and the feature cache off, one encoder thread per job; then the defaults
+        for label, settings in (("off", {"max_batch": 1, "feature_cache": 0, "job_threads": 1}), ("on", {})):
             s = _Server(tmp / f"data-{label}", ckpt, **settings)
             try:
-                _load(s.url, files, 1, 2)  # warm-up
-                for clients in (1, 4, 16):
-                    results[(label, clients)] = _load(s.url, files, clients, per_client)
+                _load(s.url, [warm], 1, 2)  # warm-up
+                for clients in DISTINCT_CLIENTS:
+                    results[(label, clients)] = _load(s.url, distinct[clients], clients, per_client)
                     loads.append(load())
+                for clients in SLIDING_CLIENTS:
+                    results[(label, "sliding", clients)] = _load(s.url, sliding[clients], clients, per_client)
+                    loads.append(load())
+                with httpx.Client(base_url=s.url, timeout=30) as c:
+                    cache_stats[label] = c.get("/v1/metrics").json()["predict"]["feature_cache"]
                 jobs[label] = [_video_job(s, video) for _ in range(repeats)]
                 loads.append(load())
                 if label == "on" and soak:
-                    soaked = _soak(s, files, files[0][1][1], soak, tmp)
+                    soaked = _soak(s, pool, warm[0][0][1][1], soak, tmp)
                     loads.append(load())
             finally:
                 s.stop()
-        for clients in (1, 4, 16):
-            off, on = results[("off", clients)], results[("on", clients)]
-            rows.append([f"/v1/predict, {clients} client{'s' if clients > 1 else ''}",
+        for key in [*DISTINCT_CLIENTS, *(("sliding", n) for n in SLIDING_CLIENTS)]:
+            sliding_row = isinstance(key, tuple)
+            clients = key[1] if sliding_row else key
+            off, on = results[("off", *key) if sliding_row else ("off", key)], results[("on", *key) if sliding_row else ("on", key)]
+            who = f"{clients} client{'s' if clients > 1 else ''}" + (", each sliding its window a frame a request" if sliding_row else "")
+            rows.append([f"/v1/predict, {who}",
                          f"{off['rate']:.1f} pred/s; p50 / p99 {off['p50']:.0f} / {off['p99']:.0f} ms",
                          f"{on['rate']:.1f} pred/s; p50 / p99 {on['p50']:.0f} / {on['p99']:.0f} ms (mean batch {on['mean_batch']:.1f})",
                          f"{on['rate'] / off['rate']:.2f}x" if off["rate"] else "-"])  # fmt: skip
@@ -343,7 +388,12 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
         goal = video_s / med["on"] >= GOAL_VIDEO_SPEEDUP
         notes.insert(0, f"Model: {what}; K = {cfg['k']} frames of {cfg['image_width']}x{cfg['image_height']}; "
                         f"{per_client} requests per client (PNG frames, forces not returned), after a warm-up; each client "
-                        f"sends its next request when the last one is answered.")  # fmt: skip
+                        f"sends its next request when the last one is answered. Independent clients send windows of frames "
+                        f"never sent before; sliding clients each a window one frame on from its last, over a clip of its own.")  # fmt: skip
+        cs = cache_stats.get("on") or {}
+        if cs:
+            notes.insert(1, f"The defaults' frame-feature cache ({cs['capacity']} frames) over all the requests above: "
+                            f"{cs['hits']:,} frames found, {cs['misses']:,} encoded; the server without it encodes every frame of every request.")  # fmt: skip
         notes.append(
             f"Video job: a synthetic {video_s:.0f} s, 30 Hz, 160x120 H.264 video, {repeats} jobs per setting, median of the job's own "
             f"run time (started to finished; the upload and its validation come before); real time / job time per run: "
@@ -364,7 +414,8 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
                          f"slope {soaked['slope']:+.2f} MiB/min after the first minute ({soaked['slope_half']:+.2f} over the second half)",
                          "no growth" if soaked["flat"] else "GROWS"])  # fmt: skip
             notes.append(
-                f"Soak: 2 clients predicting back to back ({c['predict']} answered, {c['predict_errors']} refused), one WebSocket "
+                f"Soak: 2 clients predicting back to back ({c['predict']} answered, {c['predict_errors']} refused; going round "
+                f"{len(pool)} windows, {len(pool) * k:,} frames, against the feature cache's {(cs or {}).get('capacity', 0):,}), one WebSocket "
                 f"stream at 30 frames/s ({c['stream']} frames), a 10 s video job every minute ({c['jobs']} jobs); RSS from "
                 f"/proc every {SOAK_SAMPLE_S:.0f} s ({len(mib)} samples). The rule, fixed before the run: no growth when the "
                 f"least-squares slope after the first minute is below {SOAK_FLAT_MIB_PER_MIN} MiB/min. Samples that catch a "
@@ -380,7 +431,8 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
     return Result(
         key="server" if not quick else "server-quick",
         title="Inference server: /v1/predict throughput and latency, video job speed, memory soak" + (" (quick check)" if quick else ""),
-        header=["measure", "batching off (max_batch 1), 1 encoder thread per job", "defaults: batching on (max 8, 5 ms), 2 encoder threads", "ratio"],
+        header=["measure", "batching and feature cache off (max_batch 1, feature_cache 0), 1 encoder thread per job",
+                "defaults: batching on (max 8, 5 ms), feature cache (1024 frames), 2 encoder threads", "ratio"],
         rows=rows, notes=notes, machine=m, date=now(),
     )  # fmt: skip
 

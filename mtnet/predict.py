@@ -8,6 +8,10 @@
 * :class:`StreamingPredictor` takes one frame at a time and keeps the
   per-frame features of the last K-1 frames, so each new frame costs one
   frame encoding instead of K.
+* ``Predictor(..., feature_cache=N)`` keeps the per-frame features of the
+  last N distinct frames it was given as windows (:class:`FrameFeatureCache`):
+  a client that sends overlapping windows, frames t-K+1 .. t and then
+  t-K+2 .. t+1, sends every frame K times, and each is encoded once.
 * ``Predictor(..., fast=True)`` compiles the frame encoder (nearly all of the
   model's FLOPs) for the live shapes, one window and one streamed frame
   (``predict_window``, a single window of ``predict_windows``, the stream's
@@ -19,7 +23,9 @@ The first K-1 frames of a video have no full window: they get no prediction.
 
 from __future__ import annotations
 
-from collections import deque
+import hashlib
+import threading
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,10 +78,73 @@ class Prediction:
         return np.linalg.norm(self.forces, axis=-1)
 
 
-class Predictor:
-    """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model)."""
+class FrameFeatureCache:
+    """The per-frame features of the last ``capacity`` distinct frames, keyed
+    by a hash of their pixels (least recently used ones go first).
 
-    def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None, fast: bool = False):
+    Windows that overlap share frames, and a frame's features do not depend
+    on the frames around it (the encoder is per frame; fusion comes after),
+    so a frame seen before needs no second encoding. The key is a 128-bit
+    BLAKE2b digest of the preprocessed frame's bytes and shape: the same
+    pixels give the same features, whoever sent them. One entry is the
+    feature vector (a few hundred floats: about 1.3 KB for the demo model).
+    Safe to share between threads.
+    """
+
+    def __init__(self, capacity: int):
+        if capacity < 1:
+            raise ValueError(f"a feature cache holds at least 1 frame; got {capacity}")
+        self.capacity = capacity
+        self.hits = 0
+        self.misses = 0
+        self._entries: OrderedDict[bytes, torch.Tensor] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @staticmethod
+    def key(frame: torch.Tensor) -> bytes:
+        h = hashlib.blake2b(digest_size=16)
+        h.update(repr((tuple(frame.shape), str(frame.dtype))).encode())
+        h.update(frame.contiguous().numpy().tobytes())
+        return h.digest()
+
+    def features(self, frames: torch.Tensor, encode) -> torch.Tensor:
+        """(T, 3, H, W) preprocessed frames -> their features (T, C): the cached
+        ones looked up, the others (each distinct frame once) from ``encode``."""
+        keys = [self.key(f) for f in frames]
+        with self._lock:
+            found = {k: self._entries[k] for k in keys if k in self._entries}
+        todo = list(dict.fromkeys(k for k in keys if k not in found))  # distinct, in order
+        if todo:
+            first = {k: i for i, k in reversed(list(enumerate(keys)))}
+            encoded = encode(frames[[first[k] for k in todo]])
+            found.update(zip(todo, [e.clone() for e in encoded]))  # rows of their own: evicting one frees it
+        with self._lock:
+            self.hits += len(keys) - len(todo)
+            self.misses += len(todo)
+            for k in keys:  # the frames of this call become the most recent
+                self._entries[k] = found[k]
+                self._entries.move_to_end(k)
+            while len(self._entries) > self.capacity:
+                self._entries.popitem(last=False)
+        return torch.stack([found[k] for k in keys])
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {"capacity": self.capacity, "frames": len(self._entries), "hits": self.hits, "misses": self.misses}
+
+
+class Predictor:
+    """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model).
+
+    ``feature_cache``: how many distinct frames' features to keep for
+    :meth:`predict_window` and :meth:`predict_windows` (0: none), see
+    :class:`FrameFeatureCache`."""
+
+    def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None, fast: bool = False,
+                 feature_cache: int = 0):  # fmt: skip
         from mtnet.checkpoint import load_checkpoint
 
         if checkpoint is None:
@@ -90,6 +159,7 @@ class Predictor:
         self.hand = HandDescription.from_dict(self.info["hand"])
         # batch size -> the compiled encoder for it; other sizes run eagerly
         self.compiled: dict[int, object] = compile_encoder(self.model, (1, self.k)) if fast else {}
+        self.cache = FrameFeatureCache(feature_cache) if feature_cache else None
 
     @property
     def fast(self) -> bool:
@@ -107,6 +177,11 @@ class Predictor:
         compiled encoder when the predictor is fast."""
         compiled = self.compiled.get(len(frames))
         return compiled(frames) if compiled is not None else self.features(frames)
+
+    def window_features(self, frames: torch.Tensor) -> torch.Tensor:
+        """:meth:`live_features` of windows' frames, through the feature cache
+        when there is one (only the frames not seen lately are encoded)."""
+        return self.cache.features(frames, self.live_features) if self.cache is not None else self.live_features(frames)
 
     @torch.no_grad()
     def window_latents(self, feats: torch.Tensor) -> torch.Tensor:
@@ -126,7 +201,7 @@ class Predictor:
         x = preprocess(frames, self.height, self.width, bgr)
         if len(x) != self.k:
             raise PredictionInputError(f"a window is {self.k} frames; got {len(x)}")
-        return self.from_features(self.live_features(x))
+        return self.from_features(self.window_features(x))
 
     @torch.no_grad()
     def predict_windows(self, windows: torch.Tensor) -> Prediction:
@@ -136,8 +211,9 @@ class Predictor:
         if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
             raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
         b = windows.shape[0]
-        # a lone window (b = 1) is K frames: live_features compiles it; larger batches run eagerly
-        feats = self.live_features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
+        # a lone window (b = 1) is K frames, and a window after its predecessor
+        # one new frame: live_features compiles those; other counts run eagerly
+        feats = self.window_features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
         out = self.model.forward_features(self.model.fuse(feats))
         return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
 

@@ -58,7 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not any(isinstance(f, RedactTokenFilter) for f in access.filters):
             access.addFilter(RedactTokenFilter())
         ckpt = settings.checkpoint if settings.checkpoint is not None else demo_checkpoint()
-        predictor = Predictor(ckpt, fast=settings.fast_inference)
+        predictor = Predictor(ckpt, fast=settings.fast_inference, feature_cache=settings.feature_cache)
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
         lock = _lock_data_dir(data)  # one server per data directory: recovery assumes it

@@ -7,7 +7,8 @@ one forward pass; a lone request waits ``max_wait_s`` at most. The queue is
 bounded: a full one refuses at once (the route answers 429), never hangs.
 
 Every request learns the batch it rode in (``batch_id``, ``batch_size``); the
-counts feed ``GET /v1/metrics``.
+counts feed ``GET /v1/metrics``, with the predictor's frame-feature cache's
+(frames seen again are not encoded again: ``Predictor(feature_cache=N)``).
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ class Batcher:
                 "max_batch": self.max_batch,
                 "max_wait_ms": self.max_wait_s * 1000,
                 "waiting": self.waiting,
+                "feature_cache": self.p.cache.stats() if self.p.cache is not None else None,
             }
 
     def _loop(self) -> None:

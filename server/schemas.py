@@ -58,7 +58,9 @@ class ModelList(BaseModel):
 
 
 class Metrics(BaseModel):
-    predict: dict = Field(description="Requests, batches and the histogram of batch sizes of /v1/predict.")
+    predict: dict = Field(description="Requests, batches and the histogram of batch sizes of /v1/predict; `feature_cache`: "
+                          "the frames whose features are kept, and how many of the frames received were found there "
+                          "(`hits`) or encoded (`misses`); null when the cache is off.")
     jobs: dict[str, int]
     workers: int
 

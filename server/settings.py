@@ -40,6 +40,9 @@ class Settings(BaseSettings):
     # predictions
     max_batch: int = Field(8, ge=1, description="Largest batch of /v1/predict requests run together (1: no batching).")
     max_batch_wait_ms: float = Field(5.0, ge=0, description="How long the first request of a batch waits for others.")
+    feature_cache: int = Field(1024, ge=0, description="Frames whose per-frame features /v1/predict keeps (0: none). A client "
+                               "sending overlapping windows (frames t-K+1 .. t, then t-K+2 .. t+1) sends each frame K times; "
+                               "with the cache each is encoded once. About 1.3 KB a frame for the demo model.")
     predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
     predict_throttle_s: float = Field(0.0, ge=0, description="Pause after each predict batch (tests and demos only).")
     max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")

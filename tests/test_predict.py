@@ -10,7 +10,7 @@ import torch
 
 from mtnet.checkpoint import CheckpointError, save_checkpoint
 from mtnet.models.mtnet import MTNet
-from mtnet.predict import PredictionInputError, Predictor, StreamingPredictor, predict_video_file, preprocess
+from mtnet.predict import FrameFeatureCache, PredictionInputError, Predictor, StreamingPredictor, predict_video_file, preprocess
 
 torch.set_num_threads(1)  # the CPU is shared: keep the tests light
 
@@ -211,6 +211,63 @@ def test_streaming_equals_predict_video(predictor):
     s2 = StreamingPredictor(predictor)
     outs2 = [s2.push(np.ascontiguousarray(f[..., ::-1]), bgr=True) for f in frames]
     assert np.allclose(outs2[-1].forces, full.forces[-1], atol=1e-5)
+
+
+def _counting(predictor):
+    """Record how many frames each call of the predictor's encoder gets."""
+    calls, live = [], predictor.live_features
+    predictor.live_features = lambda f: calls.append(len(f)) or live(f)
+    return calls
+
+
+def test_feature_cache_encodes_each_frame_of_sliding_windows_once(run_dir, robot_hand, predictor):
+    cached = Predictor(run_dir, hand=robot_hand, feature_cache=64)
+    calls = _counting(cached)
+    t = K + 4
+    frames = _video_frames(t, seed=7)
+    video = predictor.predict_video(frames)
+    for i in range(t - K + 1):  # a client sending overlapping windows, as a 30 Hz camera would
+        w = cached.predict_window(frames[i : i + K])
+        assert np.allclose(w.forces[0], video.forces[i], atol=1e-5)
+        assert np.allclose(w.contact_prob[0], video.contact_prob[i], atol=1e-6)
+    assert calls == [K] + [1] * (t - K)  # the first window whole, then one new frame each
+    assert cached.cache.stats() == {"capacity": 64, "frames": t, "hits": (t - K) * (K - 1), "misses": t}
+    # a batch of windows (the server's) encodes the frames it shares once, and the cached ones not at all
+    x = preprocess(_video_frames(t, seed=8), H, W)
+    calls.clear()
+    both = cached.predict_windows(torch.stack([x[:K], x[1 : K + 1], x[:K]]))
+    assert calls == [K + 1]
+    assert np.allclose(both.forces[0], both.forces[2]) and not np.allclose(both.forces[0], both.forces[1])
+    plain = predictor.predict_windows(torch.stack([x[:K], x[1 : K + 1]]))
+    assert np.allclose(both.forces[:2], plain.forces, atol=1e-5)
+    calls.clear()
+    cached.predict_windows(x[None, 1 : K + 1])
+    assert calls == []  # every frame seen before
+
+
+def test_feature_cache_forgets_the_least_recently_used_frames():
+    frames = torch.arange(6, dtype=torch.uint8).view(6, 1, 1, 1).expand(6, 3, 2, 2).contiguous()  # frame i is all i
+    encoded = []
+
+    def encode(f):
+        encoded.extend(int(v) for v in f[:, 0, 0, 0])
+        return f.float().flatten(1)
+
+    cache = FrameFeatureCache(3)
+    out = cache.features(frames[[0, 1, 2, 1]], encode)  # a frame twice in one call: encoded once
+    assert encoded == [0, 1, 2] and out[:, 0].tolist() == [0, 1, 2, 1]
+    cache.features(frames[[0]], encode)  # 0 becomes the most recent: 2 is now the oldest
+    cache.features(frames[[3]], encode)
+    assert len(cache) == 3 and encoded == [0, 1, 2, 3]
+    cache.features(frames[[1, 0, 3]], encode)  # still there
+    assert encoded == [0, 1, 2, 3]
+    cache.features(frames[[2]], encode)  # forgotten, so encoded again
+    assert encoded == [0, 1, 2, 3, 2]
+    assert cache.stats() == {"capacity": 3, "frames": 3, "hits": 5, "misses": 5}
+    # the same pixels in another shape are another frame
+    assert FrameFeatureCache.key(frames[0]) != FrameFeatureCache.key(frames[0].reshape(3, 1, 4))
+    with pytest.raises(ValueError, match="at least 1 frame"):
+        FrameFeatureCache(0)
 
 
 def test_fast_predictor_compiles_the_live_shapes_and_agrees_with_eager(run_dir, robot_hand):

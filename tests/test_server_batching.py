@@ -111,3 +111,44 @@ def test_batcher_without_batching_and_with_a_full_queue(checkpoint):
                 f.result(120)
     finally:
         b2.stop()
+
+
+def test_overlapping_windows_encode_each_frame_once(checkpoint, tmp_path):
+    """A client sliding its window one frame a request: the server's feature cache
+    (on by default) encodes each frame once, as GET /v1/metrics counts, and the
+    answers are those of the same windows predicted from scratch."""
+    t = K5 + 3
+    clip = frames(t, seed=11)
+    pngs = [png(im) for im in clip]
+    s = Server(tmp_path / "data", checkpoint).start()
+    try:
+        with s.client() as c:
+            answers = []
+            for i in range(t - K5 + 1):
+                files = [("frames", (f"{j}.png", pngs[i + j], "image/png")) for j in range(K5)]
+                r = c.post("/v1/predict", files=files, data={"include_forces": "false"})
+                assert r.status_code == 200, r.text
+                answers.append(r.json())
+            cache = c.get("/v1/metrics").json()["predict"]["feature_cache"]
+        assert cache == {"capacity": 1024, "frames": t, "hits": (t - K5) * (K5 - 1), "misses": t}
+    finally:
+        s.stop()
+    from mtnet.predict import Predictor
+
+    p = Predictor(checkpoint)
+    video = p.predict_video(clip)
+    h = p.hand
+    for i, a in enumerate(answers):
+        mag = np.linalg.norm(video.forces[i], axis=-1)
+        for j, f in enumerate(h.fingers):
+            assert a["finger_max"][f] == pytest.approx(mag[h.taxel_finger == j].max(), abs=1e-5)
+        assert [a["contact_prob"][n] for n in h.sensor_names] == pytest.approx(video.contact_prob[i].tolist(), abs=1e-5)
+    # switched off, nothing is kept
+    s = Server(tmp_path / "data-off", checkpoint, feature_cache=0).start()
+    try:
+        with s.client() as c:
+            files = [("frames", (f"{j}.png", pngs[j], "image/png")) for j in range(K5)]
+            assert c.post("/v1/predict", files=files).status_code == 200
+            assert c.get("/v1/metrics").json()["predict"]["feature_cache"] is None
+    finally:
+        s.stop()
