@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from mtnet.io import atomic_path, atomic_write_text
+from mtnet.io import atomic_path, atomic_write_text, read_json
 
 FORMAT_NAME = "mtnet-checkpoint"
 FORMAT_VERSION = 1
@@ -57,11 +57,9 @@ def read_info(path: str | Path) -> dict:
     path = Path(path)
     info_path = path / INFO if path.is_dir() else path.with_name(INFO)
     try:
-        info = json.loads(info_path.read_text())
+        info = read_json(info_path, CheckpointError)
     except FileNotFoundError:
         raise CheckpointError(f"{info_path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}") from None
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{info_path}: not valid JSON ({exc})") from None
     if not isinstance(info, dict) or info.get("format") != FORMAT_NAME:
         raise CheckpointError(f"{info_path}: not a Mirror Touch checkpoint")
     if info.get("version") != FORMAT_VERSION:
@@ -83,6 +81,9 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}")
+    if path.is_file() and path.name not in (WEIGHTS, INFO):
+        raise CheckpointError(f"{path}: a checkpoint is a run directory holding {WEIGHTS} and {INFO}; "
+                              f"give the directory (or its {WEIGHTS}), not another file")
     run = path if path.is_dir() else path.parent
     info = read_info(run)
     try:

@@ -50,7 +50,7 @@ def data() -> None:
 @data.command("generate")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory to create (or resume).")
 @click.option("--episodes", default=2000, show_default=True, help="VT episodes (robot hand).")  # = generate.DEFAULT_EPISODES
-@click.option("--hand-sequences", default=100, show_default=True, help="Hand-dataset sequences (a human reproducing a VT episode).")
+@click.option("--hand-sequences", default=None, type=int, help="Hand-dataset sequences (a human reproducing a VT episode) [default: 100, or every episode when there are fewer].")
 @click.option("--seed", default=0, show_default=True, help="Dataset seed: same seed, same arrays.")
 @click.option("--width", default=160, show_default=True)
 @click.option("--height", default=120, show_default=True)
@@ -69,7 +69,11 @@ def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, a
     from mtnet.data.info import dataset_info, format_info
     from mtnet.hand.description import HandDescription
 
+    from mtnet.data.generate import DEFAULT_HAND_SEQUENCES
+
     hand = HandDescription.load(hand_file) if hand_file else None
+    if hand_sequences is None:  # each sequence reproduces its own episode: no more than there are
+        hand_sequences = min(DEFAULT_HAND_SEQUENCES, max(episodes, 0))
     cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height, shadows=shadows, antialias=antialias)
     start = time.perf_counter()
     generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force)
@@ -157,10 +161,9 @@ def _train_config(preset_name: str, config_file: Path | None):
     cfg = preset(preset_name)
     if config_file:
         merged = cfg.to_dict()
-        try:
-            overrides = json.loads(config_file.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{config_file}: not valid JSON ({exc})") from None
+        from mtnet.io import read_json
+
+        overrides = read_json(config_file)
         if not isinstance(overrides, dict):
             raise ValueError(f"{config_file}: must hold one JSON object of TrainConfig fields")
         _merge_into(merged, overrides, str(config_file))
@@ -187,9 +190,10 @@ def _train_config(preset_name: str, config_file: Path | None):
 @click.option("--seed", default=None, type=int)
 @click.option("--steps", default=None, type=int, help="Override the preset's step count.")
 @click.option("--resume", is_flag=True, help="Continue from the run directory's last checkpoint.")
+@click.option("--force", is_flag=True, help="Delete a run already in --out and start over (without it, or --resume, such a run is refused).")
 @click.option("--quiet", is_flag=True)
 @friendly_errors
-def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, quiet):
+def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force, quiet):
     """Train MTNet (progress bar; losses to CSV, TensorBoard and a PNG)."""
     from mtnet.train import train
 
@@ -200,7 +204,9 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, quiet
         cfg.seed = seed
     if steps is not None:
         cfg.steps = steps
-    run = train(data, out, cfg, resume=resume, progress=not quiet)
+    if resume and force:
+        raise click.UsageError("--resume continues the run in --out and --force deletes it: give one of them")
+    run = train(data, out, cfg, resume=resume, progress=not quiet, force=force)
     click.echo(f"checkpoint and logs in {run}")
 
 
@@ -216,7 +222,11 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, quiet
 def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
     """The five metrics on a split: overall, per sensor, seen vs unseen objects."""
     from mtnet.evaluate import evaluate, markdown_table, write_outputs
+    from mtnet.io import writable_path
 
+    for path in (json_file, markdown):  # before the evaluation, not after it
+        if path is not None:
+            writable_path(path)
     result = evaluate(checkpoint, data, split=split, figures=figures, progress=not quiet)
     write_outputs(result, json_file, markdown)
     click.echo(markdown_table(result))
@@ -278,10 +288,22 @@ def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variant
 @friendly_errors
 def predict_cmd(video, checkpoint, out):
     """Per-frame forces, contact states and per-finger maxima of a video."""
-    from mtnet.predict import Predictor, predict_video_file
+    from mtnet.predict import Predictor, check_output_path, predict_video_file
 
+    check_output_path(out)  # before the model loads and the video decodes
     result = predict_video_file(Predictor(checkpoint), video, out)
     click.echo(f"{result['frames']} frames ({result['predicted']} predicted) -> {out}")
+
+
+def _preflight(preflight, settings) -> None:
+    """The server's start-up checks, now, as one clear line each (not the
+    traceback they would be inside uvicorn's start-up)."""
+    from server.app import DataDirInUse
+
+    try:
+        preflight(settings)
+    except DataDirInUse as exc:
+        raise click.ClickException(str(exc)) from None
 
 
 @main.command("serve")
@@ -300,16 +322,13 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
     try:
         import uvicorn
 
-        from server.app import create_app
+        from server.app import create_app, preflight
         from server.settings import load_settings
     except ImportError as exc:
         raise click.ClickException(f"the server needs its dependencies ({exc.name} is missing): pip install -e .") from None
     settings = load_settings(config_file, host=host, port=port, token=token, data_dir=data_dir, checkpoint=checkpoint, workers=workers)
-    if settings.checkpoint is None:
-        from mtnet.predict import demo_checkpoint
-
-        demo_checkpoint()  # a clear error now rather than at start-up
-    app = create_app(settings)  # refuses a non-loopback host without a token
+    _preflight(preflight, settings)
+    app = create_app(settings)
     click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False)
 
@@ -330,7 +349,7 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
     try:
         import uvicorn
 
-        from server.app import create_app
+        from server.app import create_app, preflight
         from server.demo import demo_token, demo_urls
         from server.settings import is_loopback, load_settings
     except ImportError as exc:
@@ -339,10 +358,7 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
     if settings.token is None and not is_loopback(settings.host):
         # the same token after a restart: shared links keep working
         settings = settings.model_copy(update={"token": demo_token(settings.data_dir)})
-    if settings.checkpoint is None:
-        from mtnet.predict import demo_checkpoint
-
-        demo_checkpoint()
+    _preflight(preflight, settings)
     app = create_app(settings)
     urls = demo_urls(settings.host, settings.port, settings.token, settings.public_url)
     click.echo("Mirror Touch demo", err=True)

@@ -1,4 +1,5 @@
-"""Atomic file writes: a reader never sees a half-written file.
+"""Atomic file writes (a reader never sees a half-written file) and JSON reads
+whose errors name the file.
 
 Everything the package stores goes through here: the data is written to a
 temporary file in the same directory, flushed to disk and renamed over the
@@ -9,6 +10,7 @@ the old file or the new one, never a truncated one.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -36,9 +38,12 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
     a plain ``open(path, "w")`` would give it: the old file's, or 0o666 less the
     umask, not the temporary file's private 0o600.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    path = Path(writable_path(path))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:  # name the caller's path, not the temporary file's
+        raise type(exc)(exc.errno, f"cannot write {path}: {exc.strerror}") from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -57,6 +62,20 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
             tmp_path.unlink()
 
 
+def writable_path(path: str | Path) -> Path:
+    """``path``, checked before any work is done for it: not a directory, and
+    under no file posing as a directory. Raises ValueError naming it."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"cannot write {path}: it is a directory; give a file name")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"cannot write {path}: {parent} is a file, not a directory")
+            break
+    return path
+
+
 def atomic_write_text(path: str | Path, text: str, mode: int | None = None) -> None:
     with atomic_path(path, mode) as tmp:
         tmp.write_text(text)
@@ -73,3 +92,16 @@ def atomic_savez(path: str | Path, compress: bool = True, **arrays: np.ndarray) 
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             save(fh, **arrays)
+
+
+def read_json(path: str | Path, error: type[Exception] = ValueError):
+    """The JSON document in ``path``. A file that is not UTF-8 text or not
+    JSON raises ``error`` naming it (a binary file's bare ``UnicodeDecodeError``
+    says neither); a missing or unreadable one raises the usual ``OSError``."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise error(f"{path}: not valid JSON (not UTF-8 text: a binary file?)") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON ({exc})") from None

@@ -37,6 +37,11 @@ class PredictionInputError(ValueError):
     """Frames that cannot be predicted from; the message says why."""
 
 
+#: How far float frames may stray outside [0, 1] (rounding in a user's
+#: conversion) before they are refused rather than clipped.
+FLOAT_SLACK = 1e-3
+
+
 def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tensor:
     """(T, H, W, 3) or (H, W, 3) frames -> uint8 tensor (T, 3, height, width), RGB.
 
@@ -47,10 +52,11 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
     import cv2
 
     a = np.asarray(frames)
+    given = a.shape
     if a.ndim == 3:
         a = a[None]
     if a.ndim != 4 or a.shape[-1] != 3:
-        raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3); got {a.shape}")
+        raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3), colour last; got {given}")
     if a.shape[0] == 0:
         raise PredictionInputError("no frames given")
     if a.dtype != np.uint8:
@@ -58,6 +64,10 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
             raise PredictionInputError(f"frames must be uint8 or float in [0, 1]; got dtype {a.dtype}")
         if not np.isfinite(a).all():
             raise PredictionInputError("frames hold NaN or infinite values")
+        lo, hi = float(a.min()), float(a.max())
+        if lo < -FLOAT_SLACK or hi > 1 + FLOAT_SLACK:  # clipped, 0-255 values would all turn white
+            hint = " (values of 0-255? divide them by 255, or pass uint8)" if hi > 1.5 else ""
+            raise PredictionInputError(f"float frames must lie in [0, 1]; these span {lo:g} to {hi:g}{hint}")
         a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
     if bgr:
         a = a[..., ::-1]
@@ -302,6 +312,18 @@ def demo_checkpoint() -> Path:
     return path
 
 
+def check_output_path(out: str | Path) -> Path:
+    """``out`` as :func:`predict_video_file` writes it: a .npz or .json file
+    that can be written. Raises ValueError saying what is wrong."""
+    from mtnet.io import writable_path
+
+    out = writable_path(out)
+    if out.suffix.lower() not in (".npz", ".json"):
+        raise ValueError(f"{out}: the output is .npz (every array) or .json (the summaries); "
+                         f"name the file so, not {out.suffix or 'without an extension'}")
+    return out
+
+
 def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path) -> dict:
     """Decode ``video``, predict every frame, write ``out`` (.npz or .json).
 
@@ -317,8 +339,13 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     from mtnet.metrics import DEFAULT_THRESHOLD, sensor_max
     from mtnet.video import decode_video
 
+    out = check_output_path(out)
     decoded = decode_video(video)
     frames = decoded["frames"]
+    if len(frames) < predictor.k:
+        image = " (an image? this takes a video; send single frames to Predictor.predict_window)" if len(frames) == 1 else ""
+        raise PredictionInputError(f"{video}: {len(frames)} frame{'s' if len(frames) != 1 else ''}, and a prediction needs "
+                                   f"at least {predictor.k} frames (one window){image}")
     pred = predictor.predict_video(frames)
     hand, k = predictor.hand, predictor.k
     t = len(frames)
@@ -346,8 +373,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
         "checkpoint_saved": predictor.info.get("saved"),
         "units": "newtons, per taxel (normal, shear-u, shear-v)",
     }
-    out = Path(out)
-    if out.suffix == ".json":
+    if out.suffix.lower() == ".json":
         payload = {"meta": meta, "finger_max": np.where(np.isnan(finger_max), None, finger_max).tolist(), "contact": contact.tolist(), "contact_prob": np.where(np.isnan(prob), None, prob).tolist()}
         atomic_write_text(out, json.dumps(payload))
     else:

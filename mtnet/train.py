@@ -14,6 +14,7 @@ import json
 import math
 import os
 import random
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -222,8 +223,45 @@ def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: f
     return terms
 
 
-def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+#: What a training run writes into its directory: a run started over
+#: (``force``) removes these, and only these.
+RUN_FILES = ("checkpoint.json", "model.safetensors", "state.pt", "state.json", "losses.csv", "val.csv",
+             "train_config.json", "loss_curves.png", "replicas.json")
+RUN_DIRS = ("tensorboard", "raw")
+
+
+def check_run_directory(out: Path, resume: bool) -> None:
+    """Refuse to start a new run over one already in ``out`` (its checkpoint,
+    log and training state would be overwritten) unless ``resume`` continues it."""
+    if resume or not out.is_dir():
+        return
+    found = [n for n in ("model.safetensors", "state.pt", "losses.csv") if (out / n).exists()]
+    if found:
+        step = ""
+        try:
+            step = f" at step {json.loads((out / 'state.json').read_text())['step']:,}"
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        raise ValueError(f"{out} already holds a training run{step} ({', '.join(found)}); pass --resume to continue it, "
+                         "--force to delete it and start over, or choose another --out")
+
+
+def clear_run_directory(out: Path) -> None:
+    """Delete what a training run wrote into ``out`` (:data:`RUN_FILES`,
+    :data:`RUN_DIRS`), nothing else that may be there."""
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
+    for name in RUN_DIRS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+
+
+def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True,
+          force: bool = False) -> Path:  # fmt: skip
     """Train on ``data``'s train split into run directory ``out``; return it.
+
+    A directory that already holds a run is refused unless ``resume`` (go
+    on from its last checkpoint) or ``force`` (delete it and start over).
 
     Under ``torchrun`` (``WORLD_SIZE`` > 1) every process draws its own
     batches (sampler seeded by seed + rank), gradients are averaged by
@@ -239,6 +277,10 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         raise ValueError('the proximity loss needs the model\'s proximity head: add "model": {"proximity_head": true} to the config')
     dist = Distributed.from_env()
     out = Path(out)
+    if not force:  # with force every rank skips the check: rank 0 may be deleting the old run
+        check_run_directory(out, resume)
+    elif dist.main and not resume:
+        clear_run_directory(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank

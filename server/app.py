@@ -31,6 +31,10 @@ from server.viewer.bridge import Viewer
 
 log = logging.getLogger("server")
 
+
+class DataDirInUse(RuntimeError):
+    """Another server process holds the data directory's lock."""
+
 DESCRIPTION = """
 Predict the 3-axis force on each taxel of a robot hand from RGB video (MTNet).
 
@@ -88,7 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
         docs_url=None, redoc_url=None, openapi_url="/openapi.json",
     )  # fmt: skip
-    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes)
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes, limits={"/v1/predict": settings.max_image_bytes})
     app.add_middleware(TokenMiddleware, token=settings.token)  # added last: runs first
     for r in (health, models, predict, videos, jobs, reflex, stream):
         app.include_router(r.router, prefix="/v1")
@@ -143,6 +147,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+def preflight(settings: Settings) -> None:
+    """Find what would stop the server at start-up before it starts, so that
+    ``mtnet serve`` and ``mtnet demo`` can say it in one line (inside uvicorn's
+    start-up the same error comes as a long traceback): access without a
+    token, a checkpoint that does not load, a data directory that cannot be
+    made or that another server holds."""
+    from mtnet.checkpoint import load_checkpoint
+    from mtnet.predict import demo_checkpoint
+
+    settings.check_access()
+    load_checkpoint(settings.checkpoint if settings.checkpoint is not None else demo_checkpoint())
+    try:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot use {settings.data_dir} as the data directory ({exc.strerror}); give another --data-dir") from None
+    _lock_data_dir(settings.data_dir).close()
+
+
 def _lock_data_dir(data):
     """An exclusive lock on DATA/server.lock for the life of the process (the OS drops it when the process dies)."""
     import fcntl
@@ -152,7 +174,7 @@ def _lock_data_dir(data):
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         fh.close()
-        raise RuntimeError(f"another server is using the data directory {data}; give this one its own --data-dir") from None
+        raise DataDirInUse(f"another server is using the data directory {data}; stop it, or give this one its own --data-dir") from None
     return fh
 
 

@@ -47,17 +47,20 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
 
 class BodyLimitMiddleware:
     """413 for any request (but a video upload, which has its own limit) whose body is over
-    ``limit`` bytes: at once from Content-Length, or as soon as a chunked body passes it."""
+    ``limit`` bytes, or over its route's own limit in ``limits`` (path -> bytes): at once from
+    Content-Length, or as soon as a chunked body passes it. The answer names the limit that
+    applies to that route."""
 
-    def __init__(self, app, limit: int, exempt: tuple[str, ...] = ("/v1/videos",)):
-        self.app, self.limit, self.exempt = app, limit, exempt
+    def __init__(self, app, limit: int, exempt: tuple[str, ...] = ("/v1/videos",), limits: dict[str, int] | None = None):
+        self.app, self.default_limit, self.exempt, self.limits = app, limit, exempt, dict(limits or {})
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or scope["path"] in self.exempt:
             return await self.app(scope, receive, send)
+        limit = self.limits.get(scope["path"], self.default_limit)
         for name, value in scope.get("headers", []):
-            if name == b"content-length" and value.isdigit() and int(value) > self.limit:
-                return await _too_large(send, self.limit)
+            if name == b"content-length" and value.isdigit() and int(value) > limit:
+                return await _too_large(send, limit)
         seen = 0
         state = {"started": False, "rejected": False}
 
@@ -68,10 +71,10 @@ class BodyLimitMiddleware:
             msg = await receive()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
-                if seen > self.limit and not state["started"]:
+                if seen > limit and not state["started"]:
                     # answer now; the app sees the client gone, and whatever it answers is dropped
                     state["rejected"] = True
-                    await _too_large(send, self.limit)
+                    await _too_large(send, limit)
                     return {"type": "http.disconnect"}
             return msg
 

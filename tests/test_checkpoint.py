@@ -177,6 +177,21 @@ def test_checkpoint_json_not_json(copy_of):
         load_checkpoint(copy_of)
 
 
+def test_checkpoint_json_that_is_binary_names_the_file(copy_of):
+    (copy_of / INFO).write_bytes(bytes(range(200, 256)) * 4)
+    with pytest.raises(CheckpointError, match=f"{INFO}: not valid JSON \\(not UTF-8 text"):
+        load_checkpoint(copy_of)
+
+
+def test_another_file_of_the_run_directory_is_refused_not_swapped_for_its_weights(copy_of):
+    # given a file, the loader used to load the model.safetensors beside it, whatever was named
+    other = copy_of / "other.safetensors"
+    other.write_bytes((copy_of / WEIGHTS).read_bytes())
+    with pytest.raises(CheckpointError, match="other.safetensors: a checkpoint is a run directory .* give the directory"):
+        load_checkpoint(other)
+    load_checkpoint(copy_of / INFO)  # the run's own two files stand for it
+
+
 def test_checkpoint_json_of_another_format(copy_of):
     info = json.loads((copy_of / INFO).read_text())
     info["format"] = "some-other-tool"

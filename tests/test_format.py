@@ -84,3 +84,9 @@ def test_nan_forces_rejected(tmp_path):
 def test_not_a_dataset(tmp_path):
     with pytest.raises(fmt.DatasetFormatError, match="not a Mirror Touch dataset"):
         fmt.read_manifest(tmp_path)
+
+
+def test_a_binary_manifest_names_the_file(tmp_path):
+    (tmp_path / fmt.MANIFEST).write_bytes(b"\xd2\x81\x00\xff" * 16)
+    with pytest.raises(fmt.DatasetFormatError, match=f"{fmt.MANIFEST}: not valid JSON \\(not UTF-8 text"):
+        fmt.read_manifest(tmp_path)

@@ -168,3 +168,15 @@ def test_antialias_changes_the_frames_only(tmp_path):
     change = np.abs(aliased.frames.astype(int) - smooth.frames).max(-1) > 0
     assert 0.005 < change.mean() < 0.3, change.mean()  # edge pixels, not the whole image
     assert "anti-aliased (4 samples a pixel)" in format_info(dataset_info(tmp_path / "aa4"))
+
+
+def test_cli_fewer_episodes_than_the_default_hand_sequences(tmp_path):
+    # the default of 100 sequences would exceed 2 episodes: unset, it is every episode
+    out = tmp_path / "few"
+    res = run_cli("data", "generate", "--out", str(out), "--episodes", "2", "--width", "64", "--height", "48", "--workers", "1", "--quiet")
+    assert res.returncode == 0, res.stderr
+    m = fmt.read_manifest(out)
+    assert len(m["episodes"]) == 2 and len(m["hand_sequences"]) == 2
+    # asked for explicitly, too many is still an error
+    res = run_cli("data", "generate", "--out", str(tmp_path / "more"), "--episodes", "2", "--hand-sequences", "3")
+    assert res.returncode == 1 and "--hand-sequences must lie in [0, episodes=2]" in res.stderr

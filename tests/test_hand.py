@@ -128,6 +128,9 @@ def test_not_json_rejected(tmp_path):
     path.write_text("{ not json")
     with pytest.raises(HandFormatError, match="hand.json: not valid JSON"):
         HandDescription.load(path)
+    path.write_bytes(b"\xd2\x81\x00\xff" * 8)  # a binary file: the error still names it
+    with pytest.raises(HandFormatError, match="hand.json: not valid JSON \\(not UTF-8 text"):
+        HandDescription.load(path)
 
 
 def test_custom_hand_with_other_counts(robot_hand, tmp_path):

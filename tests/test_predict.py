@@ -118,6 +118,20 @@ def test_preprocess_refuses_wrong_shapes(shape):
         preprocess(np.zeros(shape, np.uint8), H, W)
 
 
+def test_preprocess_refuses_floats_outside_the_unit_range_and_names_the_shape_given():
+    a = np.full((2, H, W, 3), 0.5, np.float32)
+    a[1, 0, 0] = 255.0  # 0-255 values as floats: clipped, the frame would be white
+    with pytest.raises(PredictionInputError, match=r"span 0.5 to 255 \(values of 0-255\? divide them by 255"):
+        preprocess(a, H, W)
+    a[1, 0, 0] = -0.2
+    with pytest.raises(PredictionInputError, match=r"must lie in \[0, 1\]; these span -0.2 to 0.5$"):
+        preprocess(a, H, W)
+    a[1, 0, 0] = 1.0005  # a rounding's slack is clipped, not refused
+    assert preprocess(a, H, W)[1, :, 0, 0].tolist() == [255, 255, 255]
+    with pytest.raises(PredictionInputError, match=r"got \(5, 120, 160\)"):  # grey frames: the shape as given
+        preprocess(np.zeros((5, 120, 160), np.uint8), H, W)
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_preprocess_refuses_nan_and_infinite_floats(bad):
     a = np.full((2, H, W, 3), 0.5, np.float32)
@@ -395,6 +409,19 @@ def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
     with pytest.raises(VideoError, match="not found"):
         predict_video_file(predictor, tmp_path / "missing.mp4", out)
     assert not out.exists()
+
+
+def test_predict_video_file_checks_its_output_before_the_video(predictor, tmp_path):
+    video = _write_mp4_(tmp_path / "v.mp4", _video_frames(K + 1, h=48, w=64))
+    with pytest.raises(ValueError, match=r"pred.txt: the output is .npz .* or .json"):
+        predict_video_file(predictor, video, tmp_path / "pred.txt")
+    (tmp_path / "afile").write_text("x")
+    # the output is refused before the (missing) video is even looked for
+    with pytest.raises(ValueError, match="afile is a file, not a directory"):
+        predict_video_file(predictor, tmp_path / "missing.mp4", tmp_path / "afile" / "pred.npz")
+    with pytest.raises(ValueError, match="it is a directory"):
+        predict_video_file(predictor, video, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "v.mp4"]  # nothing half-written
 
 
 def test_video_shorter_than_a_window(predictor, tmp_path):

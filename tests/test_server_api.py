@@ -104,6 +104,10 @@ def test_predict_json_base64_and_without_forces(client):
     assert "forces" not in b and b["finger_max"] == pytest.approx(a["finger_max"])
     c = client.post("/v1/predict", files=_files(imgs), data={"include_forces": "false"}).json()
     assert "forces" not in c and c["contact_prob"] == pytest.approx(a["contact_prob"])
+    d = client.post("/v1/predict", files=_files(imgs), data={"include_forces": "OFF"}).json()
+    assert "forces" not in d
+    r = client.post("/v1/predict", files=_files(imgs), data={"include_forces": "maybe"})
+    assert r.status_code == 422 and "include_forces must be true or false, not 'maybe'" in r.json()["detail"]
 
 
 def test_predict_resizes_frames_of_another_size_and_takes_jpeg(client):
@@ -156,9 +160,10 @@ def test_predict_bad_multipart_input(client):
     assert r.status_code == 422 and "no 'frames' field" in r.json()["detail"]
     r = client.post("/v1/predict", data={"frames": ["a"] * K5}, files={"x": ("a", b"1")})
     assert r.status_code == 422 and "image file, not text" in r.json()["detail"]
-    # over the body limit (200 kB on this server): refused from the declared length
+    # over the body limit of /v1/predict (max_image_bytes, 200 kB on this server): refused from the
+    # declared length, naming that route's limit, not the 150 kB of other requests'
     r = client.post("/v1/predict", content=b"0" * 300_000, headers={"content-type": "application/json"})
-    assert r.status_code == 413 and "most this server accepts" in r.json()["detail"]
+    assert r.status_code == 413 and "over 200000 bytes, the most this server accepts" in r.json()["detail"]
     # and the server keeps serving
     assert client.post("/v1/predict", files=_files(imgs)).status_code == 200
 
@@ -271,10 +276,15 @@ def test_websocket_stream_equals_the_streaming_predictor(server, predictor, robo
         # bad messages: an error each, and the stream goes on
         for bad in (b"not an image", "not json", json.dumps({"type": "dance"}), json.dumps([1]),
                     json.dumps({"type": "frame", "image": "%%"}), json.dumps({"type": "frame", "image": _b64(imgs[:1])[0], "t": "x"}),
-                    json.dumps({"type": "config", "threshold": "high"}), json.dumps({"type": "config", "threshold": -1})):  # fmt: skip
+                    json.dumps({"type": "config", "threshold": "high"}), json.dumps({"type": "config", "threshold": -1}),
+                    json.dumps({"type": "config", "forces": "yes"})):  # fmt: skip
             ws.send(bad)
             err = json.loads(ws.recv())
             assert err["type"] == "error" and err["detail"]
+        # a misspelt key is refused, not ignored (the threshold stays where it was either way)
+        ws.send(json.dumps({"type": "config", "reflex_threshold": 0.3}))
+        err = json.loads(ws.recv())
+        assert err["type"] == "error" and "'reflex_threshold'" in err["detail"] and "threshold and reset_s" in err["detail"]
         ws.send(json.dumps({"type": "reset"}))
         assert json.loads(ws.recv()) == {"type": "reset"}
         ws.send(png(imgs[0]))
@@ -333,6 +343,35 @@ def test_refuses_to_start_off_loopback_without_a_token(checkpoint, tmp_path):
     )  # fmt: skip
     assert res.returncode != 0
     assert "refusing to serve on '0.0.0.0' without a token" in res.stderr
+
+
+def test_start_up_errors_are_one_line_before_anything_is_served(checkpoint, tmp_path):
+    """A checkpoint that does not load, or a data directory another server holds: `mtnet serve`
+    and `mtnet demo` say so in one line and print no banner (inside uvicorn's start-up the
+    same errors came as tracebacks after it)."""
+    import fcntl
+    import shutil
+
+    junk = tmp_path / "junk"
+    shutil.copytree(checkpoint, junk)
+    (junk / "model.safetensors").write_bytes(b"\x00garbage" * 10)
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "mtnet.cli", *args, "--port", "1"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=120, check=False)  # fmt: skip
+
+    for command in ("serve", "demo"):
+        res = cli(command, "--checkpoint", str(junk), "--data-dir", str(tmp_path / "d1"))
+        assert res.returncode == 1, res.stderr
+        assert "not a readable safetensors file" in res.stderr and "Traceback" not in res.stderr
+        assert "http://" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    held = tmp_path / "held"
+    held.mkdir()
+    with open(held / "server.lock", "a+") as fh:  # as a running server holds it
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        res = cli("serve", "--checkpoint", str(checkpoint), "--data-dir", str(held))
+    assert res.returncode == 1 and "another server is using the data directory" in res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def test_settings_rules():

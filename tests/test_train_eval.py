@@ -357,3 +357,23 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "d.json").read_text())["episodes"] == 1
+
+
+def test_a_finished_run_is_not_overwritten_without_resume_or_force(small_dataset, tmp_path):
+    run = tmp_path / "kept"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    weights = (run / "model.safetensors").read_bytes()
+    (run / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match=r"already holds a training run at step 3 .*--resume.*--force"):
+        train(small_dataset, run, tiny_config(steps=2), progress=False)
+    assert (run / "model.safetensors").read_bytes() == weights and read_info(run)["step"] == 3
+    # the CLI says so in one line, and refuses --resume with --force
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--steps", "2", "--quiet")
+    assert res.returncode != 0 and "already holds a training run" in res.stderr and "Traceback" not in res.stderr
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--resume", "--force", "--quiet")
+    assert res.returncode == 2 and "give one of them" in res.stderr
+    # --force starts over: a new log from step 1, the user's own files left alone
+    train(small_dataset, run, tiny_config(steps=2), progress=False, force=True)
+    rows = (run / "losses.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2] and read_info(run)["step"] == 2
+    assert (run / "notes.txt").read_text() == "mine"

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtnet.io import atomic_savez, atomic_write_text
+from mtnet.io import atomic_savez, atomic_write_text, read_json
 
 FORMAT_NAME = "mtnet-dataset"
 FORMAT_VERSION = 1
@@ -184,10 +184,7 @@ def read_manifest(root: str | Path) -> dict:
     path = root / MANIFEST
     if not path.exists():
         raise DatasetFormatError(f"{root}: not a Mirror Touch dataset (no {MANIFEST}); create one with `mtnet data generate --out {root}`")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DatasetFormatError(f"{path}: not valid JSON ({exc})") from None
+    manifest = read_json(path, DatasetFormatError)
     check_version(manifest, path)
     return manifest
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
@@ -341,9 +342,10 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     jobs += [("human", s) for s in manifest["hand_sequences"] if not _finished(root, s, "human")]
     skipped = len(manifest["episodes"]) + len(manifest["hand_sequences"]) - len(jobs)
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
-    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, initial=0)
     if skipped and progress:
-        bar.write(f"resuming: {skipped} finished files kept")
+        print(f"resuming: {skipped} finished files kept", file=sys.stderr)
+    # no bar when nothing is left to make (a finished dataset resumed): it would print empty
+    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress or not jobs, initial=0)
     by_id = {e["id"]: e for e in manifest["episodes"]}
     done_since_save = 0
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:

@@ -235,7 +235,7 @@ def import_recording(
         notes.append(f"video resampled from {src_fps:g} fps to {DATASET_FPS} Hz (nearest frame)")
     elif frames.shape[0] != n_rows:
         hint = "" if video is None else (
-            f"; if the tactile rows are at {DATASET_FPS} Hz and the video at another rate, pass fps={DATASET_FPS} to resample the video"
+            f"; if the tactile rows are at {DATASET_FPS} Hz and the video at another rate, pass fps={DATASET_FPS} (`mtnet data import --fps {DATASET_FPS}`) to resample the video"
         )
         raise RecordingError(
             f"{tactile_label} has {n_rows} rows (frames) but {source_label} has {frames.shape[0]} frames"
@@ -246,7 +246,7 @@ def import_recording(
             what = f"{source_label} and {tactile_label} run" if video is not None else f"{tactile_label} runs"
             raise RecordingError(
                 f"{what} at {tact_fps:g} Hz, but dataset episodes are {DATASET_FPS} Hz: resample the tactile rows "
-                f"to {DATASET_FPS} Hz and pass fps={DATASET_FPS} (a video at another rate is then resampled to match)"
+                f"to {DATASET_FPS} Hz and pass fps={DATASET_FPS} (`mtnet data import --fps {DATASET_FPS}`; a video at another rate is then resampled to match)"
             )
         if not _same_rate(tact_fps, DATASET_FPS):
             notes.append(f"{tact_fps:g} Hz frames and rows paired one to one and stored as {DATASET_FPS} Hz")

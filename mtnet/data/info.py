@@ -92,15 +92,19 @@ def _rendering_words(r: dict | None) -> str:
     return (f", anti-aliased ({r['antialias']} samples a pixel)" if r["antialias"] else ", aliased") + (", shadows" if r["shadows"] else "")
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def format_info(info: dict) -> str:
     lines = [
         f"dataset      {info['path']}  (format v{info['format_version']}, {info['source']}"
-        + ("" if info["complete"] else f", INCOMPLETE: {info['unfinished_episodes']} episodes unfinished") + ")",
+        + ("" if info["complete"] else f", INCOMPLETE: {_count(info['unfinished_episodes'], 'episode')} unfinished") + ")",
         f"hand         {info['taxels']} taxels, {info['sensors']} sensors, {info['fingers']} fingers  (identity {info['hand_identity']})",
-        f"VT           {info['episodes']} episodes, {info['frames']} frames"
+        f"VT           {_count(info['episodes'], 'episode')}, {_count(info['frames'], 'frame')}"
         + (f", {info['image']['width']}x{info['image']['height']} at {info['fps']} Hz" if info.get("image") else "")
         + _rendering_words(info.get("rendering")),
-        f"Hand         {info['hand_sequences']} human sequences, {info['hand_frames']} frames, {info['pairs']} frame pairs",
+        f"Hand         {_count(info['hand_sequences'], 'human sequence')}, {_count(info['hand_frames'], 'frame')}, {_count(info['pairs'], 'frame pair')}",
         "splits       " + "   ".join(f"{k}: {v['episodes']} ep / {v['frames']} fr ({v['unseen_object_episodes']} unseen-object, {v['hand_sequences']} human)" for k, v in info["splits"].items()),
         "objects      " + ", ".join(f"{k} {sum(v.values())}" + (" (test only)" if v["train"] == v["val"] == 0 and v["test"] else "") for k, v in sorted(info["objects"].items())),
     ]

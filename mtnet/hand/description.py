@@ -413,12 +413,10 @@ class HandDescription:
     @classmethod
     def load(cls, path: str | Path) -> "HandDescription":
         path = Path(path)
+        from mtnet.io import read_json
+
         try:
-            text = path.read_text()
+            d = read_json(path, HandFormatError)
         except OSError as exc:
             raise HandFormatError(f"{path}: cannot read hand description ({exc.strerror})") from None
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise HandFormatError(f"{path}: not valid JSON ({exc})") from None
         return cls.from_dict(d, source=str(path))

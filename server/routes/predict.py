@@ -83,7 +83,7 @@ async def predict(request: Request, ctx: Ctx):
         if any(not isinstance(f, UploadFile) for f in files):
             raise HTTPException(422, "each 'frames' field must be an image file, not text")
         raw = [await f.read() for f in files]
-        include = str(form.get("include_forces", "true")).lower() not in ("false", "0", "no")
+        include = _form_bool(form.get("include_forces", "true"), "include_forces")
         decode = decode_image
     else:
         raise HTTPException(415, f"send application/json or multipart/form-data, not {ctype or 'no content type'!r}")
@@ -127,6 +127,17 @@ def _response(ctx, res, include: bool) -> PredictResponse:
         forces=np.asarray(res.forces, np.float64).round(6).tolist() if include else None,
         batch=BatchInfo(id=res.batch_id, size=res.batch_size),
     )
+
+
+def _form_bool(value, name: str) -> bool:
+    """A multipart form's boolean: true/false, 1/0, yes/no, on/off (any case); anything else is refused,
+    as the JSON form refuses it, rather than read as true."""
+    v = str(value).strip().lower()
+    if v in ("true", "1", "yes", "on"):
+        return True
+    if v in ("false", "0", "no", "off"):
+        return False
+    raise HTTPException(422, f"{name} must be true or false, not {str(value)[:40]!r}")
 
 
 def _validation_message(exc: ValidationError) -> str:

@@ -37,6 +37,7 @@ from server.media import MediaError, decode_base64_image, decode_image
 
 router = APIRouter(tags=["stream"])
 FPS = 30.0
+CONFIG_KEYS = {"type", "threshold", "reset_s", "forces"}
 
 
 class Session:
@@ -131,6 +132,11 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
         s.reset()
         return {"type": "reset"}
     if kind == "config":
+        unknown = sorted(set(m) - CONFIG_KEYS)
+        if unknown:  # a misspelt key would otherwise leave the setting as it was, silently
+            hint = " (the stream's names are threshold and reset_s)" if any(k.startswith("reflex_") for k in unknown) else ""
+            raise MediaError(f"unknown config key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{hint}: "
+                             f"a config message may set {', '.join(sorted(CONFIG_KEYS - {'type'}))}")
         th = m.get("threshold", s.cfg.threshold)
         rs = m.get("reset_s", s.cfg.reset_s)
         for name, v in (("threshold", th), ("reset_s", rs)):
@@ -139,6 +145,8 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
         s.cfg = ReflexConfig(float(th), float(rs))
         s.reflex.config = s.cfg
         if "forces" in m:
-            s.forces = bool(m["forces"])
+            if not isinstance(m["forces"], bool):
+                raise MediaError("'forces' must be true or false")
+            s.forces = m["forces"]
         return {"type": "config", "threshold": s.cfg.threshold, "reset_s": s.cfg.reset_s, "forces": s.forces}
     raise MediaError(f"unknown message type {kind!r}: frame, config or reset")
