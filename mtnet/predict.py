@@ -96,9 +96,13 @@ class FrameFeatureCache:
     on the frames around it (the encoder is per frame; fusion comes after),
     so a frame seen before needs no second encoding. The key is a 128-bit
     BLAKE2b digest of the preprocessed frame's bytes and shape: the same
-    pixels give the same features, whoever sent them. One entry is the
-    feature vector (a few hundred floats: about 1.3 KB for the demo model).
-    Safe to share between threads.
+    pixels give the same features, whoever sent them.
+
+    The features live in rows of one (capacity, C) tensor, made at the first
+    frame and reused as entries come and go: a few hundred floats a frame
+    (about 1.3 KB for the demo model, 1.3 MB for 1,024 frames), and no small
+    allocation per entry left between a server's large transient ones (glibc
+    then cannot give their memory back). Safe to share between threads.
     """
 
     def __init__(self, capacity: int):
@@ -107,11 +111,12 @@ class FrameFeatureCache:
         self.capacity = capacity
         self.hits = 0
         self.misses = 0
-        self._entries: OrderedDict[bytes, torch.Tensor] = OrderedDict()
+        self._rows: OrderedDict[bytes, int] = OrderedDict()  # key -> its row of _store, oldest first
+        self._store: torch.Tensor | None = None
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self._rows)
 
     @staticmethod
     def key(frame: torch.Tensor) -> bytes:
@@ -124,26 +129,36 @@ class FrameFeatureCache:
         """(T, 3, H, W) preprocessed frames -> their features (T, C): the cached
         ones looked up, the others (each distinct frame once) from ``encode``."""
         keys = [self.key(f) for f in frames]
+        found: dict[bytes, torch.Tensor] = {}
         with self._lock:
-            found = {k: self._entries[k] for k in keys if k in self._entries}
+            known = list(dict.fromkeys(k for k in keys if k in self._rows))
+            if known:  # copied out: another call may reuse the rows once the lock is let go
+                found.update(zip(known, self._store[[self._rows[k] for k in known]]))
         todo = list(dict.fromkeys(k for k in keys if k not in found))  # distinct, in order
         if todo:
             first = {k: i for i, k in reversed(list(enumerate(keys)))}
             encoded = encode(frames[[first[k] for k in todo]])
-            found.update(zip(todo, [e.clone() for e in encoded]))  # rows of their own: evicting one frees it
+            found.update(zip(todo, encoded))
         with self._lock:
             self.hits += len(keys) - len(todo)
             self.misses += len(todo)
-            for k in keys:  # the frames of this call become the most recent
-                self._entries[k] = found[k]
-                self._entries.move_to_end(k)
-            while len(self._entries) > self.capacity:
-                self._entries.popitem(last=False)
+            if todo and self._store is None:
+                self._store = torch.empty(self.capacity, encoded.shape[1], dtype=encoded.dtype)
+            for k in list(dict.fromkeys(reversed(keys)))[::-1]:  # the frames of this call become the most recent, by their last use
+                if k in self._rows:
+                    self._rows.move_to_end(k)
+                    continue
+                if len(self._rows) < self.capacity:
+                    row = len(self._rows)
+                else:  # the least recently used frame gives up its row
+                    row = self._rows.popitem(last=False)[1]
+                self._store[row] = found[k]
+                self._rows[k] = row
         return torch.stack([found[k] for k in keys])
 
     def stats(self) -> dict:
         with self._lock:
-            return {"capacity": self.capacity, "frames": len(self._entries), "hits": self.hits, "misses": self.misses}
+            return {"capacity": self.capacity, "frames": len(self._rows), "hits": self.hits, "misses": self.misses}
 
 
 class Predictor:

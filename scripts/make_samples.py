@@ -57,7 +57,7 @@ def main() -> int:
             path = OUT / f"{name}.mp4"
             write_mp4(path, frames, crf=23)
             objects = sorted({e["object"].replace("_", " ") for e in eps})
-            index.append({"file": path.name, "title": f"Robot hand: {', '.join(objects)}", "kind": "robot",
+            index.append({"file": path.name, "title": f"Robot hand {name[-1].upper()}: {', '.join(objects)}", "kind": "robot",
                           "episodes": [e["id"] for e in eps], "predicted_peak_N": round(max(p for p, _ in chosen), 3),
                           "frames": len(frames), "duration_s": round(len(frames) / 30, 2)})  # fmt: skip
             print(f"{path}: {len(frames)} frames, {path.stat().st_size // 1024} kB")

@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from benchmarks import wait_ready  # noqa: E402
-from benchmarks.bench_server import _Server, _soak, _window_files  # noqa: E402
+from benchmarks.bench_server import _distinct_windows, _Server, _soak  # noqa: E402
 
 # run in the server process: snapshots every minute (named by the time they were taken), then `mtnet serve`
 WRAPPER = """
@@ -96,8 +96,9 @@ def main(argv=None) -> int:
         server = TracedServer(tmp / "data", tmp / "snapshots")
         try:
             print(f"soaking for {a.seconds:.0f} s ...", file=sys.stderr)
-            files = _window_files(5, 120, 160)
-            soak = _soak(server, files, files[0][1][1], a.seconds, tmp)
+            # as the benchmark's soak: never the same window twice in a row, more frames than the feature cache holds
+            windows = _distinct_windows(1000, 5, 120, 160)
+            soak = _soak(server, windows, windows[0][0][1][1], a.seconds, tmp)
             end = time.time()
             time.sleep(65)  # one more snapshot after the load stops
         finally:

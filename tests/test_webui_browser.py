@@ -153,8 +153,28 @@ def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() === {before}", timeout=60_000)
     page.evaluate(f"() => {{ document.getElementById('video').currentTime = {t_peak}; }}")
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== {before}", timeout=60_000)
+    # a reflex event's row seeks from the keyboard too (to just before the event)
+    row = page.locator("#events tbody tr").first
+    assert row.get_attribute("tabindex") == "0" and row.get_attribute("role") == "button"
+    row.focus()
+    page.keyboard.press("Enter")
+    t_event = max(0.0, result["events"][0]["time"] - 0.3)
+    page.wait_for_function(f"() => Math.abs(document.getElementById('video').currentTime - {t_event}) < 0.05")
+    # the 3D view's banner (a lost connection, the view's own errors) is drawn over the view, not
+    # clipped away below it
+    where = page.evaluate("""() => {
+      const b = document.getElementById('viewer-banner');
+      MT.show(b, 'a test of the banner');
+      const r = b.getBoundingClientRect(), v = document.querySelector('.viewer').getBoundingClientRect();
+      const hit = document.elementFromPoint(r.left + r.width / 2, r.top + r.height / 2);
+      const out = {inside: r.height > 0 && r.top >= v.top && r.bottom <= v.bottom, onTop: hit === b};
+      MT.hide(b);
+      return out;
+    }""")
+    assert where == {"inside": True, "onTop": True}
     # the link to the result, the downloads and the standalone replay
     job = result["meta"]["job"]
+    assert page.get_attribute("#dl-json", "download") == f"{job}.json"
     assert page.get_attribute("#permalink", "href") == f"/?job={job}"
     assert page.url.endswith(f"/?job={job}")
     c = httpx.Client(base_url=demo.base, timeout=120)

@@ -31,7 +31,9 @@ MT.getJSON = async function (url) {
 
 MT.show = function (el, text, kind) {
   el.textContent = text;
-  el.className = "message " + (kind || "error");
+  // keep the element's own classes (the 3D view's banner is placed by "banner")
+  el.classList.remove("hidden", "error", "info");
+  el.classList.add("message", kind || "error");
 };
 MT.hide = (el) => el.classList.add("hidden");
 

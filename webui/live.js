@@ -111,6 +111,9 @@ function onMessage(m) {
     fill.style.width = `${Math.min(100, (v / LIVE_SCALE_N) * 100)}%`;
     fill.classList.toggle("flick", state.lastEvents.some((e) => e.finger_name === f));
     document.getElementById(`val-${f}`).textContent = `${v.toFixed(3)} N`;
+    const meter = fill.parentElement;
+    meter.setAttribute("aria-valuenow", Math.min(LIVE_SCALE_N, v).toFixed(3));
+    meter.setAttribute("aria-valuetext", `${v.toFixed(3)} N`);
   }
 }
 
@@ -118,7 +121,9 @@ function buildBars(fingers) {
   const box = $("bars");
   box.innerHTML = "";
   for (const f of fingers) {
-    box.insertAdjacentHTML("beforeend", `<span>${f}</span><div class="track"><div class="fill" id="bar-${f}"></div></div><span class="stat" id="val-${f}">–</span>`);
+    box.insertAdjacentHTML("beforeend", `<span id="lbl-${f}">${f}</span><div class="track" role="meter" aria-labelledby="lbl-${f}" `
+      + `aria-valuemin="0" aria-valuemax="${LIVE_SCALE_N}" aria-valuenow="0" aria-valuetext="no prediction yet"><div class="fill" id="bar-${f}"></div></div>`
+      + `<span class="stat" id="val-${f}">–</span>`);
   }
 }
 

@@ -77,7 +77,10 @@ function upload(file, name) {
     $("upload-verb").textContent = "Uploaded";
     if (xhr.status !== 202) {
       const resp = new Response(xhr.responseText, { status: xhr.status, statusText: xhr.statusText });
-      return fail(`The server did not take “${name}”: ${await MT.apiError(resp)}`);
+      // the server's reasons usually begin with the file name: say it once
+      let why = await MT.apiError(resp);
+      if (why.startsWith(name + ": ")) why = why.slice(name.length + 2);
+      return fail(`The server did not take “${name}”: ${why}`);
     }
     follow(JSON.parse(xhr.responseText).id);
   };
@@ -95,6 +98,9 @@ function follow(jobId) {
     if (d.progress !== undefined) $("job-progress").value = d.progress;
     $("job-stage").textContent = d.stage || d.state || ev.type;
     if (d.frames_done !== undefined) $("job-stage").textContent += ` (${d.frames_done} of ${d.frames} frames)`;
+    // the job's row in Recent jobs says the same, not the state it had when the list was drawn
+    const cell = document.querySelector(`#jobs tr[data-job="${jobId}"] td.state`);
+    if (cell && d.progress !== undefined && ev.type !== "done") cell.textContent = `running ${Math.round(d.progress * 100)}%`;
   };
   for (const t of ["queued", "running", "progress", "requeued"]) es.addEventListener(t, update);
   es.addEventListener("done", (ev) => { finished = true; update(ev); es.close(); openJob(jobId); });
@@ -151,7 +157,10 @@ async function openJob(jobId) {
   state.sync = null;
   drawPlot(result);
   fillEvents(result.events);
-  for (const f of ["json", "npz", "csv"]) $(`dl-${f}`).href = `/v1/jobs/${jobId}/result?format=${f}`;
+  for (const f of ["json", "npz", "csv"]) {
+    $(`dl-${f}`).href = `/v1/jobs/${jobId}/result?format=${f}`;
+    $(`dl-${f}`).download = `${jobId}.${f}`; // as the server names the NPZ and CSV; its JSON comes without a name
+  }
   $("dl-html").href = `/v1/jobs/${jobId}/replay.html`;
   $("permalink").href = `/?job=${jobId}`;
   $("seek").max = state.duration;
@@ -163,9 +172,12 @@ function setupVideo(jobId) {
   const v = $("video");
   state.useClock = false;
   MT.hide($("video-error"));
+  v.classList.remove("hidden");
   v.onerror = () => {
-    // a container or codec this browser does not play: the 3D view and curves still follow the slider
+    // a container or codec this browser does not play: the 3D view and curves still follow the slider,
+    // and the player, whose own controls would do nothing, goes
     state.useClock = true;
+    v.classList.add("hidden");
     MT.show($("video-error"), "This browser cannot play this video's format; the 3D view and the curves follow the Play button and the slider.", "info");
   };
   v.src = `/v1/jobs/${jobId}/video`;
@@ -284,6 +296,9 @@ function drawPlot(r) {
     },
   };
   state.plot = new uPlot(opts, data, $("plot"));
+  state.plot.root.setAttribute("role", "img");
+  state.plot.root.setAttribute("aria-label", `Largest taxel force of each finger (${fingers.join(", ")}) and the video's motion over `
+    + `${r.meta.duration_s.toFixed(1)} s; reflex threshold ${threshold} N; ${events.length} reflex event${events.length === 1 ? "" : "s"} (listed below)`);
   state.plot.over.addEventListener("click", (e) => {
     const t = state.plot.posToVal(e.offsetX, "x");
     seekTo(t);
@@ -309,6 +324,10 @@ function fillEvents(events) {
     const tr = body.insertRow();
     for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
     tr.onclick = () => seekTo(Math.max(0, e.time - 0.3));
+    tr.tabIndex = 0; // rows seek: reachable and usable from the keyboard too
+    tr.setAttribute("role", "button");
+    tr.setAttribute("aria-label", `seek to ${e.finger_name}'s reflex at ${e.time.toFixed(2)} s`);
+    tr.onkeydown = (ev) => { if (ev.key === "Enter" || ev.key === " ") { ev.preventDefault(); tr.onclick(); } };
   }
 }
 
@@ -325,9 +344,12 @@ async function listJobs() {
   $("no-jobs").classList.toggle("hidden", list.jobs.length > 0);
   for (const j of list.jobs) {
     const tr = body.insertRow();
+    tr.dataset.job = j.id;
     tr.insertCell().textContent = new Date(j.created * 1000).toLocaleString();
     tr.insertCell().textContent = j.filename || j.id.slice(0, 8);
-    tr.insertCell().textContent = j.state === "failed" ? `failed: ${j.error}` : j.state === "running" ? `running ${Math.round(j.progress * 100)}%` : j.state;
+    const st = tr.insertCell();
+    st.className = "state";
+    st.textContent = j.state === "failed" ? `failed: ${j.error}` : j.state === "running" ? `running ${Math.round(j.progress * 100)}%` : j.state;
     const a = document.createElement("a");
     a.href = `/?job=${j.id}`;
     a.textContent = j.state === "done" ? "open" : "";

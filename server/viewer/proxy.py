@@ -102,7 +102,7 @@ async def viewer_socket(ws: WebSocket, sid: str, ctx: Ctx):
         await upstream.close()
         try:
             await ws.close()
-        except RuntimeError:  # already closed by the browser
+        except (RuntimeError, WebSocketDisconnect):  # already closed by the browser (a tab closed or left)
             pass
 
 

@@ -73,20 +73,21 @@ def nice_scale(peak: float, floor: float = 0.1) -> float:
     return 10 * e
 
 
-def colourbar_image(scale_max: float, height: int = 480, width: int = 250) -> np.ndarray:
-    """An RGB image of the colour scale with its ticks in newtons (drawn with OpenCV)."""
+def colourbar_image(scale_max: float, height: int = 480, width: int = 380) -> np.ndarray:
+    """An RGB image of the colour scale with its ticks in newtons (drawn with OpenCV). Its labels are
+    drawn large: the scene shows the image about 100 pixels tall at a laptop's size."""
     import cv2
 
-    top = 50
-    img = np.full((height + top + 20, width, 3), 255, np.uint8)
+    top = 80
+    img = np.full((height + top + 40, width, 3), 255, np.uint8)
     bar = LUT[np.linspace(255, 0, height).astype(int)]  # top = strongest
     img[top : top + height, 16:70] = bar[:, None, :]
     cv2.rectangle(img, (16, top), (70, top + height - 1), (90, 90, 90), 1)
     for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
         y = int(top + (1 - frac) * (height - 1))
         cv2.line(img, (70, y), (84, y), (0, 0, 0), 2)
-        cv2.putText(img, f"{frac * scale_max:.2g} N", (90, y + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (0, 0, 0), 2, cv2.LINE_AA)
-    cv2.putText(img, "force", (14, 34), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (0, 0, 0), 2, cv2.LINE_AA)
+        cv2.putText(img, f"{frac * scale_max:.2g} N", (92, y + 18), cv2.FONT_HERSHEY_SIMPLEX, 1.6, (0, 0, 0), 4, cv2.LINE_AA)
+    cv2.putText(img, "force", (14, 48), cv2.FONT_HERSHEY_SIMPLEX, 1.6, (0, 0, 0), 4, cv2.LINE_AA)
     return np.ascontiguousarray(img[::-1])  # viser draws an image's first row at the bottom of its plane (with +y up)
 
 
@@ -253,7 +254,8 @@ class HandView:
         pos, normal, _ = geom.taxel_frames(self._q)
         self._points = (pos + normal * 0.004).astype(np.float32)
         self.taxels = scene.add_point_cloud(
-            "/taxels", points=self._points, colors=colours(np.zeros(geom.hand.n_taxels), scale_max),
+            # grey until a prediction arrives (yellow is a measured 0 N)
+            "/taxels", points=self._points, colors=colours(np.full(geom.hand.n_taxels, np.nan), scale_max),
             point_size=point_size, point_shape="circle", point_shading="flat", precision="float32",
         )  # fmt: skip
         self._last: np.ndarray | None = None
@@ -263,7 +265,7 @@ class HandView:
 
             self._orientation_message = _messages.SetOrientationMessage
         self.arrows = None
-        self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.5, render_height=1.1,
+        self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.76, render_height=1.2,
                                       format="png", position=(-1.3, 0.2, 0.0))  # fmt: skip
 
     def set_scale(self, scale_max: float) -> None:
