@@ -263,6 +263,25 @@ def test_live_page_without_a_camera_says_so(open_page, demo):
     assert "permission was refused" in page.inner_text("#error")
 
 
+def test_live_page_streams_a_video_file_in_place_of_a_camera(open_page, demo, sample_video):
+    # no camera at all: the page says so and offers a video file, which then streams as a camera would
+    page, errors = open_page()
+    page.add_init_script("navigator.mediaDevices.getUserMedia = () => Promise.reject(new DOMException('none', 'NotFoundError'));")
+    page.goto(demo.urls["Live"])
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    page.click("#start")
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "No camera was found" in page.inner_text("#error") and "stream a video file" in page.inner_text("#error")
+    page.set_input_files("#clip", str(sample_video))
+    page.wait_for_function("() => window.mtnet.predictions >= 10", timeout=180_000)
+    assert page.is_hidden("#error") and page.inner_text("#val-index").endswith("N")
+    assert page.get_attribute("#bars .track", "role") == "meter"
+    page.click("#stop")
+    assert page.inner_text("#status") == "camera off"
+    assert page.evaluate("() => window.mtnet.clip") is None
+    assert errors == []
+
+
 def test_remote_demo_needs_its_token(open_page, tmp_path):
     d = Demo(tmp_path / "data", host="0.0.0.0").start()
     try:

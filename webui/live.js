@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { ws: null, stream: null, timer: null, inflight: 0, sent: new Map(), fingers: [], predictions: 0,
+const state = { ws: null, stream: null, clip: null, timer: null, inflight: 0, sent: new Map(), fingers: [], predictions: 0,
   latencies: [], rateWindow: [], running: false, viewer: null, session: MT.newSession(), lastEvents: [] };
 window.mtnet = state; // the browser tests read this
 const LIVE_SCALE_N = 0.25; // the bars' and the 3D colour scale's top (server/viewer/bridge.py)
@@ -17,22 +17,36 @@ async function start() {
   state.stopping = false;
   if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
     return fail(window.isSecureContext
-      ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or upload a video on the Predict page."
+      ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or stream a video file instead (the button beside Start)."
       : "The camera only works on a secure page (https:// or http://localhost). Open the demo over HTTPS, or upload a video on the Predict page.");
   }
   try {
     state.stream = await navigator.mediaDevices.getUserMedia({ video: { width: { ideal: 640 }, height: { ideal: 480 } }, audio: false });
   } catch (e) {
     if (e.name === "NotAllowedError" || e.name === "SecurityError") {
-      return fail("Camera permission was refused. Allow the camera for this site (the icon in the address bar) and press Start again — or upload a video on the Predict page.");
+      return fail("Camera permission was refused. Allow the camera for this site (the icon in the address bar) and press Start again — or stream a video file instead (the button beside Start).");
     }
     if (e.name === "NotFoundError" || e.name === "OverconstrainedError") {
-      return fail("No camera was found. Plug one in and press Start again — or upload a video on the Predict page.");
+      return fail("No camera was found. Plug one in and press Start again — or stream a video file instead (the button beside Start).");
     }
     return fail(`The camera could not be opened (${e.name}): ${e.message}. Close other programs using it and try again.`);
   }
   $("camera").srcObject = state.stream;
   connect();
+}
+
+// Without a camera: a video file played in a loop stands in for it, frames taken as from a camera.
+function startClip(file) {
+  MT.hide($("error"));
+  if (state.running || state.stream || state.clip) stop();
+  state.stopping = false;
+  const v = $("camera");
+  state.clip = URL.createObjectURL(file);
+  v.srcObject = null;
+  v.src = state.clip;
+  v.loop = true;
+  v.onerror = () => { fail(`This browser cannot play “${file.name}”. Try an MP4 (H.264) or WebM file.`); stop(); };
+  v.play().then(connect).catch(() => {}); // a refused play() ends in onerror
 }
 
 function connect() {
@@ -56,9 +70,9 @@ function connect() {
     stopFrames();
     if (ws !== state.ws || state.stopping) return; // stopped on purpose, or an older socket
     if (ev.code === 1008) return fail("The server refused the stream: its access token is missing or wrong. Open the share link printed by `mtnet demo`.");
-    if (wasRunning && state.stream) {
+    if (wasRunning && (state.stream || state.clip)) {
       fail("The connection to the server was lost. Press Start to try again (is `mtnet demo` still running?).");
-    } else if (state.stream) {
+    } else if (state.stream || state.clip) {
       fail("The server cannot be reached for the live stream. Is `mtnet demo` still running? Press Start to try again.");
     }
     $("start").disabled = false;
@@ -161,13 +175,24 @@ function stop() {
   if (state.ws) state.ws.close();
   if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
   state.stream = null;
-  $("camera").srcObject = null;
+  const v = $("camera");
+  v.srcObject = null;
+  if (state.clip) {
+    v.onerror = null;
+    v.removeAttribute("src");
+    v.load();
+    URL.revokeObjectURL(state.clip);
+    state.clip = null;
+  }
+  $("clip").value = "";
   $("start").disabled = false;
   $("stop").disabled = true;
   $("status").textContent = "camera off";
 }
 
 $("start").onclick = start;
+$("clip").onchange = () => $("clip").files[0] && startClip($("clip").files[0]);
+$("clip-button").onkeydown = (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); $("clip").click(); } };
 $("stop").onclick = stop;
 $("fps").onchange = () => state.running && schedule();
 state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), state.session, (m) => {
