@@ -359,7 +359,7 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
                     results[(label, clients)] = _load(s.url, distinct[clients], clients, per_client)
                     loads.append(load())
                 for clients in SLIDING_CLIENTS:
-                    results[(label, "sliding", clients)] = _load(s.url, sliding[clients], clients, per_client)
+                    results[(label, ("sliding", clients))] = _load(s.url, sliding[clients], clients, per_client)
                     loads.append(load())
                 with httpx.Client(base_url=s.url, timeout=30) as c:
                     cache_stats[label] = c.get("/v1/metrics").json()["predict"]["feature_cache"]
@@ -373,7 +373,7 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
         for key in [*DISTINCT_CLIENTS, *(("sliding", n) for n in SLIDING_CLIENTS)]:
             sliding_row = isinstance(key, tuple)
             clients = key[1] if sliding_row else key
-            off, on = results[("off", *key) if sliding_row else ("off", key)], results[("on", *key) if sliding_row else ("on", key)]
+            off, on = results[("off", key)], results[("on", key)]
             who = f"{clients} client{'s' if clients > 1 else ''}" + (", each sliding its window a frame a request" if sliding_row else "")
             rows.append([f"/v1/predict, {who}",
                          f"{off['rate']:.1f} pred/s; p50 / p99 {off['p50']:.0f} / {off['p99']:.0f} ms",

@@ -65,11 +65,9 @@ def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, a
     """Generate the synthetic VT and Hand datasets (resumable)."""
     import time
 
-    from mtnet.data.generate import GenerateConfig, generate
+    from mtnet.data.generate import DEFAULT_HAND_SEQUENCES, GenerateConfig, generate
     from mtnet.data.info import dataset_info, format_info
     from mtnet.hand.description import HandDescription
-
-    from mtnet.data.generate import DEFAULT_HAND_SEQUENCES
 
     hand = HandDescription.load(hand_file) if hand_file else None
     if hand_sequences is None:  # each sequence reproduces its own episode: no more than there are

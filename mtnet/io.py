@@ -38,7 +38,7 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
     a plain ``open(path, "w")`` would give it: the old file's, or 0o666 less the
     umask, not the temporary file's private 0o600.
     """
-    path = Path(writable_path(path))
+    path = writable_path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

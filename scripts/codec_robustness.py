@@ -125,8 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {r['codec']:<11} T-IoU {r['t_iou']:.3f}  W-F1 {r['w_f1']:.3f}  S-CCC {r['s_ccc']:.3f}  NRMSE {r['nrmse']:.4f}"
               f"  pixels changed by {r['mean_abs_pixel_change']:.2f} (of 255)  contact states changed {100 * r['contact_states_changed']:.2f} %")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+        from mtnet.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(result, indent=1))  # makes the folder; never half-written
     return 0
 
 

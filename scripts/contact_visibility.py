@@ -185,8 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"error: {e}") from None
     print(report(result))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+        from mtnet.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(result, indent=1))  # makes the folder; never half-written
     return 0
 
 

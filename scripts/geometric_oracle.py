@@ -76,8 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in result["oracles"]:
         print(f"  gap <= {r['gap_mm']:g} mm: T-IoU {r['t_iou']:.3f}, W-F1 {r['w_f1']:.3f}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+        from mtnet.io import atomic_write_text
+
+        atomic_write_text(args.json, json.dumps(result, indent=1))  # makes the folder; never half-written
     return 0
 
 

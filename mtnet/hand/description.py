@@ -412,9 +412,9 @@ class HandDescription:
 
     @classmethod
     def load(cls, path: str | Path) -> "HandDescription":
-        path = Path(path)
         from mtnet.io import read_json
 
+        path = Path(path)
         try:
             d = read_json(path, HandFormatError)
         except OSError as exc:
