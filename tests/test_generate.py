@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -180,3 +181,78 @@ def test_cli_fewer_episodes_than_the_default_hand_sequences(tmp_path):
     # asked for explicitly, too many is still an error
     res = run_cli("data", "generate", "--out", str(tmp_path / "more"), "--episodes", "2", "--hand-sequences", "3")
     assert res.returncode == 1 and "--hand-sequences must lie in [0, episodes=2]" in res.stderr
+
+
+def test_unseen_object_episodes_hold_no_seen_class():
+    """A dual touch lays a bar across two pads in place of the episode's object;
+    in an unseen-object episode the bar must be of an unseen class too, or the
+    seen/unseen breakdown of `mtnet eval` counts scenes the training split shows
+    (a torus episode became a capsule in version 1 of the generator)."""
+    from mtnet.data.generate import _robot_script
+    from mtnet.hand.robot import default_robot_hand
+
+    hand = default_robot_hand()
+    cfg = GenerateConfig()
+    unseen = [e for e in make_plan(cfg)["episodes"] if e["unseen_object"]]
+    scripts = [_robot_script(hand, cfg, e) for e in unseen]
+    duals = [s for s in scripts if s.events[0]["kind"] == "dual"]
+    assert len(duals) >= 10, "the default plan's unseen episodes should include dual touches"
+    assert {s.objects[0].name for s in duals} <= set(UNSEEN_OBJECTS)
+    # the touched object is the first; a distractor (a seen class, never touching) may follow
+    assert all(s.objects[0].name in UNSEEN_OBJECTS for s in scripts)
+
+
+def test_a_dataset_of_another_generator_version_is_not_finished_by_this_one(tmp_path):
+    root = tmp_path / "v"
+    cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48)
+    generate(root, cfg, workers=1, progress=False)
+    manifest = fmt.read_manifest(root)
+    assert manifest["generator_version"] == 2
+    del manifest["generator_version"]  # as a manifest of version 1 was written
+    fmt.write_manifest(root, manifest)
+    (root / "vt/ep_00000.npz").unlink()
+    with pytest.raises(FileExistsError, match="version 1 of the generator"):
+        generate(root, cfg, workers=1, progress=False)
+    generate(root, cfg, workers=1, progress=False, force=True)
+    assert fmt.read_manifest(root)["generator_version"] == 2 and dataset_info(root)["complete"]
+
+
+def test_workers_end_when_the_generating_process_is_killed(tmp_path):
+    """SIGKILL of `mtnet data generate` itself (not its group) leaves no idle workers."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "data", "generate", "--out", str(tmp_path / "k"), "--episodes", "40",
+                             "--hand-sequences", "0", "--width", "64", "--height", "48"],
+                            env={**os.environ, "PYTHONPATH": os.getcwd()}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+
+    def children() -> list[int]:
+        out = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == proc.pid:  # the ppid
+                out.append(int(stat.parent.name))
+        return out
+
+    deadline = time.monotonic() + 120  # safety limits, not timed assertions
+    while len(children()) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    workers = children()
+    assert len(workers) >= 2, "the pool's workers did not start"
+    while not any((tmp_path / "k" / "vt").glob("ep_*.npz")) and time.monotonic() < deadline:
+        time.sleep(0.2)  # the workers are busy with episodes
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(30)
+
+    def alive(pid: int) -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in workers)

@@ -75,6 +75,17 @@ STREAM_PLAN, STREAM_SCRIPT, STREAM_LOOK, STREAM_HUMAN = 0, 1, 2, 3
 SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False, "antialias": 0}
 
 
+# Raised when the same seed and settings give other episodes, so that a dataset
+# is never finished by a generator that would make its episodes otherwise.
+# 2 (2026-12-23): a dual touch in an unseen-object episode lays an ellipsoid, not a
+# capsule (a seen class), across the pads; manifests without the field are version 1.
+GENERATOR_VERSION = 2
+
+
+def generator_version(manifest: dict) -> int:
+    return int(manifest.get("generator_version", 1))
+
+
 def generator_settings(manifest: dict) -> dict:
     """The generator settings a dataset's manifest records, with the settings
     added since it was made filled in with the values that made it."""
@@ -273,10 +284,27 @@ def generate_human_sequence(root: str, hand_dict: dict, cfg_dict: dict, item: di
     return {"frames": rep.script.n_frames, "pairs": int(len(pairs))}
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     # One llvmpipe thread per worker: the workers already fill the cores.
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _die_with(parent)
+
+
+def _die_with(parent: int) -> None:
+    """End this worker when the generating process dies (a kill -9, say): a pool's
+    workers would otherwise wait for work, idle, for ever. Linux only (prctl)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # it died before the line above
+        os._exit(1)
 
 
 def _finished(root: Path, item: dict, kind: str) -> bool:
@@ -313,13 +341,15 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         old = fmt.read_manifest(root)
         if any(e.get("source") == "imported" for e in old.get("episodes", [])) and not force:
             raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out")
-        if {"generator": generator_settings(old), "hand_identity": old.get("hand", {}).get("identity")} != settings:
-            if not force:
-                raise FileExistsError(
-                    f"{root} already holds a dataset made with other settings "
-                    f"(seed {old.get('generator', {}).get('seed')}, {len(old.get('episodes', []))} episodes); "
-                    "choose another --out, or pass --force to delete it and start over"
-                )
+        other_version = generator_version(old) != GENERATOR_VERSION
+        other_settings = {"generator": generator_settings(old), "hand_identity": old.get("hand", {}).get("identity")} != settings
+        if (other_version or other_settings) and not force:
+            if other_version:
+                why = f"made by version {generator_version(old)} of the generator, whose episodes differ from this version's ({GENERATOR_VERSION})"
+            else:
+                why = f"made with other settings (seed {old.get('generator', {}).get('seed')}, {len(old.get('episodes', []))} episodes)"
+            raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
+        if other_version or other_settings:
             shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     hand.save(root / fmt.HAND_FILE)
@@ -328,6 +358,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         "name": root.name,
         "source": "synthetic",
         "generator": asdict(cfg),
+        "generator_version": GENERATOR_VERSION,
         "hand": {"file": fmt.HAND_FILE, "identity": hand.identity(), "taxels": hand.n_taxels, "sensors": hand.n_sensors, "fingers": hand.n_fingers, "sensor_names": hand.sensor_names, "joint_names": hand.joint_names},
         "fps": 30,
         "image": {"width": cfg.width, "height": cfg.height},
@@ -348,7 +379,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress or not jobs, initial=0)
     by_id = {e["id"]: e for e in manifest["episodes"]}
     done_since_save = 0
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init, initargs=(os.getpid(),)) as pool:
         pending = {}
         for kind, item in jobs:
             if kind == "vt":

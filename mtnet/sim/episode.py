@@ -22,7 +22,7 @@ import numpy as np
 from mtnet.geometry import axis_angle, matrix_to_pose, quat_to_matrix, transform
 from mtnet.hand.description import HandDescription
 from mtnet.hand.kinematics import Kinematics
-from mtnet.sim.objects import SEEN_OBJECTS, ObjectSpec, sample_object
+from mtnet.sim.objects import ELONGATED_OBJECTS, SEEN_OBJECTS, UNSEEN_OBJECTS, ObjectSpec, sample_object
 
 FPS = 30
 MM = 1e-3
@@ -161,9 +161,14 @@ def bar_across(primary_object: str, spec: ObjectSpec, half_span: float, rng: np.
     """An elongated object long enough to lie across two pads ``2 * half_span``
     apart, and its rotation in the pad frame (long axis along x).
 
-    Elongated primary classes keep their class; round ones become a capsule.
+    Elongated primary classes keep their class; round ones become a capsule, or
+    an ellipsoid where the primary class is an unseen one (the torus), so that
+    an episode of an unseen object holds no class the training split shows.
     """
-    bar = primary_object if primary_object in ("capsule", "box_edge", "ellipsoid") else "capsule"
+    if primary_object in ELONGATED_OBJECTS:
+        bar = primary_object
+    else:
+        bar = "ellipsoid" if primary_object in UNSEEN_OBJECTS else "capsule"
     bar_spec, _ = sample_object(bar, rng)
     size = list(bar_spec.size)
     if bar == "capsule":

@@ -18,6 +18,8 @@ from mtnet.geometry import axis_angle
 SEEN_OBJECTS = ("sphere", "capsule", "box_edge", "cylinder")
 UNSEEN_OBJECTS = ("torus", "ellipsoid")
 ALL_OBJECTS = SEEN_OBJECTS + UNSEEN_OBJECTS
+# classes long enough to lie across two neighbouring pads (a dual touch)
+ELONGATED_OBJECTS = ("capsule", "box_edge", "ellipsoid")
 
 
 @dataclass(frozen=True)
