@@ -107,14 +107,25 @@ def data_preview(root, out, episodes, video_episode):
         click.echo(str(p))
 
 
-@data.command("import")
+class _ImportCommand(click.Command):
+    """The import command, whose --help ends with the accepted files
+    (``importer.IMPORT_HELP``), read only when --help is asked for."""
+
+    def format_epilog(self, ctx, formatter):
+        from mtnet.data.importer import IMPORT_HELP
+
+        self.epilog = "\b\n" + IMPORT_HELP  # \b: click keeps the lines as they are
+        super().format_epilog(ctx, formatter)
+
+
+@data.command("import", cls=_ImportCommand)
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory (created if missing).")
 @click.option("--video", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A video file of the recording.")
 @click.option("--frames", "frames_dir", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Or a directory of image frames (sorted by name).")
 @click.option("--tactile", required=True, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Forces: .npy (T,N,3) or (T,N), .npz with 'forces', or .csv (T rows, N*3 columns).")
 @click.option("--contact", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Optional (T,S) contact states [default: from forces].")
 @click.option("--joints", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Optional (T,J) joint angles.")
-@click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Hand description JSON [default: the built-in robot hand].")
+@click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Hand description JSON [default: the dataset's own hand when appending, the built-in robot hand for a new dataset]; when appending, a given hand must be the dataset's.")
 @click.option("--split", default="train", type=click.Choice(["train", "val", "test"]), show_default=True)
 @click.option("--fps", default=None, type=float, help="Frame rate of the tactile array, when it differs from the video's.")
 @click.option("--name", default=None, help="Free-text name of the recording.")
@@ -124,16 +135,16 @@ def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, spl
 
     Frames and tactile rows pair one to one at 30 Hz, unless --fps 30 asks to
     resample a video of another rate. Every input is checked (decoded, shapes
-    against the hand, NaN) before anything is written; a refused import leaves
-    the dataset as it was.
+    against the hand, NaN, no negative normal forces, joints within the hand's
+    limits, the aspect ratio when appending) before anything is written; a
+    refused import leaves the dataset as it was.
     """
     from mtnet.data.importer import format_result, import_recording
-    from mtnet.hand.description import HandDescription
 
     if (video is None) == (frames_dir is None):
         raise click.UsageError("give exactly one of --video or --frames")
-    hand = HandDescription.load(hand_file) if hand_file else None
-    result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand, contact=contact, joints=joints, split=split, fps=fps, name=name)
+    # the path, not the loaded hand: the importer loads it and names the file in its errors
+    result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand_file, contact=contact, joints=joints, split=split, fps=fps, name=name)
     click.echo(format_result(result))
 
 
@@ -318,7 +329,7 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
     """The inference server: REST API, video jobs, live stream (see docs at /docs)."""
     # imported here: the library never imports the server at import time
     try:
-        import uvicorn
+        import uvicorn  # noqa: F401 - a missing dependency is told here; _run_server runs it
 
         from server.app import create_app, preflight
         from server.settings import load_settings
@@ -328,7 +339,14 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
     _preflight(preflight, settings)
     app = create_app(settings)
     click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False)
+    _run_server(app, settings, log_level)
+
+
+def _run_server(app, settings, log_level: str) -> None:
+    import uvicorn
+
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False,
+                timeout_graceful_shutdown=settings.shutdown_grace_s)
 
 
 @main.command("demo")
@@ -345,7 +363,7 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
 def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
     """The browser demo: the server with the shipped model and sample clips; prints the URL."""
     try:
-        import uvicorn
+        import uvicorn  # noqa: F401 - a missing dependency is told here; _run_server runs it
 
         from server.app import create_app, preflight
         from server.demo import demo_token, demo_urls
@@ -374,7 +392,7 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
         threading.Timer(2.0, webbrowser.open, (urls[0][1],)).start()
     # no permessage-deflate: the 3D view's frames and the stream's JPEGs do not shrink, and
     # (de)compressing them cost the server a quarter of its event loop (benchmarks/bench_viewer.py)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=log_level, ws="websockets-sansio", ws_per_message_deflate=False)
+    _run_server(app, settings, log_level)
 
 
 # --------------------------------------------------------------------- hand

@@ -24,7 +24,7 @@ from server.jobs.worker import WorkerPool
 from server.memory import limit_arenas
 from server.routes import health, jobs, models, pages, predict, reflex, stream, videos
 from server.security import RedactTokenFilter, TokenMiddleware
-from server.settings import Settings
+from server.settings import Settings, weak_token_warning
 from server.uploads import BodyLimitMiddleware
 from server.viewer import proxy as viewer_proxy
 from server.viewer.bridge import Viewer
@@ -51,6 +51,8 @@ where headers cannot be set (browsers, WebSockets; open these docs as `/docs?tok
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     settings.check_access()
+    if warning := weak_token_warning(settings):
+        log.warning(warning)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -58,9 +60,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
         limit_arenas(settings.malloc_arenas)  # before the server's own threads start
         torch.set_num_threads(settings.torch_threads)
-        access = logging.getLogger("uvicorn.access")
-        if not any(isinstance(f, RedactTokenFilter) for f in access.filters):
-            access.addFilter(RedactTokenFilter())
+        RedactTokenFilter.install()
         ckpt = settings.checkpoint if settings.checkpoint is not None else demo_checkpoint()
         predictor = Predictor(ckpt, fast=settings.fast_inference, feature_cache=settings.feature_cache)
         data = settings.data_dir
@@ -92,7 +92,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
         docs_url=None, redoc_url=None, openapi_url="/openapi.json",
     )  # fmt: skip
-    app.add_middleware(BodyLimitMiddleware, limit=settings.max_body_bytes, limits={"/v1/predict": settings.max_image_bytes})
+    app.add_middleware(BodyLimitMiddleware, limit=(settings.max_body_bytes, "max_body_bytes"),
+                       limits={"/v1/predict": (settings.max_image_bytes, "max_image_bytes")})
     app.add_middleware(TokenMiddleware, token=settings.token)  # added last: runs first
     for r in (health, models, predict, videos, jobs, reflex, stream):
         app.include_router(r.router, prefix="/v1")
@@ -107,6 +108,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def _invalid(request: Request, exc: RequestValidationError):
         parts = []
         for e in exc.errors()[:8]:
+            if e.get("type") == "json_invalid":  # as /v1/predict words it: where, and what is wrong
+                where = e.get("loc", ("body", "?"))[-1]
+                return JSONResponse({"detail": f"malformed JSON at character {where}: {(e.get('ctx') or {}).get('error', e.get('msg'))}"}, status_code=422)
             loc = ".".join(str(x) for x in e.get("loc", ()))
             parts.append(f"{loc}: {e.get('msg')}")
         return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": _jsonable(exc.errors()[:8])}, status_code=422)
@@ -140,11 +144,36 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         comps.setdefault("schemas", {}).setdefault("PredictRequest", predict.PredictRequest.model_json_schema())
         if settings.token:
             schema["security"] = [{"bearer": []}, {"query": []}]
+        document_errors(schema, token=bool(settings.token))
         app.openapi_schema = schema
         return schema
 
     app.openapi = openapi
     return app
+
+
+def document_errors(schema: dict, token: bool) -> None:
+    """Give every error answer in ``schema`` the body the server really sends
+    (``ErrorBody``: a ``detail`` line, and ``errors`` on a validation 422) instead of
+    FastAPI's ``HTTPValidationError``, which this app's handler never answers; with a
+    token, every operation can answer 401."""
+    from server.schemas import ErrorBody
+
+    comps = schema.setdefault("components", {}).setdefault("schemas", {})
+    comps["ErrorBody"] = ErrorBody.model_json_schema()
+    body = {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}}
+    for ops in schema.get("paths", {}).values():
+        for op in ops.values():
+            responses = op.setdefault("responses", {})
+            if token:
+                responses.setdefault("401", {"description": "No token, or the wrong one"})
+            for code, response in responses.items():
+                if code[0] in "45":
+                    response["content"] = body
+                    if response.get("description") == "Validation Error":
+                        response["description"] = "A parameter or the body is not valid"
+    for unused in ("HTTPValidationError", "ValidationError"):
+        comps.pop(unused, None)
 
 
 def preflight(settings: Settings) -> None:

@@ -199,19 +199,61 @@ class Resampler:
         return out
 
 
-def decode_image(data: bytes, what: str = "image") -> np.ndarray:
-    """PNG/JPEG/... bytes -> (H, W, 3) RGB uint8 (validated by decoding)."""
+IMAGE_FORMATS = "PNG, JPEG, WebP, BMP, TIFF ..."
+
+
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from an image's header, its pixels not decoded; None when
+    Pillow does not recognise the format."""
+    import io
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the caller judges the size
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                return im.size
+        except Image.DecompressionBombError as exc:  # over twice Pillow's own limit: its message holds the size
+            return _size_from_bomb_message(str(exc))
+        except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+            return None
+
+
+def _size_from_bomb_message(message: str) -> tuple[int, int]:
+    import re
+
+    m = re.search(r"\((\d+) pixels\)", message)
+    n = int(m.group(1)) if m else 2**62
+    return n, 1
+
+
+def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
+    """PNG/JPEG/... bytes -> (H, W, 3) RGB uint8 (validated by decoding). With
+    ``max_pixels``, the header's size is checked first (413 over it), so a small
+    file that expands into a huge image is refused before its pixels take memory."""
     import cv2
 
     if not data:
         raise MediaError(f"{what} is empty")
+    if max_pixels is not None:
+        size = image_size(data)
+        if size is None:
+            raise MediaError(f"{what} does not decode as an image ({IMAGE_FORMATS})")
+        w, h = size
+        if w * h > max_pixels:
+            shown = f"{w}x{h} ({w * h / 1e6:.1f} megapixels)" if h > 1 else f"{w / 1e6:.0f} megapixels"
+            raise MediaError(
+                f"{what} is {shown}; the most this server decodes is {max_pixels / 1e6:.1f} megapixels a frame "
+                "(setting max_image_pixels, MTNET_MAX_IMAGE_PIXELS); send smaller frames: the model resizes each to its own far smaller input", 413)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
-        raise MediaError(f"{what} does not decode as an image (PNG, JPEG, WebP, BMP ...)")
+        raise MediaError(f"{what} does not decode as an image ({IMAGE_FORMATS})")
     return np.ascontiguousarray(img[..., ::-1])
 
 
-def decode_base64_image(text: str, what: str = "image") -> np.ndarray:
+def decode_base64_image(text: str, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
     if not isinstance(text, str):
         raise MediaError(f"{what} must be a base64 string")
     if text.startswith("data:"):
@@ -220,4 +262,4 @@ def decode_base64_image(text: str, what: str = "image") -> np.ndarray:
         data = base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError):
         raise MediaError(f"{what} is not valid base64") from None
-    return decode_image(data, what)
+    return decode_image(data, what, max_pixels)

@@ -9,8 +9,18 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 FINGERS_EXAMPLE = {"index": 0.03, "middle": 0.01, "ring": 0.0, "thumb": 0.27}
 
 
+class ErrorBody(BaseModel):
+    """Every error answer (4xx, 5xx): what was wrong and what to do."""
+
+    detail: str = Field(description="One line: what was wrong and what to do.")
+    errors: list[dict] | None = Field(None, description="A 422 of request validation: each field that failed (loc, msg, type).")
+
+
 class Strict(BaseModel):
-    model_config = ConfigDict(allow_inf_nan=False, extra="forbid")
+    """Request bodies: unknown fields, NaN and coercions refused (``"0.3"`` or ``true`` is
+    not a number, ``"yes"`` not a boolean); a JSON integer still counts as a float."""
+
+    model_config = ConfigDict(allow_inf_nan=False, extra="forbid", strict=True)
 
 
 # ----------------------------------------------------------------------------- health, models
@@ -140,7 +150,7 @@ class ReflexRequest(Strict):
     reset_s: float | None = Field(None, ge=0, description="s [default: the server's, 0.5].")
 
     model_config = ConfigDict(
-        allow_inf_nan=False, extra="forbid",
+        allow_inf_nan=False, extra="forbid", strict=True,
         json_schema_extra={"examples": [{"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.1, 0.25], [0.0, 0.0]], "fps": 30, "fingers": ["index", "thumb"]}]},
     )  # fmt: skip
 

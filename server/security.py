@@ -15,7 +15,7 @@ import hmac
 import json
 import logging
 import re
-from urllib.parse import parse_qs
+from urllib.parse import parse_qs, unquote_plus
 
 COOKIE = "mtnet_token"
 COOKIE_SAFE = re.compile(r"^[A-Za-z0-9._~+/=-]+$")  # a token that is a valid cookie value as it is
@@ -119,11 +119,42 @@ def _html(detail: str) -> str:
 
 
 class RedactTokenFilter(logging.Filter):
-    """Keep ``?token=...`` out of the access log (uvicorn logs the full path with its query)."""
+    """Keep the token out of the logs: a ``token`` query parameter, its name
+    percent-encoded or not, in uvicorn's access and WebSocket lines (which hold the
+    full path), and the value of an Authorization or Cookie header, which debug
+    logging prints line by line. ``install`` puts it on uvicorn's handlers."""
 
-    PATTERN = re.compile(r"(token=)[^&\s]*")
+    QUERY = re.compile(r"([?&])([^=&\s\"']+)=([^&\s\"']*)")
+    HEADER = re.compile(r"(?i)\b(authorization|cookie)(\s*[:=]\s*)(\S[^\r\n]*)")
+    HEADER_BYTES = re.compile(r"(?i)(b?['\"](?:authorization|cookie)['\"],\s*b?['\"])([^'\"]*)")  # ASGI scopes at trace level
+
+    @classmethod
+    def redact(cls, text: str) -> str:
+        def query(m: re.Match) -> str:
+            return f"{m[1]}{m[2]}=***" if unquote_plus(m[2]).lower() == "token" else m[0]
+
+        text = cls.HEADER_BYTES.sub(lambda m: m[1] + "***", cls.QUERY.sub(query, text))
+        return cls.HEADER.sub(lambda m: m[1] + m[2] + "***", text)
 
     def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.args, tuple):
-            record.args = tuple(self.PATTERN.sub(r"\1***", a) if isinstance(a, str) else a for a in record.args)
+        if record.name == "uvicorn.access" and isinstance(record.args, tuple):
+            # uvicorn's access formatter unpacks the args, so they keep their shape
+            record.args = tuple(self.redact(a) if isinstance(a, str) else a for a in record.args)
+            return True
+        try:
+            message = record.getMessage()
+        except (TypeError, ValueError):  # a malformed record: logging reports it as it is
+            return True
+        redacted = self.redact(message)
+        if redacted != message:
+            record.msg, record.args = redacted, ()
         return True
+
+    @classmethod
+    def install(cls) -> None:
+        """On the handlers of uvicorn's loggers (and the root's), so that records
+        propagating from child loggers pass it too; once."""
+        for name in ("uvicorn", "uvicorn.error", "uvicorn.access", ""):
+            for handler in logging.getLogger(name or None).handlers:
+                if not any(isinstance(f, cls) for f in handler.filters):
+                    handler.addFilter(cls())

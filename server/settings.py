@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
     predict_throttle_s: float = Field(0.0, ge=0, description="Pause after each predict batch (tests and demos only).")
     max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")
+    max_image_pixels: int = Field(4096 * 3072, ge=1, description="Most pixels of one frame sent to /v1/predict or the live stream "
+                                  "(width x height, read from the image's header before it is decoded): a small file can "
+                                  "hold a huge image. The default takes a 12-megapixel photo; the model sees 160 x 120.")
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=1, description="Largest body of any other request but a video upload.")
 
     # video jobs
@@ -57,10 +60,14 @@ class Settings(BaseSettings):
     max_height: int = Field(1080, ge=16, description="Largest frame height (of the shorter side).")
     job_chunk_frames: int = Field(64, ge=1, description="Frames encoded per progress step of a job.")
     job_threads: int = Field(2, ge=1, description="Threads encoding a job's chunks at the same time (each uses torch_threads).")
-    job_max_attempts: int = Field(2, ge=1, description="Starts of a job (restarts included) before it is failed.")
+    job_max_attempts: int = Field(2, ge=1, description="Starts of a job that ended with the server dying under it (a crash, "
+                                  "SIGKILL) before it is failed; a graceful stop does not count.")
     job_throttle_s: float = Field(0.0, ge=0, description="Pause after each chunk of a job (tests and demos only).")
     malloc_arenas: int = Field(2, ge=0, description="glibc malloc arenas at most (0: the C library's default of 8 per core); "
                                "fewer keep the server's resident memory from creeping (server/memory.py).")
+    shutdown_grace_s: int = Field(5, ge=0, description="Seconds a stopping server (SIGINT/SIGTERM) waits for open connections "
+                                  "(a progress stream, an upload) before it closes them and puts the running job back: "
+                                  "under docker stop's 10 s, after which the stop would be a kill.")
     retry_after_s: int = Field(5, ge=1, description="The Retry-After of a 429/503.")
 
     # reflex defaults (a request may set its own)
@@ -88,6 +95,20 @@ class Settings(BaseSettings):
                 f"refusing to serve on {self.host!r} without a token: anything but loopback needs one "
                 "(mtnet serve --token T, or MTNET_TOKEN)"
             )
+
+
+MIN_TOKEN_CHARS = 16
+
+
+def weak_token_warning(settings: Settings) -> str | None:
+    """A warning when a server reachable from other machines has a guessable token."""
+    if is_loopback(settings.host) or not settings.token or len(settings.token) >= MIN_TOKEN_CHARS:
+        return None
+    return (
+        f"warning: the token is {len(settings.token)} character(s) long and this server listens on {settings.host}: "
+        f"anyone who can reach it could guess it. Use {MIN_TOKEN_CHARS} or more random characters, e.g. "
+        "python -c 'import secrets; print(secrets.token_urlsafe(24))' (mtnet demo makes one when none is given)"
+    )
 
 
 def is_loopback(host: str) -> bool:

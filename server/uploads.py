@@ -11,7 +11,17 @@ class TooLarge(Exception):
     pass
 
 
-def _check_declared(request: Request, limit: int, what: str) -> None:
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB"
+
+
+def limit_words(limit: int, setting: str | None) -> str:
+    """``limit`` in bytes and MiB, and the setting that raises it."""
+    where = f"; the setting {setting}, MTNET_{setting.upper()}, raises it" if setting else ""
+    return f"{limit} bytes ({_mib(limit)}), the most this server accepts{where}"
+
+
+def _check_declared(request: Request, limit: int, what: str, setting: str | None) -> None:
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -19,24 +29,25 @@ def _check_declared(request: Request, limit: int, what: str) -> None:
         except ValueError:
             raise HTTPException(400, "Content-Length is not a number") from None
         if n > limit:
-            raise HTTPException(413, f"the {what} is {n} bytes; the most this server accepts is {limit} bytes")
+            raise HTTPException(413, f"the {what} is {n} bytes ({_mib(n)}), over {limit_words(limit, setting)}")
 
 
-async def limited_stream(request: Request, limit: int, what: str = "upload") -> AsyncIterator[bytes]:
-    """The body's chunks; raises 413 as soon as more than ``limit`` bytes arrived (or are announced)."""
-    _check_declared(request, limit, what)
+async def limited_stream(request: Request, limit: int, what: str = "upload", setting: str | None = None) -> AsyncIterator[bytes]:
+    """The body's chunks; raises 413 as soon as more than ``limit`` bytes arrived (or are
+    announced). ``setting`` names the server setting the answer points to."""
+    _check_declared(request, limit, what, setting)
     n = 0
     async for chunk in request.stream():
         n += len(chunk)
         if n > limit:
-            raise TooLarge(f"the {what} is over {limit} bytes, the most this server accepts")
+            raise TooLarge(f"the {what} is over {limit_words(limit, setting)}")
         yield chunk
 
 
-async def read_limited_body(request: Request, limit: int) -> bytes:
+async def read_limited_body(request: Request, limit: int, setting: str | None = None) -> bytes:
     parts = []
     try:
-        async for chunk in limited_stream(request, limit, "request body"):
+        async for chunk in limited_stream(request, limit, "request body", setting):
             parts.append(chunk)
     except TooLarge as exc:
         raise HTTPException(413, str(exc)) from None
@@ -51,16 +62,17 @@ class BodyLimitMiddleware:
     Content-Length, or as soon as a chunked body passes it. The answer names the limit that
     applies to that route."""
 
-    def __init__(self, app, limit: int, exempt: tuple[str, ...] = ("/v1/videos",), limits: dict[str, int] | None = None):
+    def __init__(self, app, limit: tuple[int, str], exempt: tuple[str, ...] = ("/v1/videos",), limits: dict[str, tuple[int, str]] | None = None):
+        # each limit is (bytes, the setting that raises it)
         self.app, self.default_limit, self.exempt, self.limits = app, limit, exempt, dict(limits or {})
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http" or scope["path"] in self.exempt:
             return await self.app(scope, receive, send)
-        limit = self.limits.get(scope["path"], self.default_limit)
+        limit, setting = self.limits.get(scope["path"], self.default_limit)
         for name, value in scope.get("headers", []):
             if name == b"content-length" and value.isdigit() and int(value) > limit:
-                return await _too_large(send, limit)
+                return await _too_large(send, limit, setting)
         seen = 0
         state = {"started": False, "rejected": False}
 
@@ -74,7 +86,7 @@ class BodyLimitMiddleware:
                 if seen > limit and not state["started"]:
                     # answer now; the app sees the client gone, and whatever it answers is dropped
                     state["rejected"] = True
-                    await _too_large(send, limit)
+                    await _too_large(send, limit, setting)
                     return {"type": "http.disconnect"}
             return msg
 
@@ -92,10 +104,10 @@ class BodyLimitMiddleware:
                 raise
 
 
-async def _too_large(send, limit: int) -> None:
+async def _too_large(send, limit: int, setting: str) -> None:
     import json
 
-    body = json.dumps({"detail": f"the request body is over {limit} bytes, the most this server accepts"}).encode()
+    body = json.dumps({"detail": f"the request body is over {limit_words(limit, setting)}"}).encode()
     await send({"type": "http.response.start", "status": 413,
                 "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})  # fmt: skip
     await send({"type": "http.response.body", "body": body})

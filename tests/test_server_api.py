@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 
+import cv2
 import httpx
 import numpy as np
 import pytest
@@ -163,7 +164,7 @@ def test_predict_bad_multipart_input(client):
     # over the body limit of /v1/predict (max_image_bytes, 200 kB on this server): refused from the
     # declared length, naming that route's limit, not the 150 kB of other requests'
     r = client.post("/v1/predict", content=b"0" * 300_000, headers={"content-type": "application/json"})
-    assert r.status_code == 413 and "over 200000 bytes, the most this server accepts" in r.json()["detail"]
+    assert r.status_code == 413 and "over 200000 bytes (0.2 MiB), the most this server accepts; the setting max_image_bytes, MTNET_MAX_IMAGE_BYTES, raises it" in r.json()["detail"]
     # and the server keeps serving
     assert client.post("/v1/predict", files=_files(imgs)).status_code == 200
 
@@ -210,7 +211,9 @@ def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
         (b'{"finger_max": [[0.1], [0.2]], "times": [1, 0]}', "must not decrease"),
         (b'{"finger_max": [[0.1]], "fps": -1}', "greater than 0"),
         (b'{"finger_max": [[0.1]], "fingers": ["a", "b"]}', "finger names"),
-        (b'{"finger_max": [[0.1]]', "JSON decode error"),
+        (b'{"finger_max": [[0.1]]', "malformed JSON at character 22"),
+        (b'{"finger_max": [[true, 0.1]]}', "valid number"),  # no coercion: a boolean or a string is not a force
+        (b'{"finger_max": [["0.3"]]}', "valid number"),
     ],
 )
 def test_reflex_bad_input(client, body, message):
@@ -219,10 +222,19 @@ def test_reflex_bad_input(client, body, message):
     assert message in r.json()["detail"]
 
 
+def test_reflex_wants_json_and_uploads_refuse_unknown_fields(client):
+    r = client.post("/v1/reflex", content=b'{"finger_max": [[0.3]]}', headers={"content-type": "text/plain"})
+    assert r.status_code == 415 and "application/json" in r.json()["detail"]
+    r = client.post("/v1/predict", files=_files(frames(K5)) + [("include_force", (None, "false"))])
+    assert r.status_code == 422 and "unknown field(s) 'include_force'" in r.json()["detail"]
+    r = client.post("/v1/predict", content=b"--xyz\r\ngarbage\r\n\r\n", headers={"content-type": "multipart/form-data; boundary=xyz"})
+    assert r.status_code == 422 and "malformed multipart body" in r.json()["detail"]
+
+
 def test_other_request_bodies_are_limited_too(client):
     big = json.dumps({"finger_max": [[0.1, 0.2, 0.3]] * 20_000}).encode()  # about 300 kB, over 150 kB
     r = client.post("/v1/reflex", content=big, headers={"content-type": "application/json"})
-    assert r.status_code == 413 and "over 150000 bytes" in r.json()["detail"]
+    assert r.status_code == 413 and "over 150000 bytes" in r.json()["detail"] and "MTNET_MAX_BODY_BYTES" in r.json()["detail"]
 
     def chunks():  # no Content-Length: the limit holds while the body streams in
         for i in range(0, len(big), 8192):
@@ -231,6 +243,23 @@ def test_other_request_bodies_are_limited_too(client):
     r = client.post("/v1/reflex", content=chunks(), headers={"content-type": "application/json"})
     assert r.status_code == 413 and "over 150000 bytes" in r.json()["detail"]
     assert client.post("/v1/reflex", json={"finger_max": [[0.3]]}).status_code == 200
+
+
+def test_a_small_file_that_expands_into_a_huge_image_is_refused_before_decoding(client, server):
+    """A flat 5000 x 5000 PNG is about 80 kB, under max_image_bytes, and 75 MB once
+    decoded: the header's size is judged first (413), over REST and the stream alike."""
+    bomb = cv2.imencode(".png", np.full((5000, 5000, 3), 128, np.uint8))[1].tobytes()
+    assert len(bomb) < 200_000
+    files = _files(frames(K5 - 1)) + [("frames", ("big.png", bomb, "image/png"))]
+    r = client.post("/v1/predict", files=files)
+    assert r.status_code == 413, r.text
+    detail = r.json()["detail"]
+    assert "frame 4 is 5000x5000 (25.0 megapixels)" in detail and "max_image_pixels" in detail
+    with _ws_connect(server) as ws:
+        json.loads(ws.recv())  # hello
+        ws.send(bomb)
+        err = json.loads(ws.recv())
+        assert err["type"] == "error" and "5000x5000" in err["detail"] and "MTNET_MAX_IMAGE_PIXELS" in err["detail"]
 
 
 # ----------------------------------------------------------------------------- WebSocket
@@ -314,6 +343,18 @@ def test_the_token_stays_out_of_the_access_log():
     rec = logging.LogRecord("uvicorn.access", logging.INFO, "", 0, '%s - "%s %s HTTP/%s" %d', ("1.2.3.4", "GET", "/docs?token=s3cret&x=1", "1.1", 200), None)
     RedactTokenFilter().filter(rec)
     assert "s3cret" not in rec.getMessage() and "token=***&x=1" in rec.getMessage()
+    # the WebSocket lines (uvicorn.error), a percent-encoded name, the headers debug logging prints
+    for name, msg, args in [
+        ("uvicorn.error", '%s - "WebSocket %s" [accepted]', ("1.2.3.4", "/v1/stream?token=s3cret")),
+        ("uvicorn.access", '%s - "%s %s HTTP/%s" %d', ("1.2.3.4", "GET", "/v1/health?tok%65n=s3cret", "1.1", 200)),
+        ("uvicorn.error", "< %s: %s", ("authorization", "Bearer s3cret")),
+        ("uvicorn.error", "< cookie: mtnet_token=s3cret", ()),
+        ("uvicorn.error", "%s - ASGI scope=%s", ("1.2.3.4", {"headers": [(b"authorization", b"Bearer s3cret")]})),
+    ]:
+        rec = logging.LogRecord(name, logging.INFO, "", 0, msg, args, None)
+        RedactTokenFilter().filter(rec)
+        assert "s3cret" not in rec.getMessage() and "***" in rec.getMessage(), rec.getMessage()
+    assert RedactTokenFilter.redact("/x?tokens=kept&a=1") == "/x?tokens=kept&a=1"
 
 
 def test_posts_require_the_token_too(server):
@@ -475,3 +516,25 @@ def test_every_setting_is_documented():
     doc = (ROOT / "docs" / "server.md").read_text()
     for name, field in Settings.model_fields.items():
         assert f"| `{name}` | `MTNET_{name.upper()}` | `{field.default}` |" in doc, name
+
+
+def test_a_short_token_off_loopback_is_warned_of():
+    from server.settings import Settings, weak_token_warning
+
+    assert "1 character(s) long" in weak_token_warning(Settings(host="0.0.0.0", token="a"))
+    assert weak_token_warning(Settings(host="0.0.0.0", token="x" * 16)) is None
+    assert weak_token_warning(Settings(host="127.0.0.1", token="a")) is None  # loopback: a token is optional anyway
+
+
+def test_openapi_documents_the_error_body_the_server_sends(client):
+    spec = client.get("/openapi.json").json()
+    assert "HTTPValidationError" not in json.dumps(spec)
+    ref = {"$ref": "#/components/schemas/ErrorBody"}
+    for path, ops in spec["paths"].items():
+        for op in ops.values():
+            assert "401" in op["responses"], path  # this server has a token
+            for code, response in op["responses"].items():
+                if code[0] in "45":
+                    assert response["content"]["application/json"]["schema"] == ref, (path, code)
+    r = client.get("/v1/jobs", params={"state": "bogus"})  # a real 422 has that shape
+    assert r.status_code == 422 and isinstance(r.json()["detail"], str) and isinstance(r.json()["errors"], list)

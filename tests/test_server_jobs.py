@@ -9,6 +9,7 @@ import io
 import json
 import threading
 
+import httpx
 import numpy as np
 import pytest
 from helpers import write_mp4
@@ -286,12 +287,14 @@ def test_bad_upload_requests(client, tmp_path):
     assert r.status_code == 422 and "finite" in r.json()["detail"]
     r = client.post("/v1/videos", content=b"--xyz\r\ngarbage", headers={"content-type": "multipart/form-data; boundary=xyz"})
     assert r.status_code in (400, 422) and r.json()["detail"]
+    r = client.post("/v1/videos", files={"file": ("a.mp4", good)}, data={"reflex_treshold": "0.1"})  # misspelt: refused, not ignored
+    assert r.status_code == 422 and "unknown field(s) 'reflex_treshold'" in r.json()["detail"] and "reflex_threshold" in r.json()["detail"]
 
 
 def test_upload_size_limit_from_the_declared_length(client):
     big = b"\0" * int(MAX_UPLOAD_MB * 1024 * 1024 * 1.5)
     r = client.post("/v1/videos", files={"file": ("big.mp4", big)})
-    assert r.status_code == 413 and "most this server accepts" in r.json()["detail"]
+    assert r.status_code == 413 and "most this server accepts" in r.json()["detail"] and "max_upload_mb, MTNET_MAX_UPLOAD_MB" in r.json()["detail"]
 
 
 def _unfinished_upload(port: int, content: bytes, repeat: int = 1) -> bytes:
@@ -427,7 +430,27 @@ def test_graceful_stop_requeues_and_delete_stops_a_running_job(slow_server, chec
         b = _upload(c, video).json()["id"]  # the worker drops A at its next step and takes B
         wait_for(lambda: c.get(f"/v1/jobs/{b}").json()["stage"] == "predicting", "job B predicting")
         assert c.get(f"/v1/jobs/{a}").status_code == 404 and not (s.data_dir / "jobs" / a).exists()
+    # a client follows B's progress while the server stops: uvicorn waits for open
+    # connections, so without shutdown_grace_s the stream held the stop until B was done
+    followed, opened = [], threading.Event()
+
+    def follow():
+        try:
+            with s.client() as fc, fc.stream("GET", f"/v1/jobs/{b}/events") as r:
+                for line in r.iter_lines():
+                    opened.set()
+                    if line.startswith("event:"):
+                        followed.append(line.partition(":")[2].strip())
+        except httpx.HTTPError:  # the server may cut the stream at the end of its grace
+            followed.append("cut")
+        opened.set()
+
+    follower = threading.Thread(target=follow, daemon=True)
+    follower.start()
+    assert opened.wait(60)
     s.stop()  # SIGINT: a graceful stop puts the running job back in the queue
+    follower.join(60)
+    assert not follower.is_alive() and "done" not in followed, followed
     s2 = Server(s.data_dir, checkpoint).start()
     try:
         with s2.client() as c:
@@ -487,6 +510,19 @@ def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
     q.claim()
     q.requeue(d.id, "stopping")
     assert q.get(d.id).state == "queued" and q.events(d.id)[-1].data["reason"] == "stopping"
+    # graceful stops are not the job's doing: two of them, then one crash, leave it one more start
+    q.claim()
+    q.requeue(d.id, "stopping")
+    q.claim()
+    q.close()  # dies with D running: its third start, its first crash
+    q = SQLiteJobQueue(db)
+    (rec,) = q.recover(max_attempts=2)
+    assert rec.id == d.id and rec.state == "queued" and rec.attempts == 3
+    q.claim()
+    q.close()  # a second crash
+    q = SQLiteJobQueue(db)
+    (rec,) = q.recover(max_attempts=2)
+    assert rec.state == "failed" and "2 time(s)" in rec.error
     q.close()
 
 

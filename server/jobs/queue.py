@@ -93,7 +93,9 @@ class JobQueue(abc.ABC):
 
     @abc.abstractmethod
     def recover(self, max_attempts: int) -> list[Job]:
-        """At start: running jobs back to queued, or failed after ``max_attempts`` starts."""
+        """At start: running jobs (the server died under them) back to queued, or failed
+        once ``max_attempts`` of their starts ended that way. Starts that a graceful stop
+        ended (``requeue``) are not the job's doing and do not count."""
 
     @abc.abstractmethod
     def counts(self) -> dict[str, int]: ...

@@ -152,7 +152,7 @@ class SQLiteJobQueue(JobQueue):
                 "UPDATE jobs SET state = 'queued', stage = 'queued', progress = 0 WHERE id = ? AND state = 'running'", (job_id,)
             ).rowcount
             if n:
-                self._event(db, job_id, "requeued", {"state": "queued", "progress": 0.0, "reason": reason})
+                self._event(db, job_id, "requeued", {"state": "queued", "progress": 0.0, "reason": reason, "stopped": True})
 
     def events(self, job_id, after=0):
         with self._lock:
@@ -165,9 +165,10 @@ class SQLiteJobQueue(JobQueue):
         changed = []
         with self._tx() as db:
             for row in db.execute("SELECT id, attempts FROM jobs WHERE state = 'running'").fetchall():
-                if row["attempts"] >= max_attempts:
+                crashes = row["attempts"] - self._graceful_stops(db, row["id"])
+                if crashes >= max_attempts:
                     reason = (
-                        f"the server stopped while the job ran, {row['attempts']} time(s); "
+                        f"the server stopped while the job ran, {crashes} time(s); "
                         f"not retried again (job_max_attempts = {max_attempts})"
                     )
                     db.execute(
@@ -181,6 +182,16 @@ class SQLiteJobQueue(JobQueue):
                     self._event(db, row["id"], "requeued", {"state": "queued", "progress": 0.0, "reason": reason})
                 changed.append(row["id"])
         return [self.get(i) for i in changed]
+
+    @staticmethod
+    def _graceful_stops(db, job_id) -> int:
+        """Starts of ``job_id`` that a graceful stop ended (servers before 2026-12-23
+        marked them by the reason alone)."""
+        return db.execute(
+            "SELECT COUNT(*) FROM events WHERE job_id = ? AND type = 'requeued' AND "
+            "(json_extract(data, '$.stopped') = 1 OR json_extract(data, '$.reason') LIKE 'the server was stopped%')",
+            (job_id,),
+        ).fetchone()[0]
 
     def counts(self):
         with self._lock:

@@ -69,7 +69,9 @@ def delete_job(job_id: str, ctx: Ctx) -> Response:
     description=(
         "`text/event-stream`. Each event has `id` (its sequence number, increasing), `event` (queued, running, "
         "progress, requeued, done, failed) and JSON `data`. The stream replays from the start (or after "
-        "`Last-Event-ID` / `?after=`) and ends after `done` or `failed`."
+        "`Last-Event-ID` / `?after=`) and ends after `done` or `failed`, or with an `event: deleted` (no `id`; `data` "
+        "holds the job's id) when the job is deleted while followed. The event type is on the `event:` line only, "
+        "not in `data`. A `requeued` event's `data.stopped` is true when a graceful stop put the job back."
     ),
     responses={200: {"content": {"text/event-stream": {"example": 'id: 3\nevent: progress\ndata: {"progress": 0.5, "stage": "predicting"}\n\n'}}}, **NOT_FOUND},
 )  # fmt: skip

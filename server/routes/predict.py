@@ -11,6 +11,7 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from mtnet.metrics import DEFAULT_THRESHOLD as CONTACT_THRESHOLD
 from mtnet.predict import PredictionInputError, preprocess
@@ -21,6 +22,7 @@ from server.schemas import BatchInfo, PredictRequest, PredictResponse
 from server.uploads import read_limited_body
 
 router = APIRouter(tags=["predict"])
+FORM_FIELDS = {"frames", "include_forces"}
 
 REQUEST_BODY = {
     "required": True,
@@ -55,14 +57,14 @@ REQUEST_BODY = {
     ),
     openapi_extra={"requestBody": REQUEST_BODY},
     responses={
-        413: {"description": "Body too large"}, 415: {"description": "Neither JSON nor multipart"},
+        413: {"description": "Body too large, or a frame of more pixels than max_image_pixels"}, 415: {"description": "Neither JSON nor multipart"},
         422: {"description": "Wrong frame count, images that do not decode, malformed JSON"},
         429: {"description": "Too many predictions waiting; see Retry-After"},
     },
 )  # fmt: skip
 async def predict(request: Request, ctx: Ctx):
     p = ctx.predictor
-    body = await read_limited_body(request, ctx.settings.max_image_bytes)
+    body = await read_limited_body(request, ctx.settings.max_image_bytes, "max_image_bytes")
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if ctype == "application/json":
         try:
@@ -76,12 +78,18 @@ async def predict(request: Request, ctx: Ctx):
         raw, include = req.frames, req.include_forces
         decode = decode_base64_image
     elif ctype == "multipart/form-data":
-        form = await request.form(max_files=64, max_fields=16)
+        try:
+            form = await request.form(max_files=64, max_fields=16)
+        except StarletteHTTPException as exc:  # Starlette's 400 for a body that does not parse as multipart
+            raise HTTPException(422, f"malformed multipart body: {exc.detail}") from None
         files = form.getlist("frames")
         if not files:
             raise HTTPException(422, "no 'frames' field: send the K images as repeated multipart file fields named 'frames'")
         if any(not isinstance(f, UploadFile) for f in files):
             raise HTTPException(422, "each 'frames' field must be an image file, not text")
+        unknown = sorted(set(form.keys()) - FORM_FIELDS)
+        if unknown:
+            raise HTTPException(422, f"unknown field(s) {', '.join(map(repr, unknown))}: a window takes 'frames' (K image files) and 'include_forces'")
         raw = [await f.read() for f in files]
         include = _form_bool(form.get("include_forces", "true"), "include_forces")
         decode = decode_image
@@ -91,7 +99,7 @@ async def predict(request: Request, ctx: Ctx):
         raise HTTPException(422, f"a window is {p.k} frames; got {len(raw)}")
 
     def prepare() -> torch.Tensor:
-        imgs = [decode(r, f"frame {i}") for i, r in enumerate(raw)]
+        imgs = [decode(r, f"frame {i}", ctx.settings.max_image_pixels) for i, r in enumerate(raw)]
         sizes = {im.shape for im in imgs}
         if len(sizes) > 1:
             raise MediaError(f"the frames differ in size: {sorted((s[1], s[0]) for s in sizes)}")

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Depends, HTTPException, Request
 
 from mtnet.reflex import ReflexConfig, ReflexInputError, finger_max, simulate_reflex
 from server.deps import Ctx
 from server.schemas import ReflexRequest, ReflexResponse
 
 router = APIRouter(tags=["reflex"])
+
+
+def json_body(request: Request) -> None:
+    """415 for a body that is not JSON (before FastAPI would call it a missing object)."""
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != "application/json":
+        raise HTTPException(415, f"send application/json, not {ctype or 'no content type'!r}")
 
 
 def _array(rows, ndim: int, name: str) -> np.ndarray:
@@ -32,7 +39,8 @@ def _array(rows, ndim: int, name: str) -> np.ndarray:
         "and `times` or `fps` (default 30). A finger flicks when its force exceeds `threshold` (default 0.2 N) and "
         "is ready again after `reset_s` (default 0.5 s) at or below it. NaN and infinite values are refused."
     ),
-    responses={422: {"description": "Malformed input, NaN values, wrong shapes"}},
+    responses={415: {"description": "Not JSON"}, 422: {"description": "Malformed input, NaN values, wrong shapes"}},
+    dependencies=[Depends(json_body)],
 )  # fmt: skip
 def reflex(req: ReflexRequest, ctx: Ctx) -> ReflexResponse:
     hand = ctx.predictor.hand

@@ -111,8 +111,8 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
     if msg.get("bytes") is not None:
         data = msg["bytes"]
         if len(data) > ctx.settings.max_image_bytes:
-            raise MediaError(f"a frame is at most {ctx.settings.max_image_bytes} bytes")
-        img = await run_in_threadpool(decode_image, data, f"frame {s.frame + 1}")
+            raise MediaError(f"a frame is at most {ctx.settings.max_image_bytes} bytes (setting max_image_bytes, MTNET_MAX_IMAGE_BYTES)")
+        img = await run_in_threadpool(decode_image, data, f"frame {s.frame + 1}", ctx.settings.max_image_pixels)
         return await run_in_threadpool(s.push, img, None)
     text = msg.get("text") or ""
     try:
@@ -126,7 +126,7 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
         t = m.get("t")
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))):
             raise MediaError("'t' must be a number of seconds")
-        img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}")
+        img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}", ctx.settings.max_image_pixels)
         return await run_in_threadpool(s.push, img, t)
     if kind == "reset":
         s.reset()

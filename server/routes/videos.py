@@ -82,6 +82,9 @@ def _number(form, name: str, default: float) -> float:
     return x
 
 
+UPLOAD_FIELDS = {"file", "reflex_threshold", "reflex_reset_s"}
+
+
 @router.post(
     "/videos",
     status_code=202,
@@ -108,7 +111,7 @@ async def upload_video(request: Request, ctx: Ctx):
     if ctx.queue.counts()["queued"] >= s.max_queued_jobs:
         raise HTTPException(503, f"the job queue is full ({s.max_queued_jobs} waiting); try again later", headers=retry_headers(ctx))
     limits = VideoLimits(s.max_duration_s, s.max_width, s.max_height)
-    parser = _CheckingParser(request.headers, limited_stream(request, s.max_upload_bytes, "upload"), max_files=1, max_fields=8, limits=limits)
+    parser = _CheckingParser(request.headers, limited_stream(request, s.max_upload_bytes, "upload", "max_upload_mb"), max_files=1, max_fields=8, limits=limits)
     try:
         form = await parser.parse()
     except TooLarge as exc:
@@ -120,6 +123,9 @@ async def upload_video(request: Request, ctx: Ctx):
     job_id = uuid.uuid4().hex
     d = job_dir(s.data_dir, job_id)
     try:
+        unknown = sorted(set(form.keys()) - UPLOAD_FIELDS)
+        if unknown:  # a misspelt reflex_threshold would otherwise run the job with the default
+            raise HTTPException(422, f"unknown field(s) {', '.join(map(repr, unknown))}: a video upload takes {', '.join(sorted(UPLOAD_FIELDS))}")
         up = form.get("file")
         if not isinstance(up, UploadFile):
             raise HTTPException(422, "no file: send the video in the multipart field 'file'")
