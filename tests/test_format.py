@@ -90,3 +90,22 @@ def test_a_binary_manifest_names_the_file(tmp_path):
     (tmp_path / fmt.MANIFEST).write_bytes(b"\xd2\x81\x00\xff" * 16)
     with pytest.raises(fmt.DatasetFormatError, match=f"{fmt.MANIFEST}: not valid JSON \\(not UTF-8 text"):
         fmt.read_manifest(tmp_path)
+
+
+def test_read_pairs_without_a_hand_part_is_empty(tmp_path):
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [], "hand_sequences": []})
+    pairs = fmt.read_pairs(tmp_path)
+    assert pairs.shape == (0, 4) and pairs.dtype == np.int64
+    # but a dataset that lists human sequences must have its pairs file
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [], "hand_sequences": [{"id": 0, "file": fmt.sequence_file(0)}]})
+    with pytest.raises(fmt.DatasetFormatError, match=r"pairs.csv: file not found, but .*dataset.json lists 1 human sequence"):
+        fmt.read_pairs(tmp_path)
+    fmt.write_pairs(tmp_path, np.array([[0, 1, 0, 0], [0, 2, 0, 1]]))
+    np.testing.assert_array_equal(fmt.read_pairs(tmp_path), [[0, 1, 0, 0], [0, 2, 0, 1]])
+
+
+def test_corrupt_file_advice_without_a_manifest(tmp_path):
+    path = tmp_path / "ep.npz"
+    path.write_bytes(b"\x00" * 100)
+    with pytest.raises(fmt.DatasetFormatError, match=r"a synthetic episode with `mtnet data generate`.*an imported recording with `mtnet data import`"):
+        fmt.read_episode(path)

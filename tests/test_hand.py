@@ -111,9 +111,9 @@ def test_nan_taxels_rejected(robot_hand, tmp_path):
     [
         (lambda d: d.update(version=99), "version 99 is not supported"),
         (lambda d: d.update(format="other"), "not a hand description"),
-        (lambda d: d["taxels"]["sensor"].__setitem__(0, 42), "taxel_sensor must lie"),
-        (lambda d: d["taxels"]["finger"].__setitem__(0, 3), "finger id disagrees"),
-        (lambda d: d["taxels"]["normal"].pop(), "taxel_normal has shape"),
+        (lambda d: d["taxels"]["sensor"].__setitem__(0, 42), r"taxels\.sensor\[0\] is 42: .*\[0, 11\)"),
+        (lambda d: d["taxels"]["finger"].__setitem__(0, 3), r"taxels\.finger\[0\] is 3 but .*sensors\[0\].*finger 0"),
+        (lambda d: d["taxels"]["normal"].pop(), r"taxels\.normal has 1139 rows, expected 1140"),
         (lambda d: d["links"].append(dict(d["links"][1])), "duplicate link names"),
     ],
 )
@@ -147,3 +147,107 @@ def test_custom_hand_with_other_counts(robot_hand, tmp_path):
     hand = HandDescription.load(path)
     assert hand.n_taxels == 240 and hand.n_sensors == 2
     assert hand.identity() != robot_hand.identity()
+
+
+# ------------------------------------------------------------- audit: what a hand file may not get away with
+def _set(path, value):
+    """A mutation that sets d[...] at ``path`` (keys and indices) to ``value``."""
+
+    def mutate(d):
+        for key in path[:-1]:
+            d = d[key]
+        d[path[-1]] = value
+
+    return mutate
+
+
+def test_exported_child_links_keep_identity_pos_quat(robot_hand):
+    # hand export writes pos [0,0,0] / quat [1,0,0,0] on every link: those stay valid
+    links = robot_hand.to_dict()["links"]
+    assert all(link["pos"] == [0, 0, 0] and link["quat"] == [1, 0, 0, 0] for link in links if link["parent"])
+
+
+@pytest.mark.parametrize("key, value", [("pos", [0, 0.05, 0]), ("quat", [0.7071068, 0.7071068, 0, 0])])
+def test_child_link_offset_refused(robot_hand, tmp_path, key, value):
+    """A child link's own pos/quat would be ignored (its joint places it): refused."""
+    path = _broken(robot_hand, tmp_path, _set(("links", 2, key), value))
+    with pytest.raises(HandFormatError, match=rf"broken.json: links\[2\]\.{key} .*links\[2\]\.joint\.{key}"):
+        HandDescription.load(path)
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (_set(("links", 3, "geoms", 0, "size"), []), r"links\[3\]\.geoms\[0\]\.size must be 3 positive"),
+        (_set(("links", 0, "geoms", 1, "size"), [0.02, -0.01]), r"links\[0\]\.geoms\[1\]\.size must be 2 positive"),
+        (_set(("links", 3, "geoms", 0, "size"), [0.01, 0.01, 0.01, 0.01]), r"links\[3\]\.geoms\[0\]\.size must be 3 positive .* got \[0.01, 0.01, 0.01, 0.01\]"),
+        (_set(("links", 0, "quat"), [0, 0, 0, 0]), r"links\[0\]\.quat .*unit quaternion.*norm 0"),
+        (_set(("links", 0, "quat"), [float("nan"), 0, 0, 0]), r"links\[0\]\.quat .*finite"),
+        (_set(("links", 2, "joint", "quat"), [1, 0.5, 0, 0]), r"links\[2\]\.joint\.quat .*unit quaternion.*norm 1\.118"),
+        (_set(("links", 3, "geoms", 0, "quat"), [2, 0, 0, 0]), r"links\[3\]\.geoms\[0\]\.quat .*norm 2"),
+        (_set(("links", 2, "joint", "axis"), [1, 0]), r"links\[2\]\.joint\.axis .*3 finite"),
+        (_set(("links", 0, "pos"), [0, 0]), r"links\[0\]\.pos .*3 finite"),
+        (_set(("links", 3, "geoms", 0, "role"), "pda"), r"links\[3\]\.geoms\[0\]\.role .*'shell' or 'pad'"),
+        (_set(("links", 0, "joint"), {"name": "j", "axis": [1, 0, 0], "lower": 0, "upper": 1}), r"links\[0\]\.joint: the root link"),
+        (_set(("domain",), "robto"), r"domain .*'robto'.*'robot' or 'human'"),
+        (_set(("units", "length"), "mm"), r"units\.length .*'m'"),
+        (_set(("links", 2, "offset"), [0, 0.05, 0]), r"links\[2\]: unknown key 'offset'"),
+        (_set(("links", 2, "joint", "Pos"), [0, 0.05, 0]), r"links\[2\]\.joint: unknown key 'Pos'"),
+        (_set(("links", 2, "pos"), None), r"links\[2\]\.pos .*list of numbers"),
+        (_set(("links", 2, "joint", "lower"), "0"), r"links\[2\]\.joint\.lower .*number"),
+    ],
+)
+def test_geometry_refused_with_json_path(robot_hand, tmp_path, mutate, message):
+    path = _broken(robot_hand, tmp_path, mutate)
+    with pytest.raises(HandFormatError, match=r"broken.json: " + message):
+        HandDescription.load(path)
+
+
+def test_robot_hand_without_taxels_refused(robot_hand, tmp_path):
+    """Empty taxel arrays with 11 sensors: every sensor lacks taxels, so refused."""
+    path = _broken(robot_hand, tmp_path, _set(("taxels",), {k: [] for k in ("pos", "normal", "shear_u", "sensor", "finger")}))
+    with pytest.raises(HandFormatError, match=r"broken.json: sensors without taxels: index_proximal, .*thumb_distal"):
+        HandDescription.load(path)
+
+
+def test_integer_fields_must_be_integers(robot_hand, tmp_path):
+    path = _broken(robot_hand, tmp_path, lambda d: d["taxels"]["sensor"].__setitem__(0, 1.5))
+    with pytest.raises(HandFormatError, match=r"broken.json: taxels\.sensor\[0\] is 1\.5: expected an integer"):
+        HandDescription.load(path)
+    path = _broken(robot_hand, tmp_path, lambda d: d["taxels"]["finger"].__setitem__(3, True))
+    with pytest.raises(HandFormatError, match=r"taxels\.finger\[3\] is True: expected an integer"):
+        HandDescription.load(path)
+    # an integral float is the same number
+    path = _broken(robot_hand, tmp_path, lambda d: d["taxels"]["sensor"].__setitem__(0, 0.0))
+    assert HandDescription.load(path).identity() == robot_hand.identity()
+
+
+def _perpendicular_broken(d):
+    d["taxels"]["shear_u"][9] = d["taxels"]["normal"][9]
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (_set(("links", 2, "joint", "lower"), float("nan")), r"links\[2\]\.joint\.lower .*not a finite number"),
+        (_set(("links", 2, "joint", "upper"), float("inf")), r"links\[2\]\.joint\.upper .*not a finite number"),
+        (_set(("links", 2, "joint", "lower"), 2.0), r"links\[2\]\.joint: lower limit 2 is above upper limit"),
+        (_set(("links", 2, "parent"), "no_such_link"), r"links\[2\]\.parent: no link is named 'no_such_link'"),
+        (_set(("links", 2, "parent"), "ring_distal"), r"links\[2\]\.parent: 'ring_distal' is listed after it \(links\[\d+\]\)"),
+        (_set(("sensors", 1, "link"), "nowhere"), r"sensors\[1\]\.link: no link is named 'nowhere'"),
+        (_perpendicular_broken, r"taxels\.shear_u\[9\] is not perpendicular to taxels\.normal\[9\]"),
+        (_set(("taxels", "normal", 4), [0, 0, 2]), r"taxels\.normal\[4\] .*unit vector.*norm 2"),
+    ],
+)
+def test_messages_name_the_file_keys(robot_hand, tmp_path, mutate, message):
+    path = _broken(robot_hand, tmp_path, mutate)
+    with pytest.raises(HandFormatError, match=r"broken.json: " + message):
+        HandDescription.load(path)
+
+
+def test_builtin_hands_validate():
+    from mtnet.hand.robot import default_robot_hand
+
+    for hand in [default_robot_hand(), human_hand(None)] + [human_hand(np.random.default_rng(s)) for s in range(5)]:
+        back = HandDescription.from_dict(json.loads(json.dumps(hand.to_dict())), source="round trip")
+        assert back.identity() == hand.identity()

@@ -137,11 +137,36 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
         raise DatasetFormatError(
-            f"{path}: corrupt or truncated episode file ({type(exc).__name__}: {exc}); "
-            "delete it and run `mtnet data generate` again with the same settings to rewrite it"
+            f"{path}: corrupt or truncated episode file ({type(exc).__name__}: {exc}); {_rewrite_advice(path)}"
         ) from None
     _check(path, meta, arrays, {n: f for n, f in fields.items() if n in arrays}, hand_sizes)
     return Episode(path, meta, arrays)
+
+
+def _rewrite_advice(path: Path) -> str:
+    """How to replace the unreadable episode file ``path``, by where it came
+    from: the manifest of the dataset it lies in (``DIR/vt/ep_XXXXX.npz``)
+    says whether it is an imported recording or a synthetic episode, and
+    whether the dataset also holds imported recordings (generate refuses it)."""
+    root, rel = path.parent.parent, f"{path.parent.name}/{path.name}"
+    try:
+        manifest = read_json(root / MANIFEST, DatasetFormatError)
+        entries = list(manifest.get("episodes", [])) + list(manifest.get("hand_sequences", []))
+        entry = next((e for e in entries if e.get("file") == rel), None)
+        imported = [e for e in manifest.get("episodes", []) if e.get("source") == "imported"]
+    except Exception:  # no manifest, or a broken one: advice for either kind
+        entry = None
+    if entry is None:
+        return ("delete it and rewrite it: a synthetic episode with `mtnet data generate` and the dataset's settings, "
+                "an imported recording with `mtnet data import`")
+    if entry.get("source") == "imported" or (manifest.get("source") == "imported" and "source" not in entry):
+        return (f"it is imported recording {entry.get('name', entry.get('id'))!r}: delete the file, remove its entry "
+                f"(id {entry.get('id')}) from {root / MANIFEST}, and import the recording again (`mtnet data import --out {root} ...`)")
+    if imported:
+        return (f"it is synthetic, but {root} also holds {len(imported)} imported recording(s), so `mtnet data generate` "
+                f"refuses it: generate the same synthetic dataset (the settings in {MANIFEST}'s `generator`) into another "
+                f"directory and copy {rel} from there (a seed gives the same files)")
+    return "delete it and run `mtnet data generate` again with the same settings to rewrite it"
 
 
 def check_version(meta: dict, path: Path) -> None:
@@ -205,8 +230,21 @@ def hand_sizes(hand) -> dict:
 
 
 def read_pairs(root: str | Path) -> np.ndarray:
-    """(M, 4) int array: sequence, human_frame, episode, robot_frame."""
+    """(M, 4) int64 array: sequence, human_frame, episode, robot_frame.
+
+    A dataset without a Hand part (made with ``--hand-sequences 0``, or
+    imported recordings) has no ``human/pairs.csv``: its pairs are the empty
+    (0, 4) array. A missing file is an error when the manifest lists human
+    sequences."""
     path = Path(root) / PAIRS_FILE
+    if not path.exists():
+        sequences = read_manifest(root).get("hand_sequences") or []
+        if not sequences:
+            return np.zeros((0, 4), dtype=np.int64)
+        raise DatasetFormatError(
+            f"{path}: file not found, but {Path(root) / MANIFEST} lists {len(sequences)} human sequence(s); the dataset is "
+            "unfinished or damaged (an unfinished synthetic one: run `mtnet data generate` again with the same settings)"
+        )
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
     except (OSError, ValueError) as exc:

@@ -27,13 +27,20 @@ Accepted files
     N*3 columns in taxel-major order ``n0,u0,v0,n1,u1,v1,...`` or N columns
     (normal only).
 
-  N must be the hand's taxel count; values must be finite.
+  N must be the hand's taxel count; values must be finite. The normal
+  component is positive when pressed (``docs/hand-format.md``): a normal force
+  below ``-NEGATIVE_NORMAL_TOLERANCE`` (-0.01 N, a fifth of the contact
+  threshold: the noise of a tared sensor passes, a sign mistake does not) is
+  refused.
 * **Contact** (``contact=``, optional): (T, S) 0/1 per sensor, ``.npy``,
   ``.npz`` (array ``contact``) or ``.csv``. Without it contact is computed
   from the forces with the documented rule: a sensor is in contact when its
   largest taxel force magnitude exceeds ``contact_threshold`` (0.05 N).
 * **Joints** (``joints=``, optional): (T, J) joint angles in radians, in the
-  hand's joint order, ``.npy``, ``.npz`` (array ``joints``) or ``.csv``.
+  hand's joint order, ``.npy``, ``.npz`` (array ``joints``) or ``.csv``,
+  each within its limits in the hand description give or take
+  ``JOINT_LIMIT_TOLERANCE`` (0.05 rad, about 3 degrees, for a calibration
+  offset); one further out is refused, naming the joint and the frame.
   Without it the joints are stored as zeros and listed under ``missing`` in
   the episode meta (so are ``hand_pose``, stored as the identity pose, and
   ``object_pose``, stored with no objects).
@@ -60,9 +67,13 @@ Image size
 ----------
 
 A new dataset takes the recording's size, or ``width``/``height`` when given
-(frames are resized; one of them alone keeps the aspect ratio). When
-appending, frames whose size differs from the dataset's are resized to it and
-the episode meta notes it (``notes``, ``original_size``).
+(frames are resized; one of them alone keeps the aspect ratio, both may
+change it, which the note then says). When appending, frames whose size
+differs from the dataset's are resized to it and the episode meta notes it
+(``notes``, ``original_size``), but only when the aspect ratio (width /
+height) stays within ``ASPECT_TOLERANCE`` (1 %): resizing a 640x360 video to a
+160x120 dataset would stretch it, so it is refused; crop it to the dataset's
+aspect first.
 
 Safety
 ------
@@ -103,20 +114,31 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 ARRAY_SUFFIXES = (".npy", ".npz", ".csv")
 IMPORTED_OBJECT = "unknown"  # the manifest's "object" of an imported episode
 IDENTITY_POSE = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # position, quaternion w, x, y, z
+# A normal force below -0.01 N is a sign mistake, not noise: the normal is positive when
+# pressed (docs/hand-format.md), a tared sensor's noise is a few mN, and a negated array
+# would still make contact (the contact rule reads the magnitude, threshold 0.05 N)
+NEGATIVE_NORMAL_TOLERANCE = 0.01  # N
+JOINT_LIMIT_TOLERANCE = 0.05  # rad (about 3 degrees) beyond a joint's limits: a calibration offset
+ASPECT_TOLERANCE = 0.01  # relative change of width / height that resizing an appended recording may make
 
 
 # For the CLI's --help: the accepted files, in short.
 IMPORT_HELP = """\
-Add one recording to DIR as a VT episode (DIR is created if it holds no dataset).
+The accepted files (--out DIR: a dataset, created when DIR holds none):
   --video FILE     a video FFmpeg decodes (checked by decoding it), or
   --frames DIR     a directory of .png/.jpg frames, in name order, one size
   --tactile FILE   forces per frame, newtons, (normal, shear-u, shear-v) per taxel:
                    .npy (T,N,3) or (T,N) normal only; .npz array 'forces';
-                   .csv one line per frame, N*3 columns n0,u0,v0,n1,... (or N)
+                   .csv one line per frame, N*3 columns n0,u0,v0,n1,... (or N);
+                   the normal is positive when pressed (below -0.01 N is refused)
   --contact FILE   optional (T,S) 0/1 per sensor (.npy/.npz/.csv); else force > 0.05 N
-  --joints FILE    optional (T,J) radians (.npy/.npz/.csv); else zeros
+  --joints FILE    optional (T,J) radians (.npy/.npz/.csv) in the hand's joint order,
+                   within its limits (+-0.05 rad); else zeros
+  --hand FILE      the hand JSON; appending uses the dataset's (a given one must match)
   --fps HZ         the tactile rate; 30 resamples a video at another rate to 30 Hz
-Frames and tactile rows must pair one to one at 30 Hz unless --fps 30 resamples."""
+Frames and tactile rows must pair one to one at 30 Hz unless --fps 30 resamples.
+Appended frames are resized to the dataset's size if the aspect ratio stays (1 %);
+crop a recording of another aspect first."""
 
 
 def format_result(result: dict) -> str:
@@ -195,7 +217,10 @@ def import_recording(
 
     def target_size(native_w: int, native_h: int) -> tuple[int, int]:
         if existing is not None:
-            return int(existing["image"]["width"]), int(existing["image"]["height"])
+            size = int(existing["image"]["width"]), int(existing["image"]["height"])
+            if _aspect_change((native_w, native_h), size) > ASPECT_TOLERANCE:
+                raise _AspectChanged((native_w, native_h), size, root)
+            return size
         if width is not None and height is not None:
             return int(width), int(height)
         if width is not None:
@@ -218,7 +243,10 @@ def import_recording(
     if clip["native"] != clip["size"]:
         (nw, nh), (w, h) = clip["native"], clip["size"]
         why = "the dataset's size" if existing is not None else "the requested width/height"
-        notes.append(f"frames resized from {nw}x{nh} to {w}x{h} ({why})")
+        stretch = ""
+        if _aspect_change((nw, nh), (w, h)) > ASPECT_TOLERANCE:  # only a new dataset's width and height both given
+            stretch = f"; the aspect ratio changed from {nw / nh:.3f} to {w / h:.3f}: the images are stretched"
+        notes.append(f"frames resized from {nw}x{nh} to {w}x{h} ({why}){stretch}")
 
     # ---- frame rate: match frames to tactile rows
     src_fps = clip["fps"] if clip["fps"] is not None else (fps or DATASET_FPS)
@@ -519,6 +547,10 @@ def _name(src) -> str:
     return "array" if isinstance(src, np.ndarray) else Path(src).name
 
 
+def _names(names: list[str], most: int = 4) -> str:
+    return ", ".join(names) if len(names) <= most + 1 else f"{', '.join(names[:most])}, ... {names[-1]}"
+
+
 def _positive(value, what: str) -> float:
     try:
         v = float(value)
@@ -650,6 +682,16 @@ def _load_forces(src, hand) -> np.ndarray:
         raise RecordingError(f"{label}: force at frame {t}, taxel {k} is too large for float32 newtons")
     if forces.ndim == 2:
         forces = np.concatenate([forces[..., None], np.zeros(forces.shape + (2,), np.float32)], axis=-1)
+    pulled = forces[..., 0] < -NEGATIVE_NORMAL_TOLERANCE
+    if pulled.any():
+        t, k = np.unravel_index(int(np.argmin(forces[..., 0])), pulled.shape)
+        n = int(pulled.sum())
+        raise RecordingError(
+            f"{label}: normal force {forces[t, k, 0]:.4g} N at frame {t}, taxel {k}"
+            f"{f' (the lowest of {n} below -{NEGATIVE_NORMAL_TOLERANCE:g} N)' if n > 1 else ''}: the normal component "
+            f"is positive when pressed (docs/hand-format.md; noise down to -{NEGATIVE_NORMAL_TOLERANCE:g} N is accepted); "
+            "if the sensor reports pressure as negative, negate the normal component before importing"
+        )
     return np.ascontiguousarray(forces)
 
 
@@ -686,10 +728,49 @@ def _load_joints(src, hand, n_rows: int) -> np.ndarray:
     if not np.isfinite(out).all():
         t, j = _first_bad(out)
         raise RecordingError(f"{label}: NaN or infinite joint angle at frame {t}, joint {j}")
+    lim = hand.joint_limits
+    outside = (out < lim[:, 0] - JOINT_LIMIT_TOLERANCE) | (out > lim[:, 1] + JOINT_LIMIT_TOLERANCE)
+    if outside.any():
+        t, j = (int(i) for i in np.argwhere(outside)[0])
+        more = int(outside.sum()) - 1
+        degrees = " (degrees? they must be radians)" if np.abs(out).max() > 2 * math.pi else ""
+        raise RecordingError(
+            f"{label}: joint {hand.joint_names[j]!r} (column {j}) is {out[t, j]:.4g} rad at frame {t}, outside its limits "
+            f"[{lim[j, 0]:g}, {lim[j, 1]:g}] rad by more than {JOINT_LIMIT_TOLERANCE:g} rad"
+            f"{f' ({more} more values are outside their limits)' if more else ''}{degrees}; "
+            f"give radians in the hand's joint order ({_names(hand.joint_names)})"
+        )
     return np.ascontiguousarray(out)
 
 
 # ----------------------------------------------------------------- images
+def _aspect_change(native: tuple[int, int], size: tuple[int, int]) -> float:
+    """How much resizing ``native`` (w, h) to ``size`` changes width / height, relatively."""
+    return abs((native[0] / native[1]) / (size[0] / size[1]) - 1.0)
+
+
+class _AspectChanged(Exception):
+    """Raised by ``target_size`` on the first frame (not a ValueError, so the
+    decoder passes it on untouched); the caller turns it into a RecordingError."""
+
+    def __init__(self, native: tuple[int, int], size: tuple[int, int], root: Path):
+        super().__init__(native, size, root)
+        self.native, self.size, self.root = native, size, root
+
+    def message(self, label: str, video: bool) -> str:
+        (nw, nh), (w, h) = self.native, self.size
+        if nw * h > w * nh:  # wider than the dataset's: keep the height
+            cw, ch = max(1, round(nh * w / h)), nh
+        else:
+            cw, ch = nw, max(1, round(nw * h / w))
+        how = f" (e.g. `ffmpeg -i IN -vf crop={cw}:{ch} OUT`)" if video else ""
+        return (
+            f"{label}: {nw}x{nh} frames (aspect {nw / nh:.3f}) but the dataset in {self.root} is {w}x{h} "
+            f"(aspect {w / h:.3f}): resizing would stretch them; crop the {'video' if video else 'frames'} to the "
+            f"dataset's aspect first, to {cw}x{ch}{how}, or import into a new dataset directory"
+        )
+
+
 def _decode_video(path: Path, target_size: Callable[[int, int], tuple[int, int]]) -> dict:
     """Decode every frame of ``path`` (see :func:`mtnet.video.decode_video`)."""
     from mtnet.video import VideoError, decode_video
@@ -698,6 +779,8 @@ def _decode_video(path: Path, target_size: Callable[[int, int], tuple[int, int]]
         return decode_video(path, target_size)
     except VideoError as exc:
         raise RecordingError(str(exc)) from None
+    except _AspectChanged as exc:  # on the first frame: the rest is not decoded
+        raise RecordingError(exc.message(str(path), video=True)) from None
 
 
 def _natural_key(name: str) -> list:
@@ -726,7 +809,10 @@ def _read_frames_dir(path: Path, target_size: Callable[[int, int], tuple[int, in
             raise RecordingError(f"{p}: not a readable image (it does not decode)")
         if native is None:
             native, first = (img.shape[1], img.shape[0]), p
-            size = target_size(*native)
+            try:
+                size = target_size(*native)
+            except _AspectChanged as exc:
+                raise RecordingError(exc.message(str(path), video=False)) from None
         elif (img.shape[1], img.shape[0]) != native:
             raise RecordingError(f"{p}: {img.shape[1]}x{img.shape[0]}, but the first frame {first.name} is {native[0]}x{native[1]}; all frames must have one size")
         frames.append(_resize(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), size))

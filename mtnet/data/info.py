@@ -2,10 +2,14 @@
 
 Everything comes from the manifest (each episode's statistics are recorded
 when it is written), so ``mtnet data info`` is instant even on a full dataset.
+Of an unfinished dataset (an interrupted ``mtnet data generate`` saves its
+manifest only now and then) the files the manifest does not yet count are
+looked for on disk, and only their small ``meta`` arrays are read.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -18,15 +22,19 @@ def dataset_info(root: str | Path) -> dict:
     root = Path(root)
     manifest = fmt.read_manifest(root)
     hand = manifest["hand"]
-    episodes = manifest["episodes"]
-    sequences = manifest.get("hand_sequences", [])
+    episodes = [_on_disk(root, e, "vt") for e in manifest["episodes"]]
+    sequences = [_on_disk(root, s, "human") for s in manifest.get("hand_sequences", [])]
     missing = [e["id"] for e in episodes if "frames" not in e]
+    missing_sequences = [s["id"] for s in sequences if "frames" not in s]
+    imported = sum(_imported(manifest, e) for e in episodes)
     info = {
         "path": str(root),
         "rendering": rendering(manifest),
         "format_version": manifest["version"],
         "source": manifest.get("source"),
-        "complete": bool(manifest.get("complete")) and not missing,
+        # episodes by where they came from: a synthetic dataset may have recordings imported into it
+        "sources": {"synthetic": len(episodes) - imported, "imported": imported},
+        "complete": bool(manifest.get("complete")) and not missing and not missing_sequences,
         "episodes": len(episodes),
         "frames": int(sum(e.get("frames", 0) for e in episodes)),
         "taxels": hand["taxels"],
@@ -41,6 +49,7 @@ def dataset_info(root: str | Path) -> dict:
         "hand_frames": int(sum(s.get("frames", 0) for s in sequences)),
         "pairs": int(sum(s.get("pairs", 0) for s in sequences)),
         "unfinished_episodes": len(missing),
+        "unfinished_hand_sequences": len(missing_sequences),
     }
     for split in fmt.SPLITS:
         chosen = [e for e in episodes if e["split"] == split]
@@ -76,6 +85,32 @@ def dataset_info(root: str | Path) -> dict:
     return info
 
 
+def _imported(manifest: dict, entry: dict) -> bool:
+    return entry.get("source", manifest.get("source")) == "imported"
+
+
+def _on_disk(root: Path, entry: dict, kind: str) -> dict:
+    """``entry`` with ``frames`` (and ``stats`` or ``pairs``) filled in from its
+    file when the manifest was saved before the file was written; unchanged
+    when the file is not there (or not whole): still unfinished."""
+    if "frames" in entry:
+        return entry
+    try:
+        if kind == "human" and not (root / entry["truth"]).exists():
+            return entry
+        with np.load(root / entry["file"], allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            fmt.check_version(meta, root / entry["file"])
+            found = {"frames": int(meta["frames"])}
+            if kind == "vt":
+                found["stats"] = meta["stats"]
+            else:
+                found["pairs"] = int(z["pairs"].shape[0])
+    except Exception:  # not there, or not whole: unfinished
+        return entry
+    return {**entry, **found}
+
+
 def rendering(manifest: dict) -> dict | None:
     """How a synthetic dataset's frames were rendered (None for imported
     recordings): shadows on or off, multisamples per pixel. Manifests made
@@ -86,10 +121,30 @@ def rendering(manifest: dict) -> dict | None:
     return {"shadows": bool(generator["shadows"]), "antialias": int(generator["antialias"])}
 
 
-def _rendering_words(r: dict | None) -> str:
-    if r is None:
+def _rendering_words(r: dict | None, sources: dict | None = None) -> str:
+    if r is None or (sources and not sources["synthetic"]):
         return ""
-    return (f", anti-aliased ({r['antialias']} samples a pixel)" if r["antialias"] else ", aliased") + (", shadows" if r["shadows"] else "")
+    words = (f"anti-aliased ({r['antialias']} samples a pixel)" if r["antialias"] else "aliased") + (", shadows" if r["shadows"] else "")
+    # the setting is the generator's: it says nothing of imported recordings
+    return f", synthetic episodes {words}" if sources and sources["imported"] else f", {words}"
+
+
+def _source_words(info: dict) -> str:
+    """``synthetic``, ``imported``, or the mix, e.g. ``10 synthetic + 5 imported``."""
+    sources = info.get("sources") or {}
+    synthetic, imported = sources.get("synthetic", 0), sources.get("imported", 0)
+    if synthetic and imported:
+        return f"{synthetic} synthetic + {imported} imported"
+    return "imported" if imported else str(info["source"])
+
+
+def _unfinished_words(info: dict) -> str:
+    parts = []
+    if info["unfinished_episodes"]:
+        parts.append(f"{info['unfinished_episodes']} of {_count(info['episodes'], 'episode')} unfinished")
+    if info.get("unfinished_hand_sequences"):
+        parts.append(f"{info['unfinished_hand_sequences']} of {_count(info['hand_sequences'], 'human sequence')} unfinished")
+    return ", INCOMPLETE: " + ("; ".join(parts) if parts else "every file written, the run not finished")
 
 
 def _count(n: int, noun: str) -> str:
@@ -98,12 +153,12 @@ def _count(n: int, noun: str) -> str:
 
 def format_info(info: dict) -> str:
     lines = [
-        f"dataset      {info['path']}  (format v{info['format_version']}, {info['source']}"
-        + ("" if info["complete"] else f", INCOMPLETE: {_count(info['unfinished_episodes'], 'episode')} unfinished") + ")",
+        f"dataset      {info['path']}  (format v{info['format_version']}, {_source_words(info)}"
+        + ("" if info["complete"] else _unfinished_words(info)) + ")",
         f"hand         {info['taxels']} taxels, {info['sensors']} sensors, {info['fingers']} fingers  (identity {info['hand_identity']})",
         f"VT           {_count(info['episodes'], 'episode')}, {_count(info['frames'], 'frame')}"
         + (f", {info['image']['width']}x{info['image']['height']} at {info['fps']} Hz" if info.get("image") else "")
-        + _rendering_words(info.get("rendering")),
+        + _rendering_words(info.get("rendering"), info.get("sources")),
         f"Hand         {_count(info['hand_sequences'], 'human sequence')}, {_count(info['hand_frames'], 'frame')}, {_count(info['pairs'], 'frame pair')}",
         "splits       " + "   ".join(f"{k}: {v['episodes']} ep / {v['frames']} fr ({v['unseen_object_episodes']} unseen-object, {v['hand_sequences']} human)" for k, v in info["splits"].items()),
         "objects      " + ", ".join(f"{k} {sum(v.values())}" + (" (test only)" if v["train"] == v["val"] == 0 and v["test"] else "") for k, v in sorted(info["objects"].items())),

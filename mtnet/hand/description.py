@@ -39,6 +39,42 @@ def _floats(values) -> list[float]:
     return [float(v) for v in values]
 
 
+#: How far from 1 the norm of a unit vector or quaternion may be.
+UNIT_TOLERANCE = 1e-4
+
+GEOM_SIZES = {"box": 3, "capsule": 2, "cylinder": 2, "sphere": 1}  # values in ``size`` per kind
+GEOM_SIZE_MEANING = {"box": "half extents", "capsule": "radius, half length", "cylinder": "radius, half length", "sphere": "radius"}
+GEOM_ROLES = ("shell", "pad")
+DOMAINS = ("robot", "human")
+UNITS = {"length": "m", "angle": "rad", "force": "N"}
+
+# The keys each object of the file may hold: any other is refused, since
+# nothing would read it (a typo such as "Pos" would otherwise vanish silently).
+_KEYS = {
+    "": ("format", "version", "name", "domain", "units", "fingers", "sensors", "links", "taxels", "meta"),
+    "link": ("name", "parent", "finger", "pos", "quat", "joint", "geoms"),
+    "joint": ("name", "axis", "lower", "upper", "pos", "quat"),
+    "geom": ("kind", "size", "pos", "quat", "role", "rgba"),
+    "sensor": ("name", "finger", "link"),
+    "taxels": ("pos", "normal", "shear_u", "sensor", "finger"),
+}
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _brief(value) -> str:
+    """A value as the file would spell it, cut short for a message."""
+    text = json.dumps(value, default=repr)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _show(values) -> str:
+    """A short rendering of a list of numbers for a message."""
+    return "[" + ", ".join(f"{float(v):g}" for v in values) + "]"
+
+
 class HandFormatError(ValueError):
     """A hand description file or object is malformed; the message says how."""
 
@@ -183,90 +219,160 @@ class HandDescription:
 
     # ---------------------------------------------------------- validation
     def validate(self, source: str = "hand description") -> None:
-        """Raise :class:`HandFormatError` naming ``source`` and the problem."""
+        """Raise :class:`HandFormatError` naming ``source`` and the problem.
+
+        Messages name the value by its place in the JSON file (``links[3].
+        geoms[0].size``), so that a user can find it there."""
 
         def fail(msg: str) -> None:
             raise HandFormatError(f"{source}: {msg}")
 
+        def vector(values, where: str, n: int = 3) -> np.ndarray:
+            v = np.asarray(values, dtype=float)
+            if v.shape != (n,) or not np.isfinite(v).all():
+                fail(f"{where} must be {n} finite numbers, got {_show(np.ravel(v))}")
+            return v
+
+        def unit_quat(values, where: str) -> None:
+            # Refused rather than normalised: a zero quaternion has no rotation
+            # to normalise to, and a far-off norm is more likely a typo.
+            norm = float(np.linalg.norm(vector(values, where, 4)))
+            if abs(norm - 1) > UNIT_TOLERANCE:
+                fail(f"{where} must be a unit quaternion (w, x, y, z; [1, 0, 0, 0] is no rotation), got norm {norm:.6g}")
+
+        def duplicates(names: list, what: str, where: str) -> None:
+            for k, name in enumerate(names):
+                if name in names[:k]:
+                    fail(f"duplicate {what} names: {name!r} ({where}[{names.index(name)}] and {where}[{k}])")
+
+        if self.domain not in DOMAINS:
+            fail(f"domain {self.domain!r} is not 'robot' or 'human'")
         names = [link.name for link in self.links]
-        if len(set(names)) != len(names):
-            fail("duplicate link names")
-        roots = [link for link in self.links if link.parent is None]
+        duplicates(names, "link", "links")
+        duplicates(list(self.fingers), "finger", "fingers")
+        roots = [f"links[{i}]" for i, link in enumerate(self.links) if link.parent is None]
         if len(roots) != 1:
-            fail(f"expected exactly one root link (parent null), found {len(roots)}")
-        seen: set[str] = set()
-        for link in self.links:
-            if link.parent is not None:
-                if link.parent not in seen:
-                    fail(f"link {link.name!r}: parent {link.parent!r} must be listed before it")
-                if link.joint is None:
-                    fail(f"link {link.name!r} has a parent but no joint")
-                axis = np.asarray(link.joint.axis, dtype=float)
-                if not np.isfinite(axis).all() or abs(np.linalg.norm(axis) - 1) > 1e-6:
-                    fail(f"joint {link.joint.name!r}: axis must be a finite unit vector")
-                if not link.joint.lower <= link.joint.upper:
-                    fail(f"joint {link.joint.name!r}: lower limit above upper limit")
+            fail(f"expected exactly one root link (parent null), found {len(roots)}{': ' if roots else ''}{', '.join(roots)}")
+        joint_names = []
+        for i, link in enumerate(self.links):
+            at = f"links[{i}]"
+            if link.parent is None:
+                if link.joint is not None:
+                    fail(f"{at}.joint: the root link {link.name!r} has no joint (expected null)")
+                vector(link.pos, f"{at}.pos")
+                unit_quat(link.quat, f"{at}.quat")
+            else:
+                if link.parent not in names:
+                    fail(f"{at}.parent: no link is named {link.parent!r}")
+                if names.index(link.parent) >= i:
+                    fail(
+                        f"{at}.parent: {link.parent!r} is listed after it (links[{names.index(link.parent)}]); "
+                        "list parents before their children"
+                    )
+                # A child is placed by its joint only (kinematics and the MuJoCo
+                # scene both ignore a child's own pos/quat): refuse it, not drop it.
+                for key, rest in (("pos", (0.0, 0.0, 0.0)), ("quat", (1.0, 0.0, 0.0, 0.0))):
+                    if tuple(getattr(link, key)) != rest:
+                        fail(
+                            f"{at}.{key} of {link.name!r} must be {_show(rest)} or left out: a link with a parent is "
+                            f"placed by its joint, put the offset in {at}.joint.{key}"
+                        )
+                j = link.joint
+                if j is None:
+                    fail(f"{at}.joint: link {link.name!r} has a parent, so it needs a revolute joint (got null)")
+                joint_names.append(j.name)
+                axis = vector(j.axis, f"{at}.joint.axis")
+                if abs(np.linalg.norm(axis) - 1) > 1e-6:
+                    fail(f"{at}.joint.axis must be a unit vector, got norm {np.linalg.norm(axis):.6g}")
+                for key in ("lower", "upper"):
+                    if not np.isfinite(getattr(j, key)):
+                        fail(f"{at}.joint.{key} of joint {j.name!r}: {getattr(j, key)} is not a finite number (radians)")
+                if not j.lower <= j.upper:
+                    fail(f"{at}.joint: lower limit {j.lower:g} is above upper limit {j.upper:g} (joint {j.name!r})")
+                vector(j.pos, f"{at}.joint.pos")
+                unit_quat(j.quat, f"{at}.joint.quat")
             if link.finger is not None and link.finger not in self.fingers:
-                fail(f"link {link.name!r}: unknown finger {link.finger!r}")
-            for g in link.geoms:
-                if g.kind not in {"box", "capsule", "cylinder", "sphere"}:
-                    fail(f"link {link.name!r}: unknown geom kind {g.kind!r}")
-            seen.add(link.name)
-        jn = self.joint_names
-        if len(set(jn)) != len(jn):
-            fail("duplicate joint names")
-        if len(set(self.fingers)) != len(self.fingers):
-            fail("duplicate finger names")
-        sn = self.sensor_names
-        if len(set(sn)) != len(sn):
-            fail("duplicate sensor names")
-        for s in self.sensors:
+                fail(f"{at}.finger: unknown finger {link.finger!r} (fingers: {', '.join(self.fingers)})")
+            for k, g in enumerate(link.geoms):
+                gat = f"{at}.geoms[{k}]"
+                if g.kind not in GEOM_SIZES:
+                    fail(f"{gat}.kind: unknown geom kind {g.kind!r} (expected {', '.join(GEOM_SIZES)})")
+                size = np.asarray(g.size, dtype=float)
+                if size.shape != (GEOM_SIZES[g.kind],) or not (np.isfinite(size) & (size > 0)).all():
+                    fail(
+                        f"{gat}.size must be {GEOM_SIZES[g.kind]} positive finite numbers for a {g.kind} "
+                        f"({GEOM_SIZE_MEANING[g.kind]}, metres), got {_show(size)}"
+                    )
+                vector(g.pos, f"{gat}.pos")
+                unit_quat(g.quat, f"{gat}.quat")
+                if g.role not in GEOM_ROLES:
+                    fail(f"{gat}.role must be 'shell' or 'pad', got {g.role!r}")
+                rgba = vector(g.rgba, f"{gat}.rgba", 4)
+                if ((rgba < 0) | (rgba > 1)).any():
+                    fail(f"{gat}.rgba must lie in [0, 1], got {_show(rgba)}")
+        duplicates(joint_names, "joint", "joints (in link order)")
+        duplicates(self.sensor_names, "sensor", "sensors")
+        for k, s in enumerate(self.sensors):
             if s.finger not in self.fingers:
-                fail(f"sensor {s.name!r}: unknown finger {s.finger!r}")
-            if s.link not in seen:
-                fail(f"sensor {s.name!r}: unknown link {s.link!r}")
+                fail(f"sensors[{k}].finger: unknown finger {s.finger!r} (fingers: {', '.join(self.fingers)})")
+            if s.link not in names:
+                fail(f"sensors[{k}].link: no link is named {s.link!r}")
 
         n = self.n_taxels
-        for key, shape in (
-            ("taxel_pos", (n, 3)),
-            ("taxel_normal", (n, 3)),
-            ("taxel_shear_u", (n, 3)),
-            ("taxel_sensor", (n,)),
-            ("taxel_finger", (n,)),
+        for attr, key, width in (
+            ("taxel_pos", "pos", 3),
+            ("taxel_normal", "normal", 3),
+            ("taxel_shear_u", "shear_u", 3),
+            ("taxel_sensor", "sensor", None),
+            ("taxel_finger", "finger", None),
         ):
-            arr = getattr(self, key)
+            arr = getattr(self, attr)
+            shape = (n, width) if width else (n,)
             if arr.shape != shape:
-                fail(f"{key} has shape {arr.shape}, expected {shape}")
+                if arr.ndim == len(shape) and arr.shape[1:] == shape[1:]:
+                    fail(f"taxels.{key} has {arr.shape[0]} rows, expected {n} (one per taxel, as taxels.pos)")
+                fail(f"taxels.{key} has shape {arr.shape}, expected {shape}")
             if not np.isfinite(arr).all():
                 bad = int(np.flatnonzero(~np.isfinite(arr).reshape(arr.shape[0], -1).all(1))[0])
-                fail(f"{key} holds NaN or infinite values (first at taxel {bad})")
-        if n == 0:
-            return
-        if self.taxel_sensor.min() < 0 or self.taxel_sensor.max() >= self.n_sensors:
-            fail(f"taxel_sensor must lie in [0, {self.n_sensors})")
-        expected_finger = self.sensor_finger_index()[self.taxel_sensor]
-        if not np.array_equal(expected_finger, self.taxel_finger):
-            bad = int(np.flatnonzero(expected_finger != self.taxel_finger)[0])
-            fail(f"taxel {bad}: finger id disagrees with its sensor's finger")
-        for key in ("taxel_normal", "taxel_shear_u"):
-            norms = np.linalg.norm(getattr(self, key), axis=1)
-            if np.abs(norms - 1).max() > 1e-4:
-                fail(f"{key} must hold unit vectors (taxel {int(np.argmax(np.abs(norms - 1)))})")
-        if np.abs(np.einsum("ij,ij->i", self.taxel_normal, self.taxel_shear_u)).max() > 1e-4:
-            fail("taxel_shear_u must be perpendicular to taxel_normal")
-        from scipy.spatial import cKDTree
+                fail(f"taxels.{key} holds NaN or infinite values (first at taxel {bad})")
+        if n:
+            bad = np.flatnonzero((self.taxel_sensor < 0) | (self.taxel_sensor >= self.n_sensors))
+            if len(bad):
+                b = int(bad[0])
+                fail(f"taxels.sensor[{b}] is {int(self.taxel_sensor[b])}: a sensor id must lie in [0, {self.n_sensors}) (an index into sensors)")
+            sensor_finger = self.sensor_finger_index()
+            bad = np.flatnonzero(sensor_finger[self.taxel_sensor] != self.taxel_finger)
+            if len(bad):
+                b = int(bad[0])
+                s = int(self.taxel_sensor[b])
+                fail(
+                    f"taxels.finger[{b}] is {int(self.taxel_finger[b])} but its sensor, sensors[{s}] "
+                    f"({self.sensors[s].name!r}), is on finger {int(sensor_finger[s])} ({self.sensors[s].finger!r})"
+                )
+            for attr, key in (("taxel_normal", "normal"), ("taxel_shear_u", "shear_u")):
+                norms = np.linalg.norm(getattr(self, attr), axis=1)
+                b = int(np.argmax(np.abs(norms - 1)))
+                if abs(norms[b] - 1) > UNIT_TOLERANCE:
+                    fail(f"taxels.{key}[{b}] must be a unit vector, got norm {norms[b]:.6g}")
+            dots = np.abs(np.einsum("ij,ij->i", self.taxel_normal, self.taxel_shear_u))
+            b = int(np.argmax(dots))
+            if dots[b] > UNIT_TOLERANCE:
+                fail(f"taxels.shear_u[{b}] is not perpendicular to taxels.normal[{b}] (dot product {dots[b]:.4g})")
+            from scipy.spatial import cKDTree
 
-        tree = cKDTree(self.taxel_pos)
-        pairs = tree.query_pairs(MIN_TAXEL_SEPARATION, output_type="ndarray")
-        if len(pairs):
-            i, j = pairs[0]
-            fail(
-                f"taxels {i} and {j} overlap (closer than {MIN_TAXEL_SEPARATION * 1e3:.1f} mm): "
-                "duplicate taxel positions"
-            )
+            tree = cKDTree(self.taxel_pos)
+            pairs = tree.query_pairs(MIN_TAXEL_SEPARATION, output_type="ndarray")
+            if len(pairs):
+                i, j = pairs[0]
+                fail(
+                    f"taxels {i} and {j} overlap (closer than {MIN_TAXEL_SEPARATION * 1e3:.1f} mm): "
+                    f"duplicate taxel positions (taxels.pos[{i}] and taxels.pos[{j}])"
+                )
+        # Also with no taxels at all: a robot hand whose taxel arrays are empty
+        # still lists its sensors, and each would stay dark.
         empty = [s.name for k, s in enumerate(self.sensors) if not (self.taxel_sensor == k).any()]
         if empty:
-            fail(f"sensors without taxels: {', '.join(empty)}")
+            fail(f"sensors without taxels: {', '.join(empty)} (each sensor needs at least one entry in taxels.sensor)")
 
     # ---------------------------------------------------------------- (de)serialisation
     def to_dict(self) -> dict:
@@ -330,75 +436,138 @@ class HandDescription:
                 f"{source}: hand format version {d.get('version')!r} is not supported "
                 f"(this mtnet reads version {FORMAT_VERSION})"
             )
-        try:
-            links = []
-            for ld in d["links"]:
-                jd = ld.get("joint")
-                joint = (
-                    Joint(
-                        name=jd["name"],
-                        axis=tuple(float(v) for v in jd["axis"]),
-                        lower=float(jd["lower"]),
-                        upper=float(jd["upper"]),
-                        pos=tuple(float(v) for v in jd.get("pos", (0, 0, 0))),
-                        quat=tuple(float(v) for v in jd.get("quat", (1, 0, 0, 0))),
-                    )
-                    if jd
-                    else None
+
+        # Types are checked here, where the JSON is at hand (a string "0.5",
+        # true or 1.5 where an integer belongs would otherwise be converted
+        # silently); shapes and values are checked by validate().
+        def fail(msg: str):
+            raise HandFormatError(f"{source}: {msg}")
+
+        def obj(value, where: str, kind: str) -> dict:
+            if not isinstance(value, dict):
+                fail(f"{where} must be an object, got {type(value).__name__}")
+            for key in value:
+                if key not in _KEYS[kind]:
+                    fail(f"{where or 'the top level'}: unknown key {key!r} (known: {', '.join(_KEYS[kind])})")
+            return value
+
+        def get(dct: dict, key: str, where: str, default=KeyError):
+            if key not in dct:
+                if default is KeyError:
+                    fail(f"{where}.{key} is missing" if where else f"{key} is missing")
+                return default
+            return dct[key]
+
+        def text(value, where: str, nullable: bool = False):
+            if value is None and nullable:
+                return None
+            if not isinstance(value, str):
+                fail(f"{where} must be a string{' or null' if nullable else ''}, got {value!r}")
+            return value
+
+        def number(value, where: str) -> float:
+            if not _is_number(value):
+                fail(f"{where} must be a number, got {value!r}")
+            return float(value)
+
+        def numbers(value, where: str) -> tuple[float, ...]:
+            if not isinstance(value, (list, tuple)) or not all(_is_number(v) for v in value):
+                fail(f"{where} must be a list of numbers, got {_brief(value)}")
+            return tuple(float(v) for v in value)
+
+        def items(value, where: str) -> list:
+            if not isinstance(value, (list, tuple)):
+                fail(f"{where} must be a list, got {type(value).__name__}")
+            return value
+
+        obj(d, "", "")
+        links = []
+        for i, ld in enumerate(items(get(d, "links", ""), "links")):
+            at = f"links[{i}]"
+            obj(ld, at, "link")
+            jd = get(ld, "joint", at, None)
+            joint = None
+            if jd is not None:
+                obj(jd, f"{at}.joint", "joint")
+                joint = Joint(
+                    name=text(get(jd, "name", f"{at}.joint"), f"{at}.joint.name"),
+                    axis=numbers(get(jd, "axis", f"{at}.joint"), f"{at}.joint.axis"),
+                    lower=number(get(jd, "lower", f"{at}.joint"), f"{at}.joint.lower"),
+                    upper=number(get(jd, "upper", f"{at}.joint"), f"{at}.joint.upper"),
+                    pos=numbers(get(jd, "pos", f"{at}.joint", [0, 0, 0]), f"{at}.joint.pos"),
+                    quat=numbers(get(jd, "quat", f"{at}.joint", [1, 0, 0, 0]), f"{at}.joint.quat"),
                 )
-                geoms = tuple(
+            geoms = []
+            for k, g in enumerate(items(get(ld, "geoms", at, []), f"{at}.geoms")):
+                gat = f"{at}.geoms[{k}]"
+                obj(g, gat, "geom")
+                geoms.append(
                     Geom(
-                        kind=g["kind"],
-                        size=tuple(float(v) for v in g["size"]),
-                        pos=tuple(float(v) for v in g.get("pos", (0, 0, 0))),
-                        quat=tuple(float(v) for v in g.get("quat", (1, 0, 0, 0))),
-                        role=g.get("role", "shell"),
-                        rgba=tuple(float(v) for v in g.get("rgba", (0.6, 0.6, 0.6, 1))),
-                    )
-                    for g in ld.get("geoms", [])
-                )
-                links.append(
-                    Link(
-                        name=ld["name"],
-                        parent=ld.get("parent"),
-                        joint=joint,
-                        finger=ld.get("finger"),
-                        geoms=geoms,
-                        pos=tuple(float(v) for v in ld.get("pos", (0, 0, 0))),
-                        quat=tuple(float(v) for v in ld.get("quat", (1, 0, 0, 0))),
+                        kind=text(get(g, "kind", gat), f"{gat}.kind"),
+                        size=numbers(get(g, "size", gat), f"{gat}.size"),
+                        pos=numbers(get(g, "pos", gat, [0, 0, 0]), f"{gat}.pos"),
+                        quat=numbers(get(g, "quat", gat, [1, 0, 0, 0]), f"{gat}.quat"),
+                        role=text(get(g, "role", gat, "shell"), f"{gat}.role"),
+                        rgba=numbers(get(g, "rgba", gat, [0.6, 0.6, 0.6, 1]), f"{gat}.rgba"),
                     )
                 )
-            t = d.get("taxels") or {}
-            n = len(t.get("pos", []))
-
-            def arr(key: str, width: int | None, dtype) -> np.ndarray:
-                values = t.get(key, [])
-                try:
-                    a = np.asarray(values, dtype=dtype)
-                except (TypeError, ValueError) as exc:
-                    raise HandFormatError(f"{source}: taxels.{key} is not numeric: {exc}") from None
-                if a.size == 0:
-                    a = a.reshape((0, width) if width else (0,))
-                return a
-
-            hand = cls(
-                name=str(d["name"]),
-                fingers=[str(f) for f in d["fingers"]],
-                links=links,
-                sensors=[Sensor(s["name"], s["finger"], s["link"]) for s in d["sensors"]],
-                taxel_pos=arr("pos", 3, np.float64),
-                taxel_normal=arr("normal", 3, np.float64),
-                taxel_shear_u=arr("shear_u", 3, np.float64),
-                taxel_sensor=arr("sensor", None, np.int64),
-                taxel_finger=arr("finger", None, np.int64),
-                domain=d.get("domain", "robot"),
-                meta=d.get("meta", {}),
+            links.append(
+                Link(
+                    name=text(get(ld, "name", at), f"{at}.name"),
+                    parent=text(get(ld, "parent", at, None), f"{at}.parent", nullable=True),
+                    joint=joint,
+                    finger=text(get(ld, "finger", at, None), f"{at}.finger", nullable=True),
+                    geoms=tuple(geoms),
+                    pos=numbers(get(ld, "pos", at, [0, 0, 0]), f"{at}.pos"),
+                    quat=numbers(get(ld, "quat", at, [1, 0, 0, 0]), f"{at}.quat"),
+                )
             )
-        except HandFormatError:
-            raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise HandFormatError(f"{source}: malformed hand description ({type(exc).__name__}: {exc})") from None
-        del n
+        sensors = []
+        for k, sd in enumerate(items(get(d, "sensors", ""), "sensors")):
+            at = f"sensors[{k}]"
+            obj(sd, at, "sensor")
+            sensors.append(Sensor(*(text(get(sd, key, at), f"{at}.{key}") for key in ("name", "finger", "link"))))
+        units = get(d, "units", "", {})
+        if not isinstance(units, dict):
+            fail(f"units must be an object, got {type(units).__name__}")
+        for key, value in units.items():
+            # Informative only: any other unit would be silently misread.
+            if key not in UNITS or value != UNITS[key]:
+                fail(f"units.{key} is {value!r}: hand files are in {', '.join(f'{k} {v!r}' for k, v in UNITS.items())}")
+        meta = get(d, "meta", "", {})
+        if not isinstance(meta, dict):
+            fail(f"meta must be an object, got {type(meta).__name__}")
+        t = get(d, "taxels", "", None) or {}
+        obj(t, "taxels", "taxels")
+
+        def arr(key: str, width: int | None) -> np.ndarray:
+            values = items(t.get(key, []), f"taxels.{key}")
+            for i, row in enumerate(values):
+                if width:
+                    if not isinstance(row, (list, tuple)) or len(row) != width or not all(_is_number(v) for v in row):
+                        fail(f"taxels.{key}[{i}] must be {width} numbers, got {_brief(row)}")
+                elif not (_is_number(row) and float(row).is_integer()):
+                    # an id, so an integer (1.0 is the same number; 1.5 would be truncated)
+                    fail(f"taxels.{key}[{i}] is {row!r}: expected an integer (an index into {key}s)")
+                elif abs(row) >= 2**62:  # would not fit the int64 array
+                    fail(f"taxels.{key}[{i}] is {row!r}: out of range (an index into {key}s)")
+            if width:
+                return np.asarray(values, dtype=np.float64).reshape(-1, width)
+            return np.asarray([int(v) for v in values], dtype=np.int64)
+
+        hand = cls(
+            name=text(get(d, "name", ""), "name"),
+            fingers=[text(f, f"fingers[{k}]") for k, f in enumerate(items(get(d, "fingers", ""), "fingers"))],
+            links=links,
+            sensors=sensors,
+            taxel_pos=arr("pos", 3),
+            taxel_normal=arr("normal", 3),
+            taxel_shear_u=arr("shear_u", 3),
+            taxel_sensor=arr("sensor", None),
+            taxel_finger=arr("finger", None),
+            domain=text(get(d, "domain", "", "robot"), "domain"),
+            meta=meta,
+        )
         hand.validate(source)
         return hand
 
