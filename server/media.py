@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import base64
 import binascii
+import io
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 
 class MediaError(ValueError):
@@ -40,8 +43,6 @@ def check_header(head: bytes, limits: VideoLimits) -> bool:
     container's header (MKV/WebM, an MP4 written with its index first, ...), refuse a video
     over the resolution or duration limit at once (413). -> whether the header was readable;
     an unreadable one decides nothing (the whole upload is validated when it has arrived)."""
-    import io
-
     import av
 
     try:
@@ -202,23 +203,21 @@ class Resampler:
 IMAGE_FORMATS = "PNG, JPEG, WebP, BMP, TIFF ..."
 
 
+# the caller judges an image's size (max_image_pixels), not Pillow's own warning; set once,
+# as warnings.catch_warnings() is not thread-safe and frames are decoded in a thread pool
+warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+
+
 def image_size(data: bytes) -> tuple[int, int] | None:
     """(width, height) from an image's header, its pixels not decoded; None when
-    Pillow does not recognise the format."""
-    import io
-    import warnings
-
-    from PIL import Image, UnidentifiedImageError
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # the caller judges the size
-        try:
-            with Image.open(io.BytesIO(data)) as im:
-                return im.size
-        except Image.DecompressionBombError as exc:  # over twice Pillow's own limit: its message holds the size
-            return _size_from_bomb_message(str(exc))
-        except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
-            return None
+    Pillow does not recognise the format or its header is broken."""
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            return im.size
+    except Image.DecompressionBombError as exc:  # over twice Pillow's own limit: its message holds the size
+        return _size_from_bomb_message(str(exc))
+    except Exception:  # noqa: BLE001 - a crafted header makes Pillow's plugins raise anything (NotImplementedError, AttributeError, ...)
+        return None
 
 
 def _size_from_bomb_message(message: str) -> tuple[int, int]:

@@ -124,9 +124,13 @@ class RedactTokenFilter(logging.Filter):
     full path), and the value of an Authorization or Cookie header, which debug
     logging prints line by line. ``install`` puts it on uvicorn's handlers."""
 
-    QUERY = re.compile(r"([?&])([^=&\s\"']+)=([^&\s\"']*)")
-    HEADER = re.compile(r"(?i)\b(authorization|cookie)(\s*[:=]\s*)(\S[^\r\n]*)")
-    HEADER_BYTES = re.compile(r"(?i)(b?['\"](?:authorization|cookie)['\"],\s*b?['\"])([^'\"]*)")  # ASGI scopes at trace level
+    # a query parameter, after ? or &, or first in an ASGI scope's query_string (b'token=...')
+    QUERY = re.compile(r"([?&]|b['\"])([^=&\s\"']+)=([^&\s]*?)(?=['\"]?(?:[,}\]&\s]|$))")
+    # a header line as debug logging prints it ("< authorization: Bearer ..."), not free text
+    HEADER_LINE = re.compile(r"(?im)^([<>] (?:authorization|cookie|set-cookie):[ \t]*)(\S.*)$")
+    # a header in an ASGI scope or message at trace level: (b'authorization', b'...')
+    HEADER_BYTES = re.compile(r"(?i)(b?['\"](?:authorization|cookie|set-cookie)['\"],\s*b?['\"])([^'\"]*)")
+    COOKIE = re.compile(rf"({COOKIE}=)[^;\s'\"]*")
 
     @classmethod
     def redact(cls, text: str) -> str:
@@ -134,7 +138,8 @@ class RedactTokenFilter(logging.Filter):
             return f"{m[1]}{m[2]}=***" if unquote_plus(m[2]).lower() == "token" else m[0]
 
         text = cls.HEADER_BYTES.sub(lambda m: m[1] + "***", cls.QUERY.sub(query, text))
-        return cls.HEADER.sub(lambda m: m[1] + m[2] + "***", text)
+        text = cls.COOKIE.sub(lambda m: m[1] + "***", text)
+        return cls.HEADER_LINE.sub(lambda m: m[1] + "***", text)
 
     def filter(self, record: logging.LogRecord) -> bool:
         if record.name == "uvicorn.access" and isinstance(record.args, tuple):

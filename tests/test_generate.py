@@ -240,10 +240,10 @@ def test_workers_end_when_the_generating_process_is_killed(tmp_path):
     deadline = time.monotonic() + 120  # safety limits, not timed assertions
     while len(children()) < 2 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.2)
-    workers = children()
-    assert len(workers) >= 2, "the pool's workers did not start"
     while not any((tmp_path / "k" / "vt").glob("ep_*.npz")) and time.monotonic() < deadline:
         time.sleep(0.2)  # the workers are busy with episodes
+    workers = [p for p in children() if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    assert len(workers) >= 2, "the pool's workers did not start"
     proc.send_signal(signal.SIGKILL)
     proc.wait(30)
 

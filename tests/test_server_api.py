@@ -350,11 +350,15 @@ def test_the_token_stays_out_of_the_access_log():
         ("uvicorn.error", "< %s: %s", ("authorization", "Bearer s3cret")),
         ("uvicorn.error", "< cookie: mtnet_token=s3cret", ()),
         ("uvicorn.error", "%s - ASGI scope=%s", ("1.2.3.4", {"headers": [(b"authorization", b"Bearer s3cret")]})),
+        ("uvicorn.asgi", "ASGI [1] Started scope=%s", ({"query_string": b"token=s3cret", "headers": [(b"cookie", b"mtnet_token=s3cret")]},)),
+        ("uvicorn.asgi", "ASGI [1] Send %s", ({"headers": [(b"set-cookie", b"mtnet_token=s3cret; HttpOnly")]},)),
     ]:
         rec = logging.LogRecord(name, logging.INFO, "", 0, msg, args, None)
         RedactTokenFilter().filter(rec)
         assert "s3cret" not in rec.getMessage() and "***" in rec.getMessage(), rec.getMessage()
     assert RedactTokenFilter.redact("/x?tokens=kept&a=1") == "/x?tokens=kept&a=1"
+    for plain in ("cookie = request.cookies.get(COOKIE)", "the authorization: header was missing, see docs"):
+        assert RedactTokenFilter.redact(plain) == plain  # free text that names a header stays as it is
 
 
 def test_posts_require_the_token_too(server):

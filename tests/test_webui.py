@@ -213,6 +213,8 @@ def test_job_video_and_standalone_replay(server, done_job):
     assert v.status_code == 200 and v.headers["content-type"] == "video/mp4"
     part = c.get(f"/v1/jobs/{done_job}/video", headers={"Range": "bytes=0-99"})
     assert part.status_code == 206 and len(part.content) == 100  # the browser can seek
+    head = c.head(f"/v1/jobs/{done_job}/video")  # a player may probe first
+    assert head.status_code == 200 and head.headers["content-length"] == str(len(v.content)) and head.content == b""
     r = c.get(f"/v1/jobs/{done_job}/replay.html")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
     assert "attachment" in r.headers["content-disposition"]

@@ -169,6 +169,27 @@ def _rewrite_advice(path: Path) -> str:
     return "delete it and run `mtnet data generate` again with the same settings to rewrite it"
 
 
+def fill_from_file(root: str | Path, item: dict, kind: str) -> bool:
+    """Whether the file(s) of manifest entry ``item`` (a VT episode, ``kind``
+    "vt", or a human sequence, "human") exist whole; if so, fills in the summary
+    (``frames``, and ``stats`` or ``pairs``) that a manifest saved before the file
+    was written lacks. `mtnet data generate` resumes by it, `mtnet data info`
+    counts by it."""
+    root = Path(root)
+    if kind == "human" and not (root / item["truth"]).exists():
+        return False
+    try:
+        ep = read_episode(root / item["file"], frames=False)
+    except DatasetFormatError:
+        return False
+    item["frames"] = ep.n_frames
+    if kind == "vt":
+        item["stats"] = ep.meta["stats"]
+    else:
+        item["pairs"] = int(len(ep.pairs))
+    return True
+
+
 def check_version(meta: dict, path: Path) -> None:
     if meta.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{path}: not a Mirror Touch file (format {meta.get('format')!r})")

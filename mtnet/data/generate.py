@@ -307,23 +307,6 @@ def _die_with(parent: int) -> None:
         os._exit(1)
 
 
-def _finished(root: Path, item: dict, kind: str) -> bool:
-    """Whether ``item``'s file(s) exist whole; fills in its summary from the
-    file when the manifest was last saved before it finished."""
-    if kind == "human" and not (root / item["truth"]).exists():
-        return False
-    try:
-        ep = fmt.read_episode(root / item["file"], frames=False)
-    except fmt.DatasetFormatError:
-        return False
-    item["frames"] = ep.n_frames
-    if kind == "vt":
-        item["stats"] = ep.meta["stats"]
-    else:
-        item["pairs"] = int(len(ep.pairs))
-    return True
-
-
 # ------------------------------------------------------------------ driver
 def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None = None, workers: int | None = None, progress: bool = True, force: bool = False) -> dict:
     """Generate (or finish generating) a dataset in ``root``; return its manifest."""
@@ -369,8 +352,8 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
 
     hand_dict = hand.to_dict()
     cfg_dict = asdict(cfg)
-    jobs = [("vt", e) for e in manifest["episodes"] if not _finished(root, e, "vt")]
-    jobs += [("human", s) for s in manifest["hand_sequences"] if not _finished(root, s, "human")]
+    jobs = [("vt", e) for e in manifest["episodes"] if not fmt.fill_from_file(root, e, "vt")]
+    jobs += [("human", s) for s in manifest["hand_sequences"] if not fmt.fill_from_file(root, s, "human")]
     skipped = len(manifest["episodes"]) + len(manifest["hand_sequences"]) - len(jobs)
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     if skipped and progress:

@@ -9,7 +9,6 @@ looked for on disk, and only their small ``meta`` arrays are read.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -95,20 +94,8 @@ def _on_disk(root: Path, entry: dict, kind: str) -> dict:
     when the file is not there (or not whole): still unfinished."""
     if "frames" in entry:
         return entry
-    try:
-        if kind == "human" and not (root / entry["truth"]).exists():
-            return entry
-        with np.load(root / entry["file"], allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            fmt.check_version(meta, root / entry["file"])
-            found = {"frames": int(meta["frames"])}
-            if kind == "vt":
-                found["stats"] = meta["stats"]
-            else:
-                found["pairs"] = int(z["pairs"].shape[0])
-    except Exception:  # not there, or not whole: unfinished
-        return entry
-    return {**entry, **found}
+    found = dict(entry)
+    return found if fmt.fill_from_file(root, found, kind) else entry
 
 
 def rendering(manifest: dict) -> dict | None:

@@ -187,11 +187,9 @@ class SQLiteJobQueue(JobQueue):
     def _graceful_stops(db, job_id) -> int:
         """Starts of ``job_id`` that a graceful stop ended (servers before 2026-12-23
         marked them by the reason alone)."""
-        return db.execute(
-            "SELECT COUNT(*) FROM events WHERE job_id = ? AND type = 'requeued' AND "
-            "(json_extract(data, '$.stopped') = 1 OR json_extract(data, '$.reason') LIKE 'the server was stopped%')",
-            (job_id,),
-        ).fetchone()[0]
+        rows = db.execute("SELECT data FROM events WHERE job_id = ? AND type = 'requeued'", (job_id,)).fetchall()
+        data = [json.loads(r[0]) for r in rows]  # in Python: SQLite's JSON functions are a build option
+        return sum(bool(d.get("stopped")) or str(d.get("reason", "")).startswith("the server was stopped") for d in data)
 
     def counts(self):
         with self._lock:

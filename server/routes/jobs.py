@@ -73,6 +73,7 @@ def delete_job(job_id: str, ctx: Ctx) -> Response:
         "holds the job's id) when the job is deleted while followed. The event type is on the `event:` line only, "
         "not in `data`. A `requeued` event's `data.stopped` is true when a graceful stop put the job back."
     ),
+    response_class=StreamingResponse,
     responses={200: {"content": {"text/event-stream": {"example": 'id: 3\nevent: progress\ndata: {"progress": 0.5, "stage": "predicting"}\n\n'}}}, **NOT_FOUND},
 )  # fmt: skip
 async def job_events(job_id: str, request: Request, ctx: Ctx, after: int = Query(0, ge=0, le=2**62)):
@@ -130,7 +131,8 @@ def _nan_to_none(a: np.ndarray):
         "frame: time, source frame, motion, per-finger maxima, per-sensor contact probabilities and contacts; with "
         "`forces=true` also three columns per taxel, `taxel{i}_normal_N`, `taxel{i}_shear_u_N`, `taxel{i}_shear_v_N` "
         "(i: the taxel's index in the hand description and the NPZ). The reflex events are in JSON and NPZ only. The "
-        "first K-1 frames have no prediction (null / NaN / empty)."
+        "first K-1 frames (from `meta.first_predicted_frame`) have no prediction: null in JSON (with `forces=true`, "
+        "each such frame's N x 3 array of nulls), NaN in the NPZ, empty cells in the CSV."
     ),
     responses={
         200: {"content": {"application/json": {}, "application/octet-stream": {}, "text/csv": {}}},

@@ -48,8 +48,9 @@ def _video_type(path: Path) -> str:
     return "application/octet-stream"
 
 
-@api.get("/jobs/{job_id}/video", summary="The job's uploaded video, as it was uploaded",
-         responses={200: {"content": {"video/mp4": {}}}, 404: {"description": "No job with that id"}})  # fmt: skip
+@api.get("/jobs/{job_id}/video", summary="The job's uploaded video, as it was uploaded (HEAD too, for a player probing it)",
+         response_class=FileResponse, responses={200: {"content": {"video/mp4": {}, "video/webm": {}}}, 404: {"description": "No job with that id"}})  # fmt: skip
+@api.head("/jobs/{job_id}/video", include_in_schema=False, response_class=FileResponse)
 def job_video(job_id: str, ctx: Ctx):
     job = ctx.queue.get(job_id)
     if job is None:

@@ -15,7 +15,8 @@ router = APIRouter(tags=["reflex"])
 def json_body(request: Request) -> None:
     """415 for a body that is not JSON (before FastAPI would call it a missing object)."""
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if ctype != "application/json":
+    kind, _, subtype = ctype.partition("/")
+    if kind != "application" or not (subtype == "json" or subtype.endswith("+json")):  # FastAPI's own JSON rule
         raise HTTPException(415, f"send application/json, not {ctype or 'no content type'!r}")
 
 

@@ -123,12 +123,12 @@ async def upload_video(request: Request, ctx: Ctx):
     job_id = uuid.uuid4().hex
     d = job_dir(s.data_dir, job_id)
     try:
-        unknown = sorted(set(form.keys()) - UPLOAD_FIELDS)
-        if unknown:  # a misspelt reflex_threshold would otherwise run the job with the default
-            raise HTTPException(422, f"unknown field(s) {', '.join(map(repr, unknown))}: a video upload takes {', '.join(sorted(UPLOAD_FIELDS))}")
         up = form.get("file")
         if not isinstance(up, UploadFile):
             raise HTTPException(422, "no file: send the video in the multipart field 'file'")
+        unknown = sorted(set(form.keys()) - UPLOAD_FIELDS)
+        if unknown:  # a misspelt reflex_threshold would otherwise run the job with the default
+            raise HTTPException(422, f"unknown field(s) {', '.join(map(repr, unknown))}: a video upload takes {', '.join(sorted(UPLOAD_FIELDS))}")
         threshold = _number(form, "reflex_threshold", s.reflex_threshold)
         reset_s = _number(form, "reflex_reset_s", s.reflex_reset_s)
         name = "input.video"  # never the client's name: files are validated by decoding

@@ -182,7 +182,8 @@ async def _control(viewer, s, text: str, ctx) -> dict | None:
     summary="The job's 3D replay as one standalone HTML file",
     description="viser's recording of the hand, its taxel colours and the reflex flicks, with viser's client, in one file "
     "that plays (play, pause, scrub) without the server. At most 900 frames: longer results are strided.",
-    responses={200: {"content": {"text/html": {}}}, 404: {"description": "No job with that id"}, 409: {"description": "Not done"}},
+    response_class=HTMLResponse,
+    responses={404: {"description": "No job with that id"}, 409: {"description": "Not done"}},
 )
 async def replay_html(job_id: str, request: Request, ctx: Ctx):
     job = ctx.queue.get(job_id)
