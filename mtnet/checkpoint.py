@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from mtnet.io import atomic_path, atomic_write_text, read_json
@@ -114,33 +116,95 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     return model, info
 
 
-def save_training_state(out: Path, model, optimiser, sampler, step: int, average=None) -> None:
-    state = {"optimiser": optimiser.state_dict(), "model": model.state_dict()}
+def save_training_state(out: Path, model, optimiser, sampler, step: int, average=None, ranks: list | None = None) -> None:
+    """Write the resume state. ``state.pt`` is the unit of truth: it holds the
+    step and every rank's sampler and torch random states beside the weights
+    and optimiser moments, in one atomic write, so a kill can never leave
+    weights of one step with random states of another. ``state.json``
+    repeats the step (and rank 0's states) for people and tools to read; it
+    is written after and only trusted where it agrees.
+
+    ``ranks``: each rank's :func:`rng_states` under ``torchrun`` (gathered
+    to rank 0); by default this process's alone."""
+    ranks = ranks if ranks is not None else [rng_states(sampler)]
+    state = {"optimiser": optimiser.state_dict(), "model": model.state_dict(), "step": int(step), "ranks": ranks}
     if average is not None:
         state["average"] = average.state_dict()
     with atomic_path(out / "state.pt") as tmp:
         torch.save(state, tmp)
-    atomic_write_text(out / "state.json", json.dumps({"step": step, "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}))
+    atomic_write_text(out / "state.json", json.dumps({"step": step, "processes": len(ranks), **ranks[0]}))
 
 
-def load_training_state(out: Path, model, optimiser, sampler, average=None, averaged: bool | None = None) -> int:
+def rng_states(sampler) -> dict:
+    """This process's random states a resume must restore: the batch sampler's and torch's."""
+    return {"sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}
+
+
+def _restart_hint(path: Path) -> str:
+    return f"restore {path.name} from a backup, or pass --force to delete the run and start over"
+
+
+def load_training_state(out: Path, model, optimiser, sampler, average=None, averaged: bool | None = None,
+                        rank: int = 0, world: int = 1, seed: int = 0) -> int:  # fmt: skip
     """Restore a run's training state; returns the step it was saved at.
     ``averaged``: whether the resuming config keeps a weight average (every
     rank says so, though rank 0 alone holds ``average``); by default, whether
     ``average`` is given. A run saved with an average and resumed without one,
     or the other way round, is refused: it would carry on with a checkpoint
-    and a ``raw/`` that no longer say what they hold."""
+    and a ``raw/`` that no longer say what they hold.
+
+    ``rank`` of ``world`` processes restores its own sampler state; a state
+    saved without the other ranks' (before mtnet saved them all, or by a run
+    of another size) re-seeds them from (``seed``, rank, step), as mtnet
+    once did for every rank but 0, with a warning."""
     averaged = average is not None if averaged is None else averaged
-    state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
+    path = out / "state.pt"
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 (truncated, or not a torch file: PytorchStreamReader, UnpicklingError, EOFError ...)
+        raise CheckpointError(f"{path}: unreadable resume state ({type(exc).__name__}: {str(exc)[:200]}); {_restart_hint(path)}") from None
+    if not isinstance(state, dict) or "model" not in state or "optimiser" not in state:
+        raise CheckpointError(f"{path}: not a Mirror Touch resume state; {_restart_hint(path)}")
     if averaged and "average" not in state:
-        raise CheckpointError(f"{out / 'state.pt'}: saved without a weight average, but this run's config asks for one (weight_average); resume with the config it was started with")
+        raise CheckpointError(f"{path}: saved without a weight average, but this run's config asks for one (weight_average); resume with the config it was started with")
     if not averaged and "average" in state:
-        raise CheckpointError(f"{out / 'state.pt'}: saved with a weight average, but this run's config has none (weight_average 0); resume with the config it was started with")
+        raise CheckpointError(f"{path}: saved with a weight average, but this run's config has none (weight_average 0); resume with the config it was started with")
+    meta_path = out / "state.json"
+    if "step" in state:  # state.pt holds everything; state.json is only a copy
+        step, ranks = int(state["step"]), state["ranks"]
+    else:  # written before state.pt held its step: state.json alone says it, and only the checkpoint can confirm it
+        try:
+            meta = read_json(meta_path, CheckpointError)
+        except CheckpointError as exc:
+            raise CheckpointError(f"{exc}; {_restart_hint(meta_path)}") from None
+        except FileNotFoundError:
+            raise CheckpointError(f"{meta_path}: not found, and {path.name} (an older format) does not hold the step; {_restart_hint(meta_path)}") from None
+        if not isinstance(meta, dict) or not {"step", "sampler_rng", "torch_rng"} <= set(meta):
+            raise CheckpointError(f"{meta_path}: not a Mirror Touch resume state; {_restart_hint(meta_path)}")
+        info_step = read_info(out).get("step") if (out / INFO).exists() else None
+        if info_step is not None and info_step != meta["step"]:
+            # the old order wrote state.pt, then state.json: a kill between them left weights of one step and a step of another
+            raise CheckpointError(f"{meta_path}: says step {meta['step']} but {INFO} says step {info_step}: {path.name} and {meta_path.name} "
+                                  f"may be of different steps (a run killed while saving); {_restart_hint(path)}")
+        step, ranks = int(meta["step"]), [{"sampler_rng": meta["sampler_rng"], "torch_rng": meta["torch_rng"]}]
     model.load_state_dict(state["model"])
     optimiser.load_state_dict(state["optimiser"])
     if average is not None:
         average.load_state_dict(state["average"])
-    meta = json.loads((out / "state.json").read_text())
-    sampler.rng.bit_generator.state = meta["sampler_rng"]
-    torch.set_rng_state(torch.tensor(meta["torch_rng"], dtype=torch.uint8))
-    return int(meta["step"])
+    if len(ranks) == world:
+        mine = ranks[rank]
+        sampler.rng.bit_generator.state = mine["sampler_rng"]
+        torch.set_rng_state(torch.tensor(mine["torch_rng"], dtype=torch.uint8))
+    else:
+        torch.set_rng_state(torch.tensor(ranks[0]["torch_rng"], dtype=torch.uint8))
+        if rank == 0:
+            sampler.rng.bit_generator.state = ranks[0]["sampler_rng"]
+        else:
+            sampler.rng = np.random.default_rng([seed, rank, step])
+        if rank == 0 and world > 1:
+            warnings.warn(f"{path}: holds the sampler state of {len(ranks)} process(es), not of all {world}: the other ranks' samplers "
+                          "are re-seeded, so this resumed run draws other batches than an uninterrupted one would", stacklevel=2)
+    return step
+

@@ -22,9 +22,15 @@ def friendly_errors(func):
 
         try:
             return func(*args, **kwargs)
-        except (DatasetFormatError, HandFormatError, FileExistsError, FileNotFoundError, ValueError) as exc:
+        except (DatasetFormatError, HandFormatError, ValueError) as exc:
             # CheckpointError and PredictionInputError are ValueErrors too
             raise click.ClickException(str(exc)) from None
+        except OSError as exc:  # ours (a run already there), or the system's (a full disk, a read-only place)
+            if exc.filename and exc.strerror:
+                message = f"{exc.filename}: {exc.strerror}"
+            else:
+                message = exc.strerror or str(exc)
+            raise click.ClickException(message) from None
         except RuntimeError as exc:
             from mtnet.sim.render import RenderError
 
@@ -197,7 +203,7 @@ def _train_config(preset_name: str, config_file: Path | None):
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
 @click.option("--ablate", default=None, type=click.Choice(["none", "unaligned", "no_distribution", "no_representational", "no_relational"]), help="Table S1 variant.")
 @click.option("--seed", default=None, type=int)
-@click.option("--steps", default=None, type=int, help="Override the preset's step count.")
+@click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--resume", is_flag=True, help="Continue from the run directory's last checkpoint.")
 @click.option("--force", is_flag=True, help="Delete a run already in --out and start over (without it, or --resume, such a run is refused).")
 @click.option("--quiet", is_flag=True)
@@ -215,6 +221,9 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
         cfg.steps = steps
     if resume and force:
         raise click.UsageError("--resume continues the run in --out and --force deletes it: give one of them")
+    from mtnet.io import writable_dir
+
+    writable_dir(out)
     run = train(data, out, cfg, resume=resume, progress=not quiet, force=force)
     click.echo(f"checkpoint and logs in {run}")
 
@@ -231,11 +240,13 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
 def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
     """The five metrics on a split: overall, per sensor, seen vs unseen objects."""
     from mtnet.evaluate import evaluate, markdown_table, write_outputs
-    from mtnet.io import writable_path
+    from mtnet.io import writable_dir, writable_path
 
     for path in (json_file, markdown):  # before the evaluation, not after it
         if path is not None:
             writable_path(path)
+    if figures is not None:
+        writable_dir(figures)
     result = evaluate(checkpoint, data, split=split, figures=figures, progress=not quiet)
     write_outputs(result, json_file, markdown)
     click.echo(markdown_table(result))
@@ -245,7 +256,7 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
 @click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="Run directory [default: the shipped demo model].")
 @click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
 @click.option("--split", default="val", type=click.Choice(["train", "val", "test"]), show_default=True)
-@click.option("--episodes", default=100, show_default=True, help="The split's first N episodes.")
+@click.option("--episodes", default=100, show_default=True, type=click.IntRange(min=1), help="The split's first N episodes.")
 @click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the figures as JSON.")
 @click.option("--quiet", is_flag=True)
 @friendly_errors
@@ -254,8 +265,10 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
     import json
 
     from mtnet.diagnose import diagnose_paths, paths_table
-    from mtnet.io import atomic_write_text
+    from mtnet.io import atomic_write_text, writable_path
 
+    if json_file:
+        writable_path(json_file)  # before the work, not after it
     result = diagnose_paths(checkpoint, data, split=split, episodes=episodes, progress=not quiet)
     if json_file:
         atomic_write_text(Path(json_file), json.dumps(result, indent=1))
@@ -265,10 +278,10 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
 @main.command("ablate")
 @click.option("--data", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Dataset directory (required unless --report).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))
-@click.option("--seeds", default=3, show_default=True, help="Runs per variant (seeds 0 .. N-1).")
+@click.option("--seeds", default=3, show_default=True, type=click.IntRange(min=1), help="Runs per variant (seeds 0 .. N-1).")
 @click.option("--seed", "only_seeds", multiple=True, type=click.IntRange(min=0), help="Only these seeds (repeatable) instead of 0 .. N-1: one process per run.")
 @click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
-@click.option("--steps", default=None, type=int, help="Override the preset's step count.")
+@click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
 @click.option("--variant", "variants", multiple=True, type=click.Choice(["unaligned", "no_distribution", "no_representational", "no_relational", "none"]), help="Only these variants [default: all five].")
 @click.option("--report", is_flag=True, help="Train nothing: tabulate every finished run under --out (any variants and seeds).")
@@ -277,7 +290,9 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
 def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variants, report, quiet):
     """Table S1: train and evaluate the five variants over N seeds (resumable)."""
     from mtnet.ablate import ablation_table, finished_runs, run_ablation, write_summary
+    from mtnet.io import writable_dir
 
+    writable_dir(out)  # before any run is trained
     if report:
         summary = write_summary(out, finished_runs(out))
     else:

@@ -68,12 +68,29 @@ def writable_path(path: str | Path) -> Path:
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"cannot write {path}: it is a directory; give a file name")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ValueError(f"cannot write {path}: {parent} is a file, not a directory")
-            break
+    _check_writable(path.parent, path)
     return path
+
+
+def writable_dir(path: str | Path) -> Path:
+    """``path``, a directory to write in (made if need be), checked before any
+    work is done for it: not a file, and in a place this process may write."""
+    path = Path(path)
+    _check_writable(path, path)
+    return path
+
+
+def _check_writable(start: Path, shown: Path) -> None:
+    """The nearest existing directory at or above ``start`` must be one this
+    process can write in: a read-only mount, or another user's folder, is
+    refused now rather than after the work."""
+    for p in (start, *start.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ValueError(f"cannot write {shown}: {p} is a file, not a directory")
+            if not os.access(p, os.W_OK | os.X_OK):
+                raise ValueError(f"cannot write {shown}: {p} is not writable here (a read-only place, or another user's)")
+            return
 
 
 def atomic_write_text(path: str | Path, text: str, mode: int | None = None) -> None:

@@ -64,11 +64,133 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
+        """A config from its :meth:`to_dict` form (or a config file's), checked
+        by :meth:`validate`; an unknown key or a wrong type is a
+        :class:`ConfigError` naming it, not a ``TypeError`` from the dataclass."""
         d = dict(d)
-        model = MTNetConfig.from_dict(d.pop("model", {}))
-        loss = LossConfig(**d.pop("loss", {}))
-        augment = AugmentConfig(**d.pop("augment", {}))
-        return cls(model=model, loss=loss, augment=augment, **d)
+        parts = {}
+        for name, kind, make in (("model", MTNetConfig, MTNetConfig.from_dict), ("loss", LossConfig, None), ("augment", AugmentConfig, None)):
+            sub = d.pop(name, {})
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{name} must be an object of {kind.__name__} settings, not {sub!r}")
+            _refuse_unknown(sub, kind, f"{name}.")
+            _check_fields(sub, _RULES[name], f"{name}.")  # before the dataclass's own checks, which compare values
+            parts[name] = make(sub) if make else kind(**sub)
+        _refuse_unknown(d, cls)
+        _check_fields(d, _RULES["train"])
+        cfg = cls(**parts, **d)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> "TrainConfig":
+        """Check the type and range of every setting, the nested model, loss
+        and augment settings included, before a run writes anything: a
+        wrong one would otherwise fail steps later (or never: steps 0) with a
+        traceback, leaving a half-made run directory. Raises :class:`ConfigError`."""
+        _check_fields(asdict(self), _RULES["train"])
+        for name in ("model", "loss", "augment"):
+            part = getattr(self, name)
+            _check_fields(asdict(part), _RULES[name], f"{name}.")
+        if self.model.touch_map_stride == 4 and len(self.model.channels) < 3:
+            raise ConfigError(f"model.touch_map_stride 4 needs at least 3 stages in model.channels, not {list(self.model.channels)}")
+        if not isinstance(self.model.blocks_per_stage, int) and len(self.model.blocks_per_stage) != len(self.model.channels):
+            raise ConfigError(f"model.blocks_per_stage {list(self.model.blocks_per_stage)} needs one count per stage of model.channels "
+                              f"{list(self.model.channels)} (or one count for every stage)")
+        unknown = set(self.loss.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
+        if unknown:
+            raise ConfigError(f"unknown loss weights: {', '.join(sorted(unknown))}")
+        return self
+
+
+class ConfigError(ValueError, TypeError):
+    """A training setting of the wrong type or range, or an unknown one. A
+    ValueError (the CLI prints it in one line); a TypeError too, so that
+    callers that wrap a config file's ``TypeError`` with its name still do."""
+
+
+def _refuse_unknown(d: dict, kind, prefix: str = "") -> None:
+    from dataclasses import fields
+
+    known = {f.name for f in fields(kind)}
+    unknown = [k for k in d if k not in known]
+    if unknown:
+        raise ConfigError(f"unknown training setting {prefix + str(unknown[0])!r}" + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else "")
+                          + f"; the {kind.__name__} settings are {', '.join(sorted(known))}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_number(v) -> bool:
+    return (_is_int(v) or isinstance(v, (float, np.floating))) and math.isfinite(v)
+
+
+#: what each kind of setting accepts, and how a message names it
+_KINDS = {
+    "int": (_is_int, "an integer"),
+    "number": (_is_number, "a number"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "ints": (lambda v: isinstance(v, (list, tuple)) and len(v) > 0 and all(_is_int(x) for x in v), "a non-empty list of integers"),
+    "int_or_ints": (lambda v: _is_int(v) or (isinstance(v, (list, tuple)) and len(v) > 0 and all(_is_int(x) for x in v)), "an integer or a non-empty list of integers"),
+    "opt_int": (lambda v: v is None or _is_int(v), "null or an integer"),
+    "weights": (lambda v: isinstance(v, dict) and all(isinstance(k, str) and _is_number(x) for k, x in v.items()), "an object of loss names to numbers"),
+}
+
+
+def _at_least(low):
+    return (lambda v: all(x >= low for x in (v if isinstance(v, (list, tuple)) else v.values() if isinstance(v, dict) else [v]) if x is not None), f">= {low}")
+
+
+def _above(low):
+    return (lambda v: v > low, f"> {low}")
+
+
+def _between(low, high, high_open=False):
+    return (lambda v: low <= v < high if high_open else low <= v <= high, f"in [{low}, {high}{')' if high_open else ']'}")
+
+
+#: every setting's kind and range (None: any of its kind); a field missing here fails the test that checks them all
+_RULES = {
+    "train": {
+        "preset": ("str", None), "steps": ("int", _at_least(1)), "runs_per_batch": ("int", _at_least(1)), "run_length": ("int", _at_least(1)),
+        "contact_run_fraction": ("number", _between(0, 1)), "lr": ("number", _above(0)), "weight_decay": ("number", _at_least(0)),
+        "warmup_steps": ("int", _at_least(0)), "grad_clip": ("number", _above(0)), "hard_negative_from": ("int", _at_least(0)),
+        "weight_average": ("number", _between(0, 1, high_open=True)), "seed": ("int", _at_least(0)), "val_every": ("int", _at_least(0)),
+        "checkpoint_every": ("int", _at_least(1)), "log_every": ("int", _at_least(1)), "threads": ("opt_int", _at_least(1)),
+    },
+    "model": {
+        "k": ("int", _at_least(1)), "image_height": ("int", _at_least(8)), "image_width": ("int", _at_least(8)), "channels": ("ints", _at_least(1)),
+        "blocks_per_stage": ("int_or_ints", _at_least(1)), "spatial_channels": ("int", _at_least(0)), "touch_map_top_down": ("bool", None),
+        "touch_map_stride": ("int", (lambda v: v in (4, 8), "4 or 8")), "proximity_head": ("bool", None), "feature_dim": ("int", _at_least(1)),
+        "latent_dim": ("int", _at_least(1)), "tactile_hidden": ("ints", _at_least(1)), "decoder_hidden": ("int", _at_least(1)),
+        "decoder_rank": ("int", _at_least(1)), "taxel_frequencies": ("int", _at_least(0)), "contrast_dim": ("int", _at_least(1)),
+        "force_scale": ("number", _above(0)), "ema_momentum": ("number", _between(0, 1)), "decode_samples": ("bool", None),
+    },
+    "loss": {
+        "weights": ("weights", _at_least(0)), "contact_weight": ("number", _above(0)), "force_scale": ("number", _above(0)),
+        "temperature": ("number", _above(0)), "force_temperature": ("number", _above(0)), "prior_decode": ("number", _between(0, 1)),
+        "peak_high": ("number", _above(1)), "peak_low": ("number", _between(0, 1, high_open=True)), "peak_visual": ("bool", None),
+        "hard_negative_weight": ("number", _at_least(0)), "ablate": ("str", None),
+    },
+    "augment": {
+        "on": ("bool", None), "brightness": ("number", _at_least(0)), "contrast": ("number", _between(0, 1, high_open=True)),
+        "channel_gain": ("number", _between(0, 1, high_open=True)), "shift_cells": ("int", _at_least(0)), "shift_probability": ("number", _between(0, 1)),
+    },
+}
+
+
+def _check_fields(d: dict, rules: dict, prefix: str = "") -> None:
+    for name, value in d.items():
+        if name not in rules:
+            continue  # unknown keys are refused by _refuse_unknown; a dataclass field without a rule by the tests
+        kind, limit = rules[name]
+        ok, what = _KINDS[kind]
+        if ok(value) and (limit is None or limit[0](value)):
+            continue
+        each = " each" if kind in ("ints", "int_or_ints", "weights") and limit else ""
+        raise ConfigError(f"{prefix}{name} must be {what}{each}{' ' + limit[1] if limit else ''}, not {value!r}")
 
 
 def preset(name: str) -> TrainConfig:
@@ -246,6 +368,70 @@ def check_run_directory(out: Path, resume: bool) -> None:
                          "--force to delete it and start over, or choose another --out")
 
 
+def saved_train_config(out: Path) -> dict | None:
+    """The training config a run in ``out`` was started with (its checkpoint's,
+    else its ``train_config.json``, written before the first step); None when
+    there is neither."""
+    from mtnet.checkpoint import INFO, CheckpointError, read_info
+    from mtnet.io import read_json
+
+    if (out / INFO).exists() and isinstance(read_info(out).get("train_config"), dict):
+        return read_info(out)["train_config"]
+    if (out / "train_config.json").exists():
+        saved = read_json(out / "train_config.json", CheckpointError)
+        if not isinstance(saved, dict):
+            raise CheckpointError(f"{out / 'train_config.json'}: not a training config; restore it, or pass --force to start over")
+        return saved
+    return None
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    flat = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k != "weights":
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            flat[prefix + k] = v
+    return flat
+
+
+def check_resume(out: Path, cfg: TrainConfig, hand) -> None:
+    """Refuse to resume the run in ``out`` with settings (``cfg``, after the
+    dataset's image size is laid over it) other than those it was started
+    with, or on a dataset of another hand: it would carry on toward another
+    step count, switch losses mid-run, or relabel the checkpoint, and its
+    checkpoint and ``train_config.json`` would no longer say how it was made.
+    The caller always gives a whole config (the CLI builds one from the
+    preset, --config and the options), so a plain resume matches a run made
+    with the preset alone; any difference is refused, naming the keys."""
+    from mtnet.checkpoint import INFO, read_info
+
+    if (out / INFO).exists():
+        info = read_info(out)
+        if "hand_identity" in info and info["hand_identity"] != hand.identity():
+            saved_name = (info.get("hand") or {}).get("name", "?")
+            raise ValueError(f"{out}: this run was trained for hand {saved_name!r} (identity {info['hand_identity']}), but the dataset "
+                             f"is of hand {hand.name!r} (identity {hand.identity()}); resume it on a dataset of its own hand, "
+                             "or start a new run with --force or another --out")
+    saved = saved_train_config(out)
+    if saved is None:
+        return
+    try:  # an older run's config lacks settings added since: they take their defaults
+        saved = TrainConfig.from_dict(saved).to_dict()
+    except ValueError:
+        pass
+    given = json.loads(json.dumps(cfg.to_dict()))
+    saved, given = _flatten(json.loads(json.dumps(saved))), _flatten(given)
+    missing = object()
+    differ = [k for k in sorted(set(saved) | set(given)) if saved.get(k, missing) != given.get(k, missing)]
+    if differ:
+        show = lambda d, k: repr(d[k]) if k in d else "(none)"  # noqa: E731
+        listed = "; ".join(f"{k}: saved {show(saved, k)}, given {show(given, k)}" for k in differ)
+        raise ValueError(f"{out}: a resumed run keeps the settings it was started with, and these differ ({listed}); resume with the "
+                         "same --preset, --ablate, --seed and --steps (a run started with a --config file needs the same --config "
+                         "again, or one with these keys), or start a new run with --force or another --out to change them")
+
+
 def clear_run_directory(out: Path) -> None:
     """Delete what a training run wrote into ``out`` (:data:`RUN_FILES`,
     :data:`RUN_DIRS`), nothing else that may be there."""
@@ -269,14 +455,23 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     writes checkpoints; the global batch is ``runs_per_batch`` x processes."""
     from tqdm import tqdm
 
-    from mtnet.checkpoint import load_training_state, save_training_state
+    from mtnet.checkpoint import load_training_state, rng_states, save_training_state
     from mtnet.data.windows import WindowDataset
 
+    cfg.validate()  # before anything is written: a wrong setting must not leave a half-made run directory
     active = cfg.loss.active()
     if "proximity" in active and not cfg.model.proximity_head:
         raise ValueError('the proximity loss needs the model\'s proximity head: add "model": {"proximity_head": true} to the config')
     dist = Distributed.from_env()
     out = Path(out)
+    closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
+    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
+                              touch_cell=cfg.model.touch_map_stride)
+    hand = train_set.hand
+    if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
+        cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
+    if resume:  # a resumed run keeps its settings and its hand: refused here, before a file is touched
+        check_resume(out, cfg, hand)
     if not force:  # with force every rank skips the check: rank 0 may be deleting the old run
         check_run_directory(out, resume)
     elif dist.main and not resume:
@@ -284,12 +479,6 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank
-    closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
-    train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
-                              touch_cell=cfg.model.touch_map_stride)
-    hand = train_set.hand
-    if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
-        cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
     model = MTNet(hand, cfg.model)
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
@@ -297,9 +486,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     average = WeightAverage(model, cfg.weight_average) if cfg.weight_average and dist.main else None
     start = 0
     if resume and (out / "state.pt").exists():
-        start = load_training_state(out, model, optimiser, sampler, average, averaged=bool(cfg.weight_average))
-        if not dist.main:  # the saved sampler state is rank 0's
-            sampler.rng = np.random.default_rng([cfg.seed, dist.rank, start])
+        # every rank restores its own sampler state (saved by rank 0 for all of them)
+        start = load_training_state(out, model, optimiser, sampler, average, averaged=bool(cfg.weight_average),
+                                    rank=dist.rank, world=dist.world, seed=cfg.seed)
     loss_pass = LossPass(model, cfg.loss, cfg.hard_negative_from)
     step_pass = loss_pass
     if dist.world > 1:
@@ -312,7 +501,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     writer = None
     seconds_before = 0.0
     if dist.main:
-        (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        if not resume or not (out / "train_config.json").exists():  # a resumed run's is its own (check_resume saw it is this one)
+            (out / "train_config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
         if start == 0 or not log_path.exists():
             with open(log_path, "w", newline="") as fh:
                 csv.writer(fh).writerow(["step", "lr", "seconds", "total", *LOSS_NAMES, *AUX_LOSSES])
@@ -320,7 +510,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             seconds_before = truncate_log(log_path, start)
             if (out / "val.csv").exists():
                 truncate_log(out / "val.csv", start)
-        writer = _tensorboard(out, purge_step=start + 1 if start else None)
+        # a resume hides the events logged past its state's step, from step 1 when it
+        # starts over from none (a run killed before its first checkpoint)
+        writer = _tensorboard(out, purge_step=start + 1 if resume else None)
     model.train()
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))
     t0 = time.perf_counter() - seconds_before  # a resumed run's clock goes on from its checkpoint's
@@ -331,6 +523,14 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             group["lr"] = lr_at(step, cfg)
         loss_pass.step = step
         terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip, average)
+        validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
+        checkpoint = validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps
+        ranks = None
+        if checkpoint and dist.world > 1:  # every rank's random states, for rank 0 to save: a resume restores each rank's own
+            import torch.distributed as tdist
+
+            ranks = [None] * dist.world
+            tdist.all_gather_object(ranks, rng_states(sampler))
         if not dist.main:
             continue
         values = {k: float(v.detach()) for k, v in terms.items()}
@@ -340,21 +540,20 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         if writer is not None:
             for k, v in values.items():
                 writer.add_scalar(f"loss/{k}", v, step + 1)
-        if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps:
+        if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or checkpoint:  # a resume keeps the rows up to its checkpoint
             with open(log_path, "a", newline="") as fh:
                 csv.writer(fh).writerows(log_rows)
             log_rows = []
             bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map", "proximity") if k in running})
         bar.update(1)
-        validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
-        if validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+        if checkpoint:
             extra = {"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1), "processes": dist.world}
             if average is None:
                 save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
             else:  # the run's checkpoint is the average; raw/ keeps the last step's weights
                 save_checkpoint(out, average.model, hand, cfg.to_dict(), extra={**extra, "weights": f"average (decay {cfg.weight_average})"})
                 save_checkpoint(out / "raw", model, hand, cfg.to_dict(), extra={**extra, "weights": "the last step's, not averaged"})
-            save_training_state(out, model, optimiser, sampler, step + 1, average)
+            save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
         if validate and has_val:
             metrics = _validate(out, data, step + 1, writer)
             bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))

@@ -30,3 +30,41 @@ def test_an_explicit_mode_wins(tmp_path):
     os.chmod(path, 0o644)
     atomic_write_text(path, "secret", mode=0o600)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
+
+
+def test_a_place_that_cannot_be_written_is_refused_before_the_work(tmp_path, monkeypatch):
+    """As a read-only mount answers: the nearest existing directory is judged by
+    os.access (root passes permission bits, not a read-only mount's EROFS)."""
+    import pytest
+
+    from mtnet.io import writable_dir, writable_path
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if os.path.samefile(p, ro) else real_access(p, mode))
+    with pytest.raises(ValueError, match=r"ro/sub/e.json: .*ro is not writable here"):
+        writable_path(ro / "sub" / "e.json")
+    with pytest.raises(ValueError, match="not writable here"):
+        writable_dir(ro / "figures")
+    with pytest.raises(ValueError, match="not writable here"):
+        writable_dir(ro)
+    assert writable_path(tmp_path / "ok" / "e.json") == tmp_path / "ok" / "e.json"
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match="is a file, not a directory"):
+        writable_dir(tmp_path / "f" / "figures")
+
+
+def test_the_cli_words_a_system_error_in_one_line():
+    import click
+    from click.testing import CliRunner
+
+    from mtnet.cli import friendly_errors
+
+    @click.command()
+    @friendly_errors
+    def cmd():
+        raise OSError(30, "Read-only file system", "/mnt/ro/x.npz")
+
+    res = CliRunner().invoke(cmd)
+    assert res.exit_code == 1 and res.output.strip() == "Error: /mnt/ro/x.npz: Read-only file system"

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -29,6 +30,30 @@ def tiny_config(**over) -> TrainConfig:
     return cfg
 
 
+class Killed(Exception):
+    """Stands for a kill: raised in place of a training step."""
+
+
+def train_killed(data, run, cfg, after: int, **kw) -> None:
+    """Train ``cfg`` into ``run`` but die before step ``after + 1``, as a kill
+    would: a resumed run keeps its settings, so a run cannot be cut short by
+    training it for fewer steps."""
+    import mtnet.train as mt
+
+    real, calls = mt.optimiser_step, []
+
+    def step(*a, **k):
+        if len(calls) == after:
+            raise Killed
+        calls.append(1)
+        return real(*a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mt, "optimiser_step", step)
+        with pytest.raises(Killed):
+            train(data, run, cfg, progress=False, **kw)
+
+
 @pytest.fixture(scope="module")
 def tiny_run(small_dataset, tmp_path_factory):
     torch.set_num_threads(1)
@@ -54,27 +79,28 @@ def test_training_writes_a_complete_run(tiny_run):
 
 def test_resume_continues_from_the_last_checkpoint(small_dataset, tiny_run, tmp_path):
     run = tmp_path / "resumed"
-    train(small_dataset, run, tiny_config(steps=3), progress=False)
-    train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    train_killed(small_dataset, run, tiny_config(), after=3)
+    train(small_dataset, run, tiny_config(), resume=True, progress=False)
     rows = (run / "losses.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
     assert read_info(run)["step"] == 6
+    # and it is the run never interrupted, step for step
+    strip = lambda rows: [",".join(r.split(",")[:2] + r.split(",")[3:]) for r in rows]  # noqa: E731 (drop wall time)
+    assert strip(rows[1:]) == strip((tiny_run / "losses.csv").read_text().strip().splitlines()[1:])
 
 
 def test_resume_after_a_kill_logs_each_step_once(small_dataset, tmp_path):
     # a run killed between checkpoints has logged steps its checkpoint (step 3)
     # does not hold; the resumed run logs steps 4-6 again, once each
     run = tmp_path / "killed"
-    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    train_killed(small_dataset, run, tiny_config(), after=5)
     log = run / "losses.csv"
     before = log.read_text().strip().splitlines()
-    last = before[-1].split(",")
-    leftover = [",".join([str(s), last[1], str(float(last[2]) + s), *last[3:]]) for s in (4, 5)]
-    log.write_text("\n".join(before + leftover) + "\n")
-    train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    assert [int(r.split(",")[0]) for r in before[1:]] == [1, 2, 3, 4]  # 4 logged, 5 not yet
+    train(small_dataset, run, tiny_config(), resume=True, progress=False)
     rows = log.read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
-    assert rows[:4] == before  # the checkpointed steps are kept as they were
+    assert rows[:4] == before[:4]  # the checkpointed steps are kept as they were
     seconds = [float(r.split(",")[2]) for r in rows[1:]]
     assert seconds == sorted(seconds) and seconds[3] >= seconds[2]  # the clock goes on
 
@@ -101,30 +127,26 @@ def test_a_run_with_the_average_saves_it_and_trains_the_same_weights(small_datas
 
     # resuming restores the average: 3 steps then 3 more give the 6 steps' average
     resumed = tmp_path / "resumed"
-    train(small_dataset, resumed, tiny_config(steps=3, weight_average=0.9), progress=False)
-    train(small_dataset, resumed, tiny_config(steps=6, weight_average=0.9), resume=True, progress=False)
+    train_killed(small_dataset, resumed, tiny_config(weight_average=0.9), after=3)
+    train(small_dataset, resumed, tiny_config(weight_average=0.9), resume=True, progress=False)
     again = load_file(str(resumed / "model.safetensors"))
     assert all(torch.allclose(again[k].float(), averaged[k].float(), atol=1e-6) for k in averaged)
 
 
 def test_resuming_an_unaveraged_run_with_an_average_is_refused(small_dataset, tmp_path):
-    from mtnet.checkpoint import CheckpointError
-
     run = tmp_path / "plain"
     train(small_dataset, run, tiny_config(steps=3), progress=False)
-    with pytest.raises(CheckpointError, match="without a weight average"):
-        train(small_dataset, run, tiny_config(steps=6, weight_average=0.9), resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"keeps the settings.*weight_average: saved 0.0, given 0.9"):
+        train(small_dataset, run, tiny_config(steps=3, weight_average=0.9), resume=True, progress=False)
 
 
 def test_resuming_an_averaged_run_without_its_average_is_refused(small_dataset, tmp_path):
-    from mtnet.checkpoint import CheckpointError
-
     run = tmp_path / "averaged"
     train(small_dataset, run, tiny_config(steps=3, weight_average=0.9), progress=False)
     stored = (run / "model.safetensors", run / "raw" / "model.safetensors", run / "state.pt")
     saved = [p.read_bytes() for p in stored]
-    with pytest.raises(CheckpointError, match="saved with a weight average"):
-        train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    with pytest.raises(ValueError, match=r"keeps the settings.*weight_average: saved 0.9, given 0.0"):
+        train(small_dataset, run, tiny_config(steps=3), resume=True, progress=False)
     # refused before a step: the average, raw/ and the state are as they were
     assert saved == [p.read_bytes() for p in stored]
 
@@ -377,3 +399,185 @@ def test_a_finished_run_is_not_overwritten_without_resume_or_force(small_dataset
     rows = (run / "losses.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2] and read_info(run)["step"] == 2
     assert (run / "notes.txt").read_text() == "mine"
+
+
+# ------------------------------------------------------------------ resume keeps the run's settings and hand
+def test_resume_with_other_settings_is_refused_naming_the_keys(small_dataset, tmp_path):
+    run = tmp_path / "finished"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    saved = (run / "train_config.json").read_text(), (run / "checkpoint.json").read_text(), (run / "state.pt").read_bytes()
+    # a plain --resume passes the preset's steps; --ablate switches losses off mid-run
+    with pytest.raises(ValueError, match=r"keeps the settings.*steps: saved 3, given 6.*same --config.*--force or another --out"):
+        train(small_dataset, run, tiny_config(steps=6), resume=True, progress=False)
+    cfg = tiny_config(steps=3)
+    cfg.loss.ablate = "no_distribution"
+    with pytest.raises(ValueError, match=r"loss.ablate: saved 'none', given 'no_distribution'"):
+        train(small_dataset, run, cfg, resume=True, progress=False)
+    assert saved == ((run / "train_config.json").read_text(), (run / "checkpoint.json").read_text(), (run / "state.pt").read_bytes())
+    train(small_dataset, run, tiny_config(steps=3), resume=True, progress=False)  # the same settings: nothing left to do
+    assert read_info(run)["step"] == 3
+
+
+def test_resume_on_a_dataset_of_another_hand_is_refused(small_dataset, tmp_path):
+    run = tmp_path / "other_hand"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    info = json.loads((run / "checkpoint.json").read_text())
+    info["hand_identity"], info["hand"]["name"] = "0" * 16, "another"  # as if trained for another hand
+    (run / "checkpoint.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"trained for hand 'another' \(identity 0000000000000000\), but the dataset is of hand .* \(identity "):
+        train(small_dataset, run, tiny_config(steps=3), resume=True, progress=False)
+    assert json.loads((run / "checkpoint.json").read_text())["hand"]["name"] == "another"  # not relabelled
+
+
+# ------------------------------------------------------------------ state.pt is the unit of truth
+def test_a_stale_state_json_does_not_change_the_resume(small_dataset, tiny_run, tmp_path):
+    # killed between state.pt and state.json: state.pt (atomic, whole) holds step 3, state.json an older step
+    run = tmp_path / "stale"
+    train_killed(small_dataset, run, tiny_config(), after=3)
+    meta = json.loads((run / "state.json").read_text())
+    (run / "state.json").write_text(json.dumps({**meta, "step": 1}))
+    train(small_dataset, run, tiny_config(), resume=True, progress=False)
+    strip = lambda rows: [",".join(r.split(",")[:2] + r.split(",")[3:]) for r in rows]  # noqa: E731 (drop wall time)
+    assert strip((run / "losses.csv").read_text().splitlines()[1:]) == strip((tiny_run / "losses.csv").read_text().splitlines()[1:])
+
+
+def test_an_old_format_state_whose_step_disagrees_is_refused(small_dataset, tmp_path):
+    from mtnet.checkpoint import CheckpointError
+
+    run = tmp_path / "old"
+    train_killed(small_dataset, run, tiny_config(), after=3)
+    state = torch.load(run / "state.pt", weights_only=True)
+    del state["step"], state["ranks"]  # as saved before state.pt held them
+    torch.save(state, run / "state.pt")
+    meta = json.loads((run / "state.json").read_text())
+    (run / "state.json").write_text(json.dumps({**meta, "step": 1}))
+    with pytest.raises(CheckpointError, match=r"state.json: says step 1 but checkpoint.json says step 3.*--force"):
+        train(small_dataset, run, tiny_config(), resume=True, progress=False)
+    (run / "state.json").write_text("not json")
+    with pytest.raises(CheckpointError, match=r"state.json: not valid JSON.*--force to delete the run"):
+        train(small_dataset, run, tiny_config(), resume=True, progress=False)
+
+
+def test_a_truncated_state_pt_names_the_file(small_dataset, tmp_path):
+    from mtnet.checkpoint import CheckpointError
+
+    run = tmp_path / "truncated"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    data = (run / "state.pt").read_bytes()
+    (run / "state.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match=r"state.pt: unreadable resume state.*restore state.pt from a backup, or pass --force"):
+        train(small_dataset, run, tiny_config(steps=3), resume=True, progress=False)
+
+
+def test_resume_before_the_first_checkpoint_purges_tensorboard_from_step_1(small_dataset, tmp_path, monkeypatch):
+    import mtnet.train as mt
+
+    run = tmp_path / "early"
+    train_killed(small_dataset, run, tiny_config(), after=2)  # steps 1-2 logged, no checkpoint
+    assert not (run / "state.pt").exists()
+    purges, real = [], mt._tensorboard
+    monkeypatch.setattr(mt, "_tensorboard", lambda out, purge_step=None: purges.append(purge_step) or real(out, purge_step))
+    train(small_dataset, run, tiny_config(), resume=True, progress=False)
+    assert purges == [1]  # the killed run's events from step 1 on are hidden, not shown twice
+
+
+# ------------------------------------------------------------------ settings checked before anything is written
+@pytest.mark.parametrize("over, message", [
+    ({"steps": "ten"}, "steps must be an integer >= 1, not 'ten'"),
+    ({"steps": 3.5}, "steps must be an integer >= 1, not 3.5"),
+    ({"steps": 0}, "steps must be an integer >= 1, not 0"),
+    ({"steps": -2}, "steps must be an integer >= 1, not -2"),
+    ({"val_every": "x"}, "val_every must be an integer >= 0, not 'x'"),
+    ({"runs_per_batch": 0}, "runs_per_batch must be an integer >= 1, not 0"),
+    ({"checkpoint_every": 0}, "checkpoint_every must be an integer >= 1, not 0"),
+    ({"lr": "fast"}, "lr must be a number > 0, not 'fast'"),
+    ({"model": {"channels": 16}}, "model.channels must be a non-empty list of integers each >= 1, not 16"),
+    ({"seed": "abc"}, "seed must be an integer >= 0, not 'abc'"),
+    ({"threads": -1}, "threads must be null or an integer >= 1, not -1"),
+    ({"loss": {"hard_negative_weight": "x"}}, "loss.hard_negative_weight must be a number >= 0, not 'x'"),
+    ({"stepz": 10}, "unknown training setting 'stepz'"),
+    ({"model": {"chanels": [4, 8]}}, "unknown training setting 'model.chanels'"),
+])
+def test_wrong_settings_are_refused_before_the_run_directory_is_made(small_dataset, tmp_path, over, message):
+    from mtnet.train import ConfigError
+
+    base = tiny_config().to_dict()
+    for k, v in over.items():
+        base[k] = {**base[k], **v} if isinstance(v, dict) and k in base else v
+    run = tmp_path / "bad"
+    with pytest.raises(ConfigError, match=re.escape(message)) as err:
+        cfg = TrainConfig.from_dict(base)
+        train(small_dataset, run, cfg, progress=False)
+    assert isinstance(err.value, ValueError)
+    assert not run.exists()
+    # set on a config after it was made (as the CLI's --steps does), train() refuses it the same way
+    if set(over) <= {"steps", "seed", "lr", "threads", "runs_per_batch", "checkpoint_every", "val_every"}:
+        cfg = tiny_config()
+        for k, v in over.items():
+            setattr(cfg, k, v)
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            train(small_dataset, run, cfg, progress=False)
+        assert not run.exists()
+
+
+def test_every_setting_has_a_rule():
+    from dataclasses import fields
+
+    from mtnet.data.augment import AugmentConfig
+    from mtnet.losses import LossConfig
+    from mtnet.train import _RULES
+
+    for name, kind in (("train", TrainConfig), ("model", MTNetConfig), ("loss", LossConfig), ("augment", AugmentConfig)):
+        names = {f.name for f in fields(kind)} - ({"model", "loss", "augment"} if kind is TrainConfig else set())
+        assert names == set(_RULES[name]), name
+
+
+def test_cli_wrong_setting_is_one_line_and_writes_nothing(small_dataset, tmp_path):
+    config = tmp_path / "bad.json"
+    config.write_text(json.dumps({**TINY, "model": {"channels": 16}}))
+    run = tmp_path / "cli_bad"
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet")
+    assert res.returncode != 0 and "model.channels must be a non-empty list of integers" in res.stderr and "Traceback" not in res.stderr
+    assert not run.exists()
+
+
+KILL_SCRIPT = """
+import sys
+import mtnet.train as mt
+from mtnet.cli import main
+real, calls = mt.optimiser_step, []
+def step(*a, **k):
+    if len(calls) == int(sys.argv[1]):
+        raise SystemExit("killed")
+    calls.append(1)
+    return real(*a, **k)
+mt.optimiser_step = step
+main(sys.argv[2:])
+"""
+
+
+def test_torchrun_resumed_run_is_the_run_never_interrupted(small_dataset, tmp_path):
+    """Both ranks' samplers are saved and restored: 2 processes killed after
+    step 2 and resumed train the weights of 4 steps uninterrupted."""
+    from safetensors.torch import load_file
+
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "steps": 4, "checkpoint_every": 2, "val_every": 0}))
+    script = tmp_path / "killed_train.py"
+    script.write_text(KILL_SCRIPT)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def torchrun(*argv):
+        return subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *argv],
+                              capture_output=True, text=True, env=env, timeout=300)
+
+    args = lambda run: ["train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet"]  # noqa: E731
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    res = torchrun("-m", "mtnet", *args(whole))
+    assert res.returncode == 0, res.stderr[-3000:]
+    res = torchrun(str(script), "2", *args(resumed))
+    assert res.returncode != 0 and json.loads((resumed / "state.json").read_text())["processes"] == 2
+    res = torchrun("-m", "mtnet", *args(resumed), "--resume")
+    assert res.returncode == 0, res.stderr[-3000:]
+    a, b = load_file(str(whole / "model.safetensors")), load_file(str(resumed / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
