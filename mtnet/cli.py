@@ -186,13 +186,6 @@ def _train_config(preset_name: str, config_file: Path | None):
             cfg = TrainConfig.from_dict(merged)
         except TypeError as exc:
             raise ValueError(f"{config_file}: {exc}") from None
-        model = overrides.get("model", {})
-        blocks = cfg.model.blocks_per_stage
-        if "channels" in model and "blocks_per_stage" not in model and not isinstance(blocks, int) and len(blocks) != len(cfg.model.channels):
-            # the demo preset counts blocks per stage (three at stride 8): other stage counts need their own
-            raise ValueError(f"{config_file}: model.channels has {len(cfg.model.channels)} stages but the {preset_name} preset's "
-                             f"blocks_per_stage {list(blocks)} has {len(blocks)} counts; set model.blocks_per_stage too "
-                             "(one count per stage, or one count for every stage)")
     return cfg
 
 

@@ -94,8 +94,10 @@ class TrainConfig:
         if self.model.touch_map_stride == 4 and len(self.model.channels) < 3:
             raise ConfigError(f"model.touch_map_stride 4 needs at least 3 stages in model.channels, not {list(self.model.channels)}")
         if not isinstance(self.model.blocks_per_stage, int) and len(self.model.blocks_per_stage) != len(self.model.channels):
-            raise ConfigError(f"model.blocks_per_stage {list(self.model.blocks_per_stage)} needs one count per stage of model.channels "
-                              f"{list(self.model.channels)} (or one count for every stage)")
+            # e.g. a config that changes the demo preset's channels, whose blocks are counted per stage
+            raise ConfigError(f"model.blocks_per_stage {list(self.model.blocks_per_stage)} has {len(self.model.blocks_per_stage)} counts but "
+                              f"model.channels {list(self.model.channels)} has {len(self.model.channels)} stages; set model.blocks_per_stage "
+                              "too (one count per stage, or one count for every stage)")
         unknown = set(self.loss.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ConfigError(f"unknown loss weights: {', '.join(sorted(unknown))}")
