@@ -52,7 +52,8 @@ REQUEST_BODY = {
     summary="Predict the touch of one window of K frames",
     description=(
         "Send exactly K frames (the model's window, see `GET /v1/models`), oldest first, as multipart image files "
-        "(field `frames`, repeated) or as JSON with base64 images. The answer is for the last frame. Requests that "
+        "(field `frames`, repeated) or as JSON with base64 images. The K frames must be of one size, any size up to "
+        "`max_image_pixels` (each is resized to the model's input). The answer is for the last frame. Requests that "
         "arrive together run as one batch (dynamic batching, a bounded wait); `batch` says which."
     ),
     openapi_extra={"requestBody": REQUEST_BODY},
