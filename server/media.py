@@ -6,7 +6,6 @@ import base64
 import binascii
 import io
 import math
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -203,9 +202,10 @@ class Resampler:
 IMAGE_FORMATS = "PNG, JPEG, WebP, BMP, TIFF ..."
 
 
-# the caller judges an image's size (max_image_pixels), not Pillow's own warning; set once,
-# as warnings.catch_warnings() is not thread-safe and frames are decoded in a thread pool
-warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+# The server judges an image's size itself (max_image_pixels, below), from the header
+# alone; Pillow's own decompression-bomb check (a warning, then an error past twice its
+# limit) would only stand in the way of reading that header, so it is off in this process.
+Image.MAX_IMAGE_PIXELS = None
 
 
 def image_size(data: bytes) -> tuple[int, int] | None:
@@ -214,18 +214,8 @@ def image_size(data: bytes) -> tuple[int, int] | None:
     try:
         with Image.open(io.BytesIO(data)) as im:
             return im.size
-    except Image.DecompressionBombError as exc:  # over twice Pillow's own limit: its message holds the size
-        return _size_from_bomb_message(str(exc))
     except Exception:  # noqa: BLE001 - a crafted header makes Pillow's plugins raise anything (NotImplementedError, AttributeError, ...)
         return None
-
-
-def _size_from_bomb_message(message: str) -> tuple[int, int]:
-    import re
-
-    m = re.search(r"\((\d+) pixels\)", message)
-    n = int(m.group(1)) if m else 2**62
-    return n, 1
 
 
 def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
@@ -242,9 +232,8 @@ def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None
             raise MediaError(f"{what} does not decode as an image ({IMAGE_FORMATS})")
         w, h = size
         if w * h > max_pixels:
-            shown = f"{w}x{h} ({w * h / 1e6:.1f} megapixels)" if h > 1 else f"{w / 1e6:.0f} megapixels"
             raise MediaError(
-                f"{what} is {shown}; the most this server decodes is {max_pixels / 1e6:.1f} megapixels a frame "
+                f"{what} is {w}x{h} ({w * h / 1e6:.1f} megapixels); the most this server decodes is {max_pixels / 1e6:.1f} megapixels a frame "
                 "(setting max_image_pixels, MTNET_MAX_IMAGE_PIXELS); send smaller frames: the model resizes each to its own far smaller input", 413)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
