@@ -11,7 +11,7 @@ from benchmarks import DOC, write_doc
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="Mirror Touch benchmarks; results are printed and written to docs/benchmarks.md.")
     p.add_argument("which", nargs="?", default="all", choices=["generate", "render", "loader", "train", "model", "server", "viewer", "all"])
-    p.add_argument("--quick", action="store_true", help="generate: a tenth of the default episodes and sequences (200 + 10 instead of 2,000 + 100), and extrapolate the full time")
+    p.add_argument("--quick", action="store_true", help="generate: a tenth of the default episodes and sequences (200 + 10 instead of 2,000 + 100), and extrapolate the full time; server: a tiny model and a 20 s soak; viewer: fewer viewers and seconds")
     p.add_argument("--repeats", type=int, default=None, help="repeats per measurement (generate: 1 full / 3 quick; loader: 5; train: 15 steps)")
     p.add_argument("--workers", type=int, default=None, help="generate: worker processes (default: all cores)")
     p.add_argument("--keep", metavar="DIR", default=None, help="generate: keep the (last) generated dataset in DIR, e.g. for `loader --data DIR`")

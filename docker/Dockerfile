@@ -23,18 +23,18 @@ ENV PIP_NO_CACHE_DIR=1 \
 # The same path as in the final stage: the venv's scripts name their interpreter by path.
 RUN python3 -m venv /opt/venv
 
-# Where pip finds the CPU build of torch. PyPI's torch for Linux is the CUDA build
-# (several GB of NVIDIA libraries); PyTorch's CPU index has the "+cpu" build, which
-# pip then prefers for the pin torch==2.13.0 (a local version sorts higher).
-# Point it at a mirror of that index (or at any index holding the +cpu wheel)
-# where this default cannot be reached.
-ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
+# Where pip finds the CPU build of torch. The public index's torch for Linux is the
+# CUDA build (several GB of NVIDIA libraries); PyTorch's CPU wheel index has the
+# "+cpu" build, which pip then prefers for the pin torch==2.13.0 (a local version
+# sorts higher). Give that index, a mirror of it, or any index holding the +cpu
+# wheel; unset, pip's default index must serve the CPU build itself.
+ARG TORCH_INDEX_URL
 # Optional: the index for everything else (a company mirror, say); unset, pip's default.
 ARG PIP_INDEX_URL
 
 # torch first, in its own layer: the largest download, and the one that changes least.
 # The build stops here rather than ship a CUDA build by mistake.
-RUN pip install --extra-index-url "$TORCH_INDEX_URL" torch==2.13.0 \
+RUN PIP_EXTRA_INDEX_URL="$TORCH_INDEX_URL" pip install torch==2.13.0 \
  && python -c "import sys, torch; sys.exit(f'got a CUDA build of torch ({torch.__version__}): give --build-arg TORCH_INDEX_URL=<a CPU index>' if torch.version.cuda else 0)"
 
 # The other dependencies: reinstalled only when their list changes.

@@ -74,11 +74,12 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
 
     With ``hand`` given, a checkpoint made for another hand is refused.
     """
-    from safetensors import SafetensorError
+    from safetensors import SafetensorError, safe_open
     from safetensors.torch import load_file
 
     from mtnet.hand.description import HandDescription
-    from mtnet.models.mtnet import MTNet, MTNetConfig
+    from mtnet.models.mtnet import MTNet
+    from mtnet.train import ConfigError, model_config_from_dict
 
     path = Path(path)
     if not path.exists():
@@ -90,24 +91,42 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     info = read_info(run)
     try:
         ckpt_hand = HandDescription.from_dict(info["hand"], source=str(run / INFO))
-        config = MTNetConfig.from_dict(info["model_config"])
-        info["hand_identity"]
+        config = model_config_from_dict(info["model_config"])
+        stored = info["hand_identity"]
+    except ConfigError as exc:
+        raise CheckpointError(f"{run / INFO}: malformed model settings ({exc})") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{run / INFO}: malformed checkpoint description ({type(exc).__name__}: {exc})") from None
-    if hand is not None and hand.identity() != info["hand_identity"]:
+    if ckpt_hand.identity() != stored:  # the hand was edited after training, or the identity
+        raise CheckpointError(f"{run / INFO}: its hand description has identity {ckpt_hand.identity()}, but the checkpoint says it was "
+                              f"trained for {stored}: the file was edited; restore it from the run that trained the weights")
+    if hand is not None and hand.identity() != stored:
+        same_name = " (another hand of the same name: its taxels, sensors or geometry differ)" if hand.name == ckpt_hand.name else ""
         raise CheckpointError(
-            f"{run}: this checkpoint was trained for hand {info['hand']['name']!r} "
-            f"({ckpt_hand.n_taxels} taxels, identity {info['hand_identity']}), not for hand {hand.name!r} "
-            f"({hand.n_taxels} taxels, identity {hand.identity()}); train one for this hand"
+            f"{run}: this checkpoint was trained for hand {ckpt_hand.name!r} "
+            f"({ckpt_hand.n_taxels} taxels, identity {stored}), not for hand {hand.name!r} "
+            f"({hand.n_taxels} taxels, identity {hand.identity()}){same_name}; train one for this hand"
         )
     weights = run / WEIGHTS
     try:
+        with safe_open(str(weights), framework="pt") as fh:
+            weights_hand = (fh.metadata() or {}).get("hand_identity")
         state = load_file(str(weights), device=map_location)
     except FileNotFoundError:
         raise CheckpointError(f"{weights}: not found") from None
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{weights}: not a readable safetensors file (truncated or another format: {exc})") from None
-    model = MTNet(ckpt_hand, config)
+    if weights_hand is not None and weights_hand != stored:  # weights copied in from another run
+        raise CheckpointError(f"{weights}: these weights were saved for hand identity {weights_hand}, but {INFO} beside them describes "
+                              f"{stored}: the two files come from different runs; keep a run directory's files together")
+    broken = [name for name, t in state.items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if broken:
+        raise CheckpointError(f"{weights}: {len(broken)} weight tensor(s) hold NaN or infinite values ({broken[0]}"
+                              f"{', ...' if len(broken) > 1 else ''}): the run diverged or the file is damaged; use an earlier checkpoint")
+    try:
+        model = MTNet(ckpt_hand, config)
+    except (TypeError, ValueError, IndexError, RuntimeError) as exc:
+        raise CheckpointError(f"{run / INFO}: its model settings do not make a model ({type(exc).__name__}: {exc})") from None
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:

@@ -304,12 +304,22 @@ def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variant
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Output .npz (or .json).")
 @friendly_errors
 def predict_cmd(video, checkpoint, out):
-    """Per-frame forces, contact states and per-finger maxima of a video."""
+    """Per-frame forces, contact states and per-finger maxima of a video.
+
+    The video is resampled to the training data's 30 Hz (nearest frame in
+    time), one output row per 30 Hz frame; the first K-1 rows have no window
+    (NaN, or null in .json). The .npz holds forces (T, N, 3) N, contact_prob
+    (T, S), contact (T, S), finger_max (T, F) N, predicted (T,), timestamps
+    (T,) s, source_frame (T,) and meta (JSON); the .json the same but the
+    forces. docs/model.md, "Predicting a video file", has the details.
+    """
     from mtnet.predict import Predictor, check_output_path, predict_video_file
 
     check_output_path(out)  # before the model loads and the video decodes
     result = predict_video_file(Predictor(checkpoint), video, out)
-    click.echo(f"{result['frames']} frames ({result['predicted']} predicted) -> {out}")
+    r = result["resampled"]
+    rate = f", resampled from {r['source_frames']} at {r['from_fps']:g} fps to 30 Hz" if r else ""
+    click.echo(f"{result['frames']} frames{rate} ({result['predicted']} predicted) -> {out}")
 
 
 def _preflight(preflight, settings) -> None:
@@ -321,6 +331,30 @@ def _preflight(preflight, settings) -> None:
         preflight(settings)
     except DataDirInUse as exc:
         raise click.ClickException(str(exc)) from None
+    _check_port(settings.host, settings.port)
+
+
+def _check_port(host: str, port: int) -> None:
+    """Refuse a port another process listens on, before the URLs are printed
+    (they would lead to that process) and in one line, not uvicorn's errno.
+    Bound as uvicorn binds it (SO_REUSEADDR), then let go at once."""
+    import errno
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise click.ClickException(f"--host {host}: not an address of this machine ({exc.strerror})") from None
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(address)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise click.ClickException(f"port {port} on {host} is in use (another mtnet server or demo?): stop it, or choose "
+                                           f"another with --port N (for make demo: MTNET_PORT=N make demo)") from None
+            raise click.ClickException(f"cannot listen on {host}:{port} ({exc.strerror})") from None
 
 
 @main.command("serve")

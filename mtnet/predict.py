@@ -51,7 +51,14 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
     """
     import cv2
 
-    a = np.asarray(frames)
+    if isinstance(frames, torch.Tensor):
+        frames = frames.detach().cpu().numpy()
+    try:
+        a = np.asarray(frames)
+    except ValueError:  # a list of frames of different sizes
+        raise PredictionInputError("the frames differ in shape; every frame of a window or video must have the same size") from None
+    if a.dtype == object:
+        raise PredictionInputError("the frames differ in shape; every frame of a window or video must have the same size")
     given = a.shape
     if a.ndim == 3:
         a = a[None]
@@ -59,6 +66,8 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
         raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3), colour last; got {given}")
     if a.shape[0] == 0:
         raise PredictionInputError("no frames given")
+    if a.shape[1] == 0 or a.shape[2] == 0:
+        raise PredictionInputError(f"frames of {a.shape[2]} x {a.shape[1]} pixels hold no image")
     if a.dtype != np.uint8:
         if not np.issubdtype(a.dtype, np.floating):
             raise PredictionInputError(f"frames must be uint8 or float in [0, 1]; got dtype {a.dtype}")
@@ -78,7 +87,9 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
 
 @dataclass
 class Prediction:
-    """Forces (T, N, 3) newtons in each taxel's frame, contact probabilities (T, S)."""
+    """Forces (T, N, 3) newtons in each taxel's frame (normal, shear-u,
+    shear-v), contact probabilities (T, S); a streamed frame's are one
+    frame's, (N, 3) and (S,)."""
 
     forces: np.ndarray
     contact_prob: np.ndarray
@@ -164,18 +175,26 @@ class FrameFeatureCache:
 class Predictor:
     """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model).
 
-    ``feature_cache``: how many distinct frames' features to keep for
-    :meth:`predict_window` and :meth:`predict_windows` (0: none), see
-    :class:`FrameFeatureCache`."""
+    ``hand``: the hand the caller means to drive; a checkpoint trained for
+    another one is refused (:func:`mtnet.checkpoint.load_checkpoint`).
+    ``threads``: PyTorch's intra-op thread count, set for the whole process
+    (``torch.set_num_threads``; it stays so for every later predictor), or
+    None to leave it as it is. ``feature_cache``: how many distinct frames'
+    features to keep for :meth:`predict_window` and :meth:`predict_windows`
+    (0: none), see :class:`FrameFeatureCache`."""
 
     def __init__(self, checkpoint: str | Path | None = None, hand=None, threads: int | None = None, fast: bool = False,
                  feature_cache: int = 0):  # fmt: skip
         from mtnet.checkpoint import load_checkpoint
 
+        if threads is not None:
+            if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+                raise ValueError(f"threads must be a whole number >= 1 (or None to leave PyTorch's setting), not {threads!r}")
         if checkpoint is None:
             checkpoint = demo_checkpoint()
-        if threads:
+        if threads is not None:
             torch.set_num_threads(threads)
+        self.checkpoint = Path(checkpoint)
         self.model, self.info = load_checkpoint(checkpoint, hand=hand)
         cfg = self.model.config
         self.k, self.height, self.width = cfg.k, cfg.image_height, cfg.image_width
@@ -219,7 +238,7 @@ class Predictor:
     def from_features(self, feats: torch.Tensor) -> Prediction:
         """(T, C) features of consecutive frames -> predictions for frames K-1 .. T-1."""
         out = self.model.forward_features(self.window_latents(feats))
-        return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
+        return _finite(Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy()))
 
     def predict_window(self, frames, bgr: bool = False) -> Prediction:
         """Exactly K frames -> the prediction for the last one (T = 1)."""
@@ -235,12 +254,14 @@ class Predictor:
         in eval mode a window's prediction does not depend on its batch."""
         if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
             raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
+        if windows.dtype != torch.uint8:  # what preprocess makes; a float window of 0-255 would saturate silently
+            raise PredictionInputError(f"windows must be uint8, as preprocess makes them; got {windows.dtype}")
         b = windows.shape[0]
         # a lone window (b = 1) is K frames, and a window after its predecessor
         # one new frame: live_features compiles those; other counts run eagerly
         feats = self.window_features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)
         out = self.model.forward_features(self.model.fuse(feats))
-        return Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy())
+        return _finite(Prediction(out.forces_visual.numpy(), torch.sigmoid(out.contact_visual).numpy()))
 
     def predict_video(self, frames, bgr: bool = False) -> Prediction:
         """T >= K consecutive frames -> predictions for frames K-1 .. T-1."""
@@ -249,6 +270,15 @@ class Predictor:
 
     def stream(self) -> "StreamingPredictor":
         return StreamingPredictor(self)
+
+
+def _finite(pred: Prediction) -> Prediction:
+    """``pred``, refused if any value is NaN or infinite: the inputs are
+    checked and the weights were at load, so that would be a broken model,
+    and a NaN force reads as "no contact" to anything that thresholds it."""
+    if not (np.isfinite(pred.forces).all() and np.isfinite(pred.contact_prob).all()):
+        raise RuntimeError("the model predicted NaN or infinite values from finite frames; the checkpoint is broken")
+    return pred
 
 
 class StreamingPredictor:
@@ -342,36 +372,56 @@ def check_output_path(out: str | Path) -> Path:
 def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path) -> dict:
     """Decode ``video``, predict every frame, write ``out`` (.npz or .json).
 
-    Written arrays (T = the video's frames; the first K-1 frames have no
-    window and hold NaN): ``forces`` (T, N, 3) newtons, ``contact_prob``
-    (T, S), ``contact`` (T, S) bool (largest predicted taxel force above
-    0.05 N, as the metrics define it), ``finger_max`` (T, F) newtons,
-    ``timestamps`` (T,) seconds, and ``meta`` (JSON: fps, names, checkpoint).
+    The frames are resized to the model's size as they are decoded (memory
+    stays a few hundred kB a second of video, whatever its resolution) and
+    resampled to the training data's 30 Hz, nearest frame in time, as the
+    server's video jobs are: the K-frame window spans a fixed time. Written
+    arrays, one row per 30 Hz frame (T); the first K-1 have no window:
+    ``forces`` (T, N, 3) newtons (NaN there), ``contact_prob`` (T, S) (NaN),
+    ``contact`` (T, S) bool (largest predicted taxel force above 0.05 N, as
+    the metrics define it; False there), ``finger_max`` (T, F) newtons
+    (NaN), ``predicted`` (T,) bool (whether the row has a window),
+    ``timestamps`` (T,) seconds, ``source_frame`` (T,) the video frame each
+    row is, and ``meta`` (JSON: fps, names, the checkpoint). The .json holds
+    ``meta`` and, per row, ``timestamps``, ``source_frame``, ``finger_max``,
+    ``contact`` and ``contact_prob``, with null where a row has no window.
+    docs/model.md ("Predicting a video file") has the same list.
     """
     import json
 
+    from mtnet.data.importer import DATASET_FPS
     from mtnet.io import atomic_path, atomic_write_text
     from mtnet.metrics import DEFAULT_THRESHOLD, sensor_max
-    from mtnet.video import decode_video
+    from mtnet.video import decode_video, resample_indices
 
     out = check_output_path(out)
-    decoded = decode_video(video)
-    frames = decoded["frames"]
+    decoded = decode_video(video, target_size=lambda w, h: (predictor.width, predictor.height))
+    source = resample_indices(decoded["times"], DATASET_FPS)
+    n_source = len(decoded["frames"])
+    if source is None:  # already 30 Hz
+        source = np.arange(n_source)
+        times = decoded["times"]
+        resampled = None
+    else:
+        times = np.arange(len(source)) / DATASET_FPS
+        resampled = {"from_fps": decoded["fps"], "to_fps": float(DATASET_FPS), "source_frames": n_source, "frames": len(source)}
+    frames = decoded["frames"][source]
     if len(frames) < predictor.k:
-        image = " (an image? this takes a video; send single frames to Predictor.predict_window)" if len(frames) == 1 else ""
-        raise PredictionInputError(f"{video}: {len(frames)} frame{'s' if len(frames) != 1 else ''}, and a prediction needs "
+        image = " (an image? this takes a video; send single frames to Predictor.predict_window)" if n_source == 1 else ""
+        at = f" at {DATASET_FPS} Hz" if resampled else ""
+        raise PredictionInputError(f"{video}: {len(frames)} frame{'s' if len(frames) != 1 else ''}{at}, and a prediction needs "
                                    f"at least {predictor.k} frames (one window){image}")
     pred = predictor.predict_video(frames)
     hand, k = predictor.hand, predictor.k
     t = len(frames)
+    predicted = np.arange(t) >= k - 1
     forces = np.full((t, hand.n_taxels, 3), np.nan, dtype=np.float32)
     forces[k - 1 :] = pred.forces
     prob = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
     prob[k - 1 :] = pred.contact_prob
-    mag = np.linalg.norm(forces, axis=-1)
     sensor_peak = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
-    sensor_peak[k - 1 :] = sensor_max(mag[k - 1 :], hand.taxel_sensor, hand.n_sensors)
-    contact = np.nan_to_num(sensor_peak, nan=0.0) > DEFAULT_THRESHOLD
+    sensor_peak[k - 1 :] = sensor_max(np.linalg.norm(pred.forces, axis=-1), hand.taxel_sensor, hand.n_sensors)
+    contact = predicted[:, None] & (np.nan_to_num(sensor_peak, nan=0.0) > DEFAULT_THRESHOLD)
     finger_of = hand.sensor_finger_index()
     finger_max = np.full((t, hand.n_fingers), np.nan, dtype=np.float32)
     for f in range(hand.n_fingers):  # a finger without sensors feels nothing
@@ -379,20 +429,29 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
         finger_max[k - 1 :, f] = sensor_peak[k - 1 :, on].max(axis=1) if on.any() else 0.0
     meta = {
         "video": str(video),
-        "fps": decoded["fps"],
+        "fps": float(DATASET_FPS),
+        "resampled": resampled,
         "frames": t,
         "first_predicted_frame": k - 1,
         "fingers": hand.fingers,
         "sensors": hand.sensor_names,
         "hand_identity": hand.identity(),
+        "checkpoint": str(predictor.checkpoint),
+        "checkpoint_step": predictor.info.get("step"),
         "checkpoint_saved": predictor.info.get("saved"),
+        "contact_threshold_n": DEFAULT_THRESHOLD,
         "units": "newtons, per taxel (normal, shear-u, shear-v)",
     }
     if out.suffix.lower() == ".json":
-        payload = {"meta": meta, "finger_max": np.where(np.isnan(finger_max), None, finger_max).tolist(), "contact": contact.tolist(), "contact_prob": np.where(np.isnan(prob), None, prob).tolist()}
+        def rows(a):  # null where a row has no window
+            return [r.tolist() if ok else None for r, ok in zip(a, predicted)]
+
+        payload = {"meta": meta, "timestamps": np.round(times, 6).tolist(), "source_frame": source.tolist(),
+                   "finger_max": rows(finger_max), "contact": rows(contact), "contact_prob": rows(prob)}
         atomic_write_text(out, json.dumps(payload))
     else:
         with atomic_path(out) as tmp:
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, forces=forces, contact_prob=prob, contact=contact, finger_max=finger_max, timestamps=decoded["times"], meta=np.array(json.dumps(meta)))
-    return {"frames": t, "predicted": len(pred.forces), "path": str(out)}
+                np.savez_compressed(fh, forces=forces, contact_prob=prob, contact=contact, finger_max=finger_max, predicted=predicted,
+                                    timestamps=np.asarray(times, np.float64), source_frame=source.astype(np.int64), meta=np.array(json.dumps(meta)))
+    return {"frames": t, "predicted": len(pred.forces), "source_frames": n_source, "resampled": resampled, "path": str(out)}

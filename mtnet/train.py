@@ -88,20 +88,35 @@ class TrainConfig:
         wrong one would otherwise fail steps later (or never: steps 0) with a
         traceback, leaving a half-made run directory. Raises :class:`ConfigError`."""
         _check_fields(asdict(self), _RULES["train"])
-        for name in ("model", "loss", "augment"):
-            part = getattr(self, name)
-            _check_fields(asdict(part), _RULES[name], f"{name}.")
-        if self.model.touch_map_stride == 4 and len(self.model.channels) < 3:
-            raise ConfigError(f"model.touch_map_stride 4 needs at least 3 stages in model.channels, not {list(self.model.channels)}")
-        if not isinstance(self.model.blocks_per_stage, int) and len(self.model.blocks_per_stage) != len(self.model.channels):
-            # e.g. a config that changes the demo preset's channels, whose blocks are counted per stage
-            raise ConfigError(f"model.blocks_per_stage {list(self.model.blocks_per_stage)} has {len(self.model.blocks_per_stage)} counts but "
-                              f"model.channels {list(self.model.channels)} has {len(self.model.channels)} stages; set model.blocks_per_stage "
-                              "too (one count per stage, or one count for every stage)")
+        for name in ("loss", "augment"):
+            _check_fields(asdict(getattr(self, name)), _RULES[name], f"{name}.")
+        check_model_config(self.model)
         unknown = set(self.loss.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ConfigError(f"unknown loss weights: {', '.join(sorted(unknown))}")
         return self
+
+
+def check_model_config(model: MTNetConfig) -> MTNetConfig:
+    """Check the type and range of every model setting (a training config's,
+    or a checkpoint's as it loads); raises :class:`ConfigError`."""
+    _check_fields(asdict(model), _RULES["model"], "model.")
+    if model.touch_map_stride == 4 and len(model.channels) < 3:
+        raise ConfigError(f"model.touch_map_stride 4 needs at least 3 stages in model.channels, not {list(model.channels)}")
+    if not isinstance(model.blocks_per_stage, int) and len(model.blocks_per_stage) != len(model.channels):
+        # e.g. a config that changes the demo preset's channels, whose blocks are counted per stage
+        raise ConfigError(f"model.blocks_per_stage {list(model.blocks_per_stage)} has {len(model.blocks_per_stage)} counts but "
+                          f"model.channels {list(model.channels)} has {len(model.channels)} stages; set model.blocks_per_stage "
+                          "too (one count per stage, or one count for every stage)")
+    return model
+
+
+def model_config_from_dict(d) -> MTNetConfig:
+    """A model config from its JSON form, every key known and every value checked."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"the model settings must be an object, not {type(d).__name__}")
+    _refuse_unknown(d, MTNetConfig, "model.")
+    return check_model_config(MTNetConfig.from_dict(d))
 
 
 class ConfigError(ValueError, TypeError):

@@ -24,6 +24,33 @@ def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
+def declared_duration(container, stream) -> float | None:
+    """The video stream's length in seconds as the file's header gives it:
+    the stream's own duration, else the container's when the video is its
+    only stream (with audio beside it, the container's is the longer of the
+    two); None when the header gives none (a live recording's WebM)."""
+    if stream.duration is not None and stream.time_base:
+        return float(stream.duration * stream.time_base)
+    if container.duration and len(container.streams) == 1:
+        return container.duration / 1e6
+    return None
+
+
+def truncation(n: int, declared: int, span: float | None, fps: float | None, duration: float | None) -> str | None:
+    """Why ``n`` decoded frames, ``span`` seconds from the first time stamp
+    to the last, fall short of what the header declares (a frame count, as
+    MP4 gives, or a duration, as Matroska and WebM give), or None. Files cut
+    short (an interrupted copy or download) decode without an error up to
+    where they end."""
+    if declared and n < declared:
+        return f"only {n} of the {declared} frames its header declares decode"
+    if duration and fps and span is not None:
+        covered = span + 1.0 / fps
+        if covered < 0.9 * duration - 0.1:  # slack for rounding in the header and a last frame's length
+            return f"its frames cover {covered:.2f} s of the {duration:.2f} s its header declares"
+    return None
+
+
 def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, int]] | None = None) -> dict:
     """Decode every frame of ``path`` with PyAV -> dict with ``frames`` (T, H, W, 3)
     RGB uint8, ``times`` (s, from 0), ``fps``, ``native`` and ``size`` (w, h).
@@ -55,6 +82,7 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         declared = int(stream.frames or 0)
+        duration = declared_duration(container, stream)
         rate = stream.average_rate or stream.guessed_rate
         try:
             for frame in container.decode(stream):
@@ -76,15 +104,16 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
             ) from None
     if not frames:
         raise VideoError(f"{path}: the video has no frames")
-    if declared and len(frames) < declared:
-        raise VideoError(f"{path}: only {len(frames)} of the {declared} frames its header declares decode; the video is truncated")
     fps = float(Fraction(rate)) if rate else None
+    known = [t for t in times if t is not None]
     if fps is None or not math.isfinite(fps) or fps <= 0:
-        known = [t for t in times if t is not None]
         if len(known) >= 2 and known[-1] > known[0]:
             fps = (len(known) - 1) / (known[-1] - known[0])
         else:
             raise VideoError(f"{path}: the video's frame rate is unknown; convert it to a constant-rate video")
+    short = truncation(len(frames), declared, known[-1] - known[0] if known else None, fps, duration)
+    if short:
+        raise VideoError(f"{path}: {short}; the video is truncated")
     if any(t is None for t in times):
         t = np.arange(len(frames)) / fps
     else:

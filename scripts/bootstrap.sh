@@ -5,6 +5,10 @@
 #       and g++ for fast inference (torch.compile generates C++; Predictor(fast=True) and its tests),
 #   (b) a virtual environment in .venv,
 #   (c) the pinned CPU torch, then the project in editable mode with its dev extra.
+#       torch==2.13.0 is the CPU build where the package index serves that build (as
+#       this project's machines do); elsewhere set TORCH_INDEX_URL to an index that
+#       holds torch-2.13.0+cpu (PyTorch's CPU wheel index, or a mirror of it), which
+#       pip then prefers. A CUDA build, if one is installed anyway, is warned of.
 # Step (c) is skipped while .venv/.bootstrap-stamp matches pyproject.toml's sha256,
 # so a repeated run takes about a second.
 set -euo pipefail
@@ -16,7 +20,7 @@ PYTHON="${PYTHON:-python3}"
 VENV="$ROOT/.venv"
 STAMP="$VENV/.bootstrap-stamp"
 TORCH_REQ="torch==2.13.0"   # keep in step with pyproject.toml
-APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium g++)
+APT_PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium g++ python3-venv)
 
 log() { printf '[bootstrap] %s\n' "$*"; }
 
@@ -56,6 +60,11 @@ else
 fi
 
 # ---- (b) virtual environment -----------------------------------------------
+# A venv made without Debian's python3-venv has no pip: made again, not left broken.
+if [[ -x "$VENV/bin/python" ]] && ! "$VENV/bin/python" -m pip --version >/dev/null 2>&1; then
+    log "$VENV has no working pip (made before python3-venv was installed?): making it again"
+    rm -rf "$VENV"
+fi
 if [[ ! -x "$VENV/bin/python" ]]; then
     log "creating $VENV"
     "$PYTHON" -m venv "$VENV"
@@ -69,7 +78,11 @@ if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
 fi
 rm -f "$STAMP"
 log "installing $TORCH_REQ (CPU build)"
-pip_q install "$TORCH_REQ"
+pip_q install ${TORCH_INDEX_URL:+--extra-index-url "$TORCH_INDEX_URL"} "$TORCH_REQ"
+if "$VENV/bin/python" -c 'import sys, torch; sys.exit(0 if torch.version.cuda else 1)'; then
+    log "WARNING: pip installed a CUDA build of torch (several GB of NVIDIA libraries; it runs, on the CPU)." >&2
+    log "For the CPU build set TORCH_INDEX_URL to an index holding torch-2.13.0+cpu and run: make distclean bootstrap" >&2
+fi
 log "installing the project: pip install -e '.[dev]'"
 pip_q install -e '.[dev]'
 printf '%s\n' "$want" > "$STAMP"

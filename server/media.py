@@ -70,6 +70,8 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     stopping as soon as a limit is passed. -> fps, frames, width, height, duration_s."""
     import av
 
+    from mtnet.video import declared_duration, truncation
+
     path = Path(path)
     if path.stat().st_size == 0:
         raise MediaError("the upload is empty, not a video")
@@ -92,6 +94,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
         rate = stream.average_rate or stream.guessed_rate
         fps = float(rate) if rate else None
         declared = int(stream.frames or 0)
+        declared_duration_s = declared_duration(container, stream)
         duration = None
         if stream.duration is not None and stream.time_base:
             duration = float(stream.duration * stream.time_base)
@@ -125,13 +128,14 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
             raise MediaError(f"decoding failed at frame {n} ({type(exc).__name__}); the video is truncated or corrupt") from None
     if n == 0:
         raise MediaError("the video has no frames")
-    if declared and n < declared:
-        raise MediaError(f"only {n} of the {declared} frames its header declares decode; the video is truncated")
     if not fps or not math.isfinite(fps) or fps <= 0:
         if first_t is not None and last_t is not None and last_t > first_t:
             fps = (n - 1) / (last_t - first_t)
         else:
             raise MediaError("the video's frame rate is unknown; convert it to a constant-rate video")
+    short = truncation(n, declared, last_t - first_t if first_t is not None else None, fps, declared_duration_s)
+    if short:
+        raise MediaError(f"{short}; the video is truncated")
     at_30 = math.floor((n - 1) / fps * 30 + 1e-6) + 1  # frames after resampling to 30 Hz
     if at_30 < min_frames:
         raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")

@@ -265,3 +265,74 @@ def test_checkpoint_json_without_hand_is_a_checkpoint_error(copy_of):
     (copy_of / INFO).write_text(json.dumps(info))
     with pytest.raises(CheckpointError):
         load_checkpoint(copy_of)
+
+
+@pytest.mark.parametrize("key, value, says", [
+    ("channels", "abc", "model.channels must be a non-empty list of integers"),
+    ("channels", [], "model.channels must be a non-empty list"),
+    ("latent_dim", None, "model.latent_dim must be an integer"),
+    ("k", 5.0, "model.k must be an integer"),
+    ("image_height", 0, "model.image_height must be an integer >= 8"),
+    ("force_scale", -0.5, "model.force_scale must be a number > 0"),  # would flip every force's sign
+])
+def test_a_damaged_model_config_is_named_not_a_traceback_or_a_wrong_prediction(copy_of, key, value, says):
+    info = json.loads((copy_of / INFO).read_text())
+    info["model_config"][key] = value
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="malformed model settings") as err:
+        load_checkpoint(copy_of)
+    assert says in str(err.value)
+
+
+def test_a_nan_force_scale_is_refused(copy_of):
+    text = (copy_of / INFO).read_text()
+    info = json.loads(text)
+    info["model_config"]["force_scale"] = float("nan")
+    (copy_of / INFO).write_text(json.dumps(info))  # Python writes NaN, as a hand-edit might
+    with pytest.raises(CheckpointError, match="force_scale"):
+        load_checkpoint(copy_of)
+
+
+def test_weights_holding_nan_are_refused(copy_of):
+    """A diverged run saves NaN weights; predicting from them gives NaN
+    forces, which a threshold reads as "no contact"."""
+    from safetensors.torch import load_file, save_file
+
+    state = load_file(str(copy_of / WEIGHTS))
+    name = sorted(k for k, v in state.items() if v.is_floating_point())[3]
+    state[name][..., 0] = float("nan")
+    save_file(state, str(copy_of / WEIGHTS), metadata={"format": "mtnet-checkpoint", "hand_identity": json.loads((copy_of / INFO).read_text())["hand_identity"]})
+    with pytest.raises(CheckpointError, match="NaN or infinite") as err:
+        load_checkpoint(copy_of)
+    assert name in str(err.value)
+
+
+def test_an_edited_hand_description_is_refused(copy_of, robot_hand):
+    """The hand is checked by its stored identity, so the description beside
+    it must be the one that identity is of (here every taxel moved 1 cm)."""
+    info = json.loads((copy_of / INFO).read_text())
+    info["hand"]["taxels"]["pos"] = [[x + 0.01, y, z] for x, y, z in info["hand"]["taxels"]["pos"]]
+    (copy_of / INFO).write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match="the file was edited"):
+        load_checkpoint(copy_of, hand=robot_hand)
+    with pytest.raises(CheckpointError, match="the file was edited"):
+        load_checkpoint(copy_of)
+
+
+def test_weights_of_a_run_for_another_hand_are_refused(copy_of, robot_hand, tmp_path):
+    other = two_sensor_hand(robot_hand)
+    torch.manual_seed(1)
+    save_checkpoint(tmp_path / "other", MTNet(other, tiny_config()), other, {})
+    (copy_of / WEIGHTS).write_bytes((tmp_path / "other" / WEIGHTS).read_bytes())
+    with pytest.raises(CheckpointError, match="come from different runs"):
+        load_checkpoint(copy_of)
+
+
+def test_another_hand_of_the_same_name_says_so(saved, robot_hand):
+    _, run = saved
+    d = robot_hand.to_dict()
+    d["taxels"]["pos"] = [[x, y, z + 0.001] for x, y, z in d["taxels"]["pos"]]
+    moved = HandDescription.from_dict(d)
+    assert moved.name == robot_hand.name and moved.identity() != robot_hand.identity()
+    with pytest.raises(CheckpointError, match="another hand of the same name"):
+        load_checkpoint(run, hand=moved)

@@ -18,7 +18,7 @@ from helpers import H, K, W, tiny_config  # noqa: E402
 from helpers import write_mp4 as _mp4  # noqa: E402
 
 
-def _write_mp4_(path, frames, fps=10):
+def _write_mp4_(path, frames, fps=30):
     return _mp4(path, frames, fps)
 
 
@@ -347,19 +347,22 @@ def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
     video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
     out = tmp_path / "pred.npz"
     summary = predict_video_file(predictor, video, out)
-    assert summary == {"frames": t, "predicted": t - K + 1, "path": str(out)}
+    assert summary == {"frames": t, "predicted": t - K + 1, "source_frames": t, "resampled": None, "path": str(out)}
     n, s, nf = robot_hand.n_taxels, robot_hand.n_sensors, robot_hand.n_fingers
     with np.load(out, allow_pickle=False) as z:
         forces, prob, contact = z["forces"], z["contact_prob"], z["contact"]
         finger_max, times, meta = z["finger_max"], z["timestamps"], json.loads(str(z["meta"]))
+        predicted, source = z["predicted"], z["source_frame"]
     assert forces.shape == (t, n, 3) and forces.dtype == np.float32
     assert np.isnan(forces[: K - 1]).all() and np.isfinite(forces[K - 1 :]).all()
     assert prob.shape == (t, s) and np.isnan(prob[: K - 1]).all()
     assert contact.shape == (t, s) and contact.dtype == bool and not contact[: K - 1].any()
     assert finger_max.shape == (t, nf)
     assert np.isnan(finger_max[: K - 1]).all() and np.isfinite(finger_max[K - 1 :]).all()
-    assert times.shape == (t,) and np.allclose(times, np.arange(t) / 10.0, atol=1e-6)
-    assert meta["frames"] == t and meta["first_predicted_frame"] == K - 1 and meta["fps"] == pytest.approx(10.0)
+    assert times.shape == (t,) and np.allclose(times, np.arange(t) / 30.0, atol=1e-6)
+    assert np.array_equal(source, np.arange(t)) and np.array_equal(predicted, np.arange(t) >= K - 1)
+    assert meta["frames"] == t and meta["first_predicted_frame"] == K - 1 and meta["fps"] == pytest.approx(30.0)
+    assert meta["resampled"] is None and meta["checkpoint"] == str(predictor.checkpoint)
     assert meta["fingers"] == robot_hand.fingers and meta["hand_identity"] == robot_hand.identity()
 
     # the values: the predictions on the decoded frames, and maxima recomputed here
@@ -381,10 +384,35 @@ def test_predict_video_file_writes_json(predictor, robot_hand, tmp_path):
     predict_video_file(predictor, video, out)
     d = json.loads(out.read_text())
     assert d["meta"]["frames"] == t
-    assert len(d["finger_max"]) == t and len(d["finger_max"][0]) == robot_hand.n_fingers
-    assert all(v is None for row in d["finger_max"][: K - 1] for v in row)
+    assert len(d["finger_max"]) == t and len(d["finger_max"][-1]) == robot_hand.n_fingers
+    assert all(row is None for row in d["finger_max"][: K - 1])
     assert all(isinstance(v, float) for row in d["finger_max"][K - 1 :] for v in row)
-    assert len(d["contact"]) == t and len(d["contact"][0]) == robot_hand.n_sensors
+    assert len(d["contact"]) == t and all(row is None for row in d["contact"][: K - 1])  # no window: no state, not "no contact"
+    assert all(len(row) == robot_hand.n_sensors for row in d["contact"][K - 1 :])
+    assert d["source_frame"] == list(range(t)) and d["timestamps"] == pytest.approx(np.arange(t) / 30.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("fps", [15, 60])
+def test_predict_video_file_resamples_to_30_hz(predictor, tmp_path, fps):
+    """A window spans K frames of 30 Hz, as the training data and the server's
+    jobs have them: a video at another rate is resampled (nearest frame) first."""
+    frames = _video_frames(14 if fps == 60 else 12, h=48, w=64)
+    video = _write_mp4_(tmp_path / "clip.mp4", frames, fps=fps)
+    out = tmp_path / "pred.npz"
+    summary = predict_video_file(predictor, video, out)
+    with np.load(out, allow_pickle=False) as z:
+        got, forces, times, meta = z["source_frame"], z["forces"], z["timestamps"], json.loads(str(z["meta"]))
+    if fps == 60:  # every other frame
+        assert got.tolist() == list(range(0, len(frames), 2))
+    else:  # each frame twice, give or take which of two equally near frames a tie picks
+        assert len(got) == 2 * len(frames) - 1 and np.abs(got / 15.0 - np.arange(len(got)) / 30.0).max() <= 1 / 30.0 + 1e-9
+    assert np.allclose(times, np.arange(len(got)) / 30.0) and meta["fps"] == 30.0
+    assert meta["resampled"]["from_fps"] == pytest.approx(fps) and meta["resampled"]["source_frames"] == len(frames)
+    assert summary["frames"] == len(got) == meta["frames"] and summary["source_frames"] == len(frames)
+    from mtnet.video import decode_video
+
+    decoded = decode_video(video)["frames"]
+    assert np.allclose(forces[K - 1 :], predictor.predict_video(decoded[got]).forces, atol=1e-5)
 
 
 def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
@@ -456,3 +484,63 @@ def test_finger_without_sensors_has_no_value_before_the_first_window(robot_hand,
     assert np.isnan(finger_max[: K - 1]).all()  # no window yet: no value for any finger
     middle = hand.fingers.index("middle")
     assert (finger_max[K - 1 :, middle] == 0).all()  # no sensors: never any force
+
+
+@pytest.mark.parametrize("suffix", [".mkv", ".webm"])
+def test_a_matroska_video_cut_short_is_refused(tmp_path, suffix):
+    """Matroska and WebM declare no frame count, only a duration: a file cut
+    short (an interrupted copy) decodes without an error up to where it ends,
+    so the decoded frames' span is checked against that duration."""
+    import av
+
+    from mtnet.video import VideoError, decode_video
+
+    path = tmp_path / f"clip{suffix}"
+    frames = _video_frames(60, h=48, w=64)
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264" if suffix == ".mkv" else "libvpx-vp9", rate=30)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for img in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    assert len(decode_video(path)["frames"]) == 60  # whole, it decodes
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(VideoError, match=r"of the 2.00 s its header declares; the video is truncated"):
+        decode_video(cut)
+
+
+def test_frames_of_different_sizes_or_none_are_named(predictor):
+    window = [np.zeros((48, 64, 3), np.uint8)] * (K - 1) + [np.zeros((96, 128, 3), np.uint8)]
+    with pytest.raises(PredictionInputError, match="differ in shape"):
+        predictor.predict_window(window)
+    with pytest.raises(PredictionInputError, match="hold no image"):
+        predictor.predict_window(np.zeros((K, 0, 0, 3), np.uint8))
+
+
+def test_a_tensor_that_requires_grad_is_predicted_from(predictor):
+    frames = torch.from_numpy(_video_frames(K).astype(np.float32) / 255.0).requires_grad_()
+    assert np.allclose(predictor.predict_window(frames).forces, predictor.predict_window(_video_frames(K)).forces, atol=1e-5)
+
+
+def test_predict_windows_wants_the_uint8_that_preprocess_makes(predictor):
+    x = preprocess(_video_frames(K), predictor.height, predictor.width)[None]
+    predictor.predict_windows(x)
+    with pytest.raises(PredictionInputError, match="must be uint8"):
+        predictor.predict_windows(x.float())  # 0-255 floats would saturate the normalised input
+
+
+@pytest.mark.parametrize("threads", [0, -1, 2.5, "2", True])
+def test_threads_must_be_a_whole_number(run_dir, threads):
+    with pytest.raises(ValueError, match="threads must be a whole number"):
+        Predictor(run_dir, threads=threads)
+
+
+def test_a_model_that_predicts_nan_is_an_error_not_no_contact(run_dir):
+    p = Predictor(run_dir)
+    with torch.no_grad():
+        next(p.model.decoder.parameters()).fill_(float("nan"))  # broken after loading, as no checkpoint can be
+    with pytest.raises(RuntimeError, match="NaN or infinite"):
+        p.predict_window(_video_frames(K))

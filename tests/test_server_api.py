@@ -419,6 +419,24 @@ def test_start_up_errors_are_one_line_before_anything_is_served(checkpoint, tmp_
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
+def test_a_port_in_use_is_one_line_before_any_url_is_printed(checkpoint, tmp_path):
+    """Another process on the port: the demo's URLs would lead to it, and
+    uvicorn would only say errno 98 after them."""
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        for command in ("serve", "demo"):
+            res = subprocess.run([sys.executable, "-m", "mtnet.cli", command, "--port", str(port), "--checkpoint", str(checkpoint),
+                                  "--data-dir", str(tmp_path / command), *(["--no-browser"] if command == "demo" else [])],
+                                 cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)  # fmt: skip
+            assert res.returncode == 1, res.stderr
+            assert f"port {port} on 127.0.0.1 is in use" in res.stderr and "--port N" in res.stderr
+            assert "http://" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
 def test_settings_rules():
     from server.settings import Settings, is_loopback, load_settings
 
