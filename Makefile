@@ -20,7 +20,7 @@ help:
 	@echo "make test       bootstrap, run the test suite (PYTEST_ARGS='...' passes options to pytest)"
 	@echo "make bench      bootstrap, run the benchmarks (python -m benchmarks)"
 	@echo "make docker-test  as root: build docker/Dockerfile and run it here, behind nginx and Caddy (docs/deploy.md)"
-	@echo "make clean      remove build outputs, caches and $(QUICKSTART)"
+	@echo "make clean      remove build outputs, caches, test screenshots and $(QUICKSTART) (not server-data/: the demo's jobs)"
 	@echo "make distclean  clean, and remove $(VENV)"
 
 bootstrap:
@@ -49,7 +49,7 @@ docker-test: bootstrap
 	bash scripts/test_docker.sh
 
 clean:
-	rm -rf build dist .pytest_cache .hypothesis $(QUICKSTART)
+	rm -rf build dist .pytest_cache .hypothesis test-output $(QUICKSTART)
 	find . -path ./$(VENV) -prune -o \( -name __pycache__ -o -name '*.egg-info' \) -prune -exec rm -rf {} +
 
 distclean: clean

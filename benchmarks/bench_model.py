@@ -91,7 +91,9 @@ def _predictor(checkpoint: str | None, tmp: Path):
             torch.manual_seed(0)
             save_checkpoint(tmp / "untrained", MTNet(hand, cfg.model), hand, cfg.to_dict())
             checkpoint = str(tmp / "untrained")
-    return Predictor(checkpoint), checkpoint
+    root = Path(__file__).resolve().parent.parent  # named as in the repository, not by this machine's absolute path
+    shown = Path(checkpoint).resolve()
+    return Predictor(checkpoint), str(shown.relative_to(root) if shown.is_relative_to(root) else checkpoint)
 
 
 def _timed_in_turn(fns: dict, repeats: int, warmup: int = 5) -> dict[str, list[float]]:

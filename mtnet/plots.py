@@ -110,7 +110,7 @@ def loss_figure(csv_path: str | Path, title: str = "MTNet training losses", smoo
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
     from mtnet.losses import AUX_LOSSES, GROUPS, LOSS_NAMES
 
@@ -155,6 +155,7 @@ def loss_figure(csv_path: str | Path, title: str = "MTNet training losses", smoo
         if len(steps):
             ax.set_xlim(steps.min(), max(steps.max(), steps.min() + 1))
         ax.set_xlabel("step", fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # a 20-step run has no step 2.5
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
     handles = [

@@ -246,6 +246,10 @@ class RunSampler:
         self.length = run_length
         self.starts = dataset.run_starts(run_length)
         if len(self.starts) == 0:
+            if len(dataset) == 0:
+                splits = "/".join(sorted(getattr(dataset, "splits", None) or ["chosen"]))
+                raise ValueError(f"{getattr(dataset, 'root', 'the dataset')}: its {splits} split has no windows (no episodes "
+                                 "there, or none of K frames); training needs episodes in the train split")
             raise ValueError(f"no episode in the split is long enough for a run of {run_length} windows")
         has = dataset.window_has_contact()
         # a run is "around a contact" when any of its windows targets a contact frame

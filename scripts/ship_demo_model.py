@@ -48,7 +48,7 @@ def card(run: Path, info: dict, result: dict, command: str, data_seed: str, val:
         "",
         "## How it was made",
         "",
-        f"- Command: `{command}`",
+        f"- Command: {command if '`' in command else f'`{command}`'}",  # a command given with its own code spans is kept as given
         f"- Data: the default synthetic VT dataset, `mtnet data generate --out data/vt` (data seed {data_seed}); train split only.",
         f"- Preset `{cfg.get('preset')}`, {cfg.get('steps')} steps of {cfg.get('runs_per_batch')} runs x {cfg.get('run_length')} windows, seed {cfg.get('seed')}, "
         f"{info.get('processes', 1)} process(es).",

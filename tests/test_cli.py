@@ -73,3 +73,19 @@ def test_train_config_file_changes_only_the_loss_weights_it_names(tmp_path):
         _train_config("demo", config)
     config.write_text(json.dumps({"model": {"channels": [4, 8], "blocks_per_stage": 1}}))
     assert _train_config("demo", config).model.blocks_per_stage == 1
+
+
+def test_training_on_a_dataset_without_a_train_split_says_so(small_dataset, tmp_path):
+    import json
+    import shutil
+
+    data = tmp_path / "no_train"
+    shutil.copytree(small_dataset, data)
+    manifest = json.loads((data / "dataset.json").read_text())
+    for e in manifest["episodes"]:
+        e["split"] = "test"
+    (data / "dataset.json").write_text(json.dumps(manifest))
+    (tmp_path / "c.json").write_text(json.dumps({"steps": 1, "val_every": 0}))
+    res = run_cli("train", "--data", str(data), "--out", str(tmp_path / "run"), "--config", str(tmp_path / "c.json"), "--quiet")
+    assert res.returncode == 1
+    assert "its train split has no windows" in res.stderr and "Traceback" not in res.stderr

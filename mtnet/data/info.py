@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnet.data import format as fmt
-from mtnet.data.generate import generator_settings
+from mtnet.data.generate import generator_settings, generator_version
 
 
 def dataset_info(root: str | Path) -> dict:
@@ -30,6 +30,8 @@ def dataset_info(root: str | Path) -> dict:
         "path": str(root),
         "rendering": rendering(manifest),
         "format_version": manifest["version"],
+        # which generator made the synthetic episodes (docs/data-format.md: version 2 changed the torus's dual touch)
+        "generator_version": generator_version(manifest) if manifest.get("source") == "synthetic" else None,
         "source": manifest.get("source"),
         # episodes by where they came from: a synthetic dataset may have recordings imported into it
         "sources": {"synthetic": len(episodes) - imported, "imported": imported},
@@ -140,7 +142,8 @@ def _count(n: int, noun: str) -> str:
 
 def format_info(info: dict) -> str:
     lines = [
-        f"dataset      {info['path']}  (format v{info['format_version']}, {_source_words(info)}"
+        f"dataset      {info['path']}  (file format v{info['format_version']}, {_source_words(info)}"
+        + (f"; generator v{info['generator_version']}" if info.get("generator_version") and info["sources"]["synthetic"] else "")
         + ("" if info["complete"] else _unfinished_words(info)) + ")",
         f"hand         {info['taxels']} taxels, {info['sensors']} sensors, {info['fingers']} fingers  (identity {info['hand_identity']})",
         f"VT           {_count(info['episodes'], 'episode')}, {_count(info['frames'], 'frame')}"
