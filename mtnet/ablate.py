@@ -2,12 +2,16 @@
 
 Each (variant, seed) trains into ``OUT/<variant>/seed_<s>`` and is evaluated
 on the test split (``eval_test.json`` beside the checkpoint); a finished one
-is kept when the command runs again, so an interrupted ablation resumes.
-Runs are independent, so several processes may each train some of them
-(``--variant V --seed S``); ``report`` then tabulates every finished run.
+is kept when the command runs again, so an interrupted ablation resumes, but
+only when it was made with the settings and on the dataset asked for (else
+it is refused before anything trains). Runs are independent, so several
+processes may each train some of them (``--variant V --seed S``); each
+command, and ``report``, tabulates every finished run under OUT.
 ``OUT/ablation.json`` (mean, SD and every seed's value, also for the seen-
-and unseen-object episodes), ``OUT/ablation.md`` (the tables beside the
-paper's) and ``OUT/ablation.png`` (the same as bars) summarise them.
+and unseen-object episodes, and under ``settings`` the config and dataset
+the runs share and any setting they differ in), ``OUT/ablation.md`` (the
+tables beside the paper's) and ``OUT/ablation.png`` (the same as bars)
+summarise them.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mtnet.evaluate import LABELS, METRICS
+from mtnet.data import format as fmt
+from mtnet.evaluate import LABELS, METRICS, dataset_identity
 
 VARIANTS = {
     "unaligned": "Unaligned MTNet",
@@ -37,28 +42,109 @@ PAPER_TABLE = {
 
 
 def run_ablation(data, out, base, seeds=(0, 1, 2), variants=None, progress: bool = True) -> dict:
-    """Train ``base`` (a TrainConfig) as every variant and seed, evaluate, tabulate."""
-    import copy
-
-    from mtnet.evaluate import evaluate, write_outputs
+    """Train ``base`` (a TrainConfig) as every variant and seed, evaluate, tabulate
+    every finished run under ``out`` (these and any made before)."""
+    from mtnet.evaluate import evaluate
     from mtnet.train import train
 
     out = Path(out)
-    results: dict[str, dict[int, dict]] = {}
-    for variant in variants or VARIANTS:
+    variants = list(variants or VARIANTS)
+    for variant in variants:  # before any run is trained: a typo must not cost the runs before it
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
-        for seed in seeds:
-            run = out / variant / f"seed_{seed}"
-            done = run / "eval_test.json"
-            if not done.exists():
-                cfg = copy.deepcopy(base)
-                cfg.seed = seed
-                cfg.loss.ablate = variant
-                train(data, run, cfg, resume=True, progress=progress)
-                write_outputs(evaluate(run, data, split="test", progress=progress), done, None)
-            results.setdefault(variant, {})[seed] = json.loads(done.read_text())
-    return write_summary(out, results)
+    check_splits(data, base.model.k)
+    dataset = dataset_identity(data)
+    plan = [(out / variant / f"seed_{seed}", variant_config(base, variant, seed, data)) for variant in variants for seed in seeds]
+    for run, cfg in plan:  # every reused run checked before the first one trains
+        check_reused_run(run, cfg, dataset)
+    for run, cfg in plan:
+        done = run / "eval_test.json"
+        if not done.exists():
+            train(data, run, cfg, resume=True, progress=progress)
+            evaluate(run, data, split="test", progress=progress, json_path=done)
+    return write_summary(out, finished_runs(out))
+
+
+def variant_config(base, variant: str, seed: int, data):
+    """``base`` as ``variant`` and ``seed``, with the dataset's image size laid
+    over it as :func:`mtnet.train.train` does, so it compares with a run's saved config."""
+    import copy
+
+    cfg = copy.deepcopy(base)
+    cfg.seed = seed
+    cfg.loss.ablate = variant
+    image = fmt.read_manifest(data).get("image") or {}
+    if isinstance(image.get("height"), int) and isinstance(image.get("width"), int):
+        cfg.model.image_height, cfg.model.image_width = image["height"], image["width"]
+    return cfg
+
+
+def check_splits(data, k: int) -> None:
+    """Refuse, before anything trains, a dataset whose train or test split has
+    no episode of one window's ``k`` frames: each run trains on the one and is
+    scored on the other, and would fail only after its training."""
+    episodes = fmt.read_manifest(data)["episodes"]
+    for split in ("train", "test"):
+        # an entry without a frame count is taken as long enough (training or eval then tells)
+        if not any(e.get("split") == split and e.get("frames", k) >= k for e in episodes):
+            raise ValueError(f"{data}: no episode of split {split!r} has the {k} frames of one window, and every ablation run "
+                             "trains on the train split and is scored on the test split; give a dataset with both")
+
+
+def flat_config(cfg: dict | None) -> dict:
+    """A run's training config as ``section.key -> value``, completed with the
+    defaults of settings added since it was saved (as ``train --resume`` compares them)."""
+    from mtnet.train import TrainConfig, _flatten
+
+    if cfg is None:
+        return {}
+    try:
+        cfg = TrainConfig.from_dict(cfg).to_dict()
+    except ValueError:
+        pass
+    return _flatten(json.loads(json.dumps(cfg)))
+
+
+def _differences(saved: dict, given: dict, keys=None) -> list[str]:
+    missing = object()
+    keys = sorted(set(saved) | set(given)) if keys is None else keys
+    show = lambda d, k: repr(d[k]) if k in d else "(none)"  # noqa: E731
+    return [f"{k}: run {show(saved, k)}, asked {show(given, k)}" for k in keys if saved.get(k, missing) != given.get(k, missing)]
+
+
+def dataset_differences(saved: dict | None, given: dict) -> list[str]:
+    """How the dataset a run was scored on (its ``eval_test.json``'s) differs
+    from ``given``: by manifest digest where the run recorded one, else by path."""
+    saved = saved or {}
+    if saved.get("manifest_sha256"):
+        if saved["manifest_sha256"] == given["manifest_sha256"]:
+            return []  # the same dataset, wherever it now lies
+        named = [k for k in ("name", "generator_version", "hand_identity", "episodes", "test_episodes", "path") if saved.get(k) != given.get(k)]
+        return _differences({f"dataset.{k}": v for k, v in saved.items()}, {f"dataset.{k}": v for k, v in given.items()},
+                            [f"dataset.{k}" for k in named or ["manifest_sha256"]])
+    # a run scored before the identity was recorded: its path (as given then) is all there is
+    return [] if saved.get("path") and Path(saved["path"]).resolve() == Path(given["path"]) else _differences(
+        {"dataset.path": saved.get("path")}, {"dataset.path": given["path"]})
+
+
+def run_dataset(evaluated: dict) -> dict:
+    """The dataset identity an ``eval_test.json`` holds (only its path, for an older one)."""
+    return evaluated.get("dataset") or {"path": evaluated.get("data")}
+
+
+def check_reused_run(run: Path, cfg, dataset: dict) -> None:
+    """Refuse a run in ``run`` made with settings other than ``cfg`` or (when
+    finished) scored on another dataset: it would be kept, and tabulated as
+    if it were the one asked for."""
+    from mtnet.train import saved_train_config
+
+    saved = saved_train_config(run) if run.is_dir() else None
+    differ = _differences(flat_config(saved), flat_config(cfg.to_dict())) if saved is not None else []
+    if (run / "eval_test.json").exists():
+        differ += dataset_differences(run_dataset(json.loads((run / "eval_test.json").read_text())), dataset)
+    if differ:
+        raise ValueError(f"{run} holds a run made otherwise than asked ({'; '.join(differ)}); `mtnet ablate` keeps a run only when "
+                         "its --preset, --config, --steps and --data are those asked for: use another --out, or delete that run to train it again")
 
 
 def finished_runs(out) -> dict[str, dict[int, dict]]:
@@ -75,6 +161,60 @@ def finished_runs(out) -> dict[str, dict[int, dict]]:
     return {v: dict(sorted(runs.items())) for v, runs in results.items()}
 
 
+# what may differ between the runs of one table: they are its rows and seeds
+PER_RUN_KEYS = ("seed", "loss.ablate")
+
+
+def pooled_settings(out, results: dict[str, dict[int, dict]]) -> dict:
+    """The settings the tabulated runs share (``config``, flattened, and
+    ``dataset``) and those they do not (``differ``: key -> run -> value).
+    Runs may be copied in from elsewhere (docs/model.md, the ablation), so
+    differences are listed, not refused."""
+    from mtnet.train import saved_train_config
+
+    out = Path(out)
+    configs, datasets, unrecorded = {}, {}, []
+    for variant, runs in results.items():
+        for seed, evaluated in runs.items():
+            name = f"{variant}/seed_{seed}"
+            saved = saved_train_config(out / variant / f"seed_{seed}")
+            if saved is None:  # only its eval_test.json copied in: nothing to compare
+                unrecorded.append(name)
+            else:
+                configs[name] = {k: v for k, v in flat_config(saved).items() if k not in PER_RUN_KEYS}
+            datasets[name] = run_dataset(evaluated)
+    missing = "(not recorded)"
+    keys = sorted({k for c in configs.values() for k in c})
+    differ = {k: {n: c.get(k, missing) for n, c in configs.items()} for k in keys
+              if len({json.dumps(c.get(k, missing)) for c in configs.values()}) > 1}
+    if unrecorded:
+        differ["train_config"] = {n: missing for n in unrecorded}
+
+    def data_key(d):  # by manifest digest where every run recorded one, else by path (all an older run recorded)
+        if by_digest:
+            return d["manifest_sha256"]
+        return str(Path(d["path"]).resolve()) if d.get("path") else None
+
+    by_digest = all(d.get("manifest_sha256") for d in datasets.values())
+    same_data = len({data_key(d) for d in datasets.values()}) == 1
+    if not same_data:
+        differ["dataset.manifest_sha256" if by_digest else "dataset.path"] = {n: data_key(d) for n, d in datasets.items()}
+    return {
+        "config": {k: v for k, v in next(iter(configs.values()), {}).items() if k not in differ},
+        "dataset": next(iter(datasets.values())) if same_data else None,
+        "differ": differ,
+    }
+
+
+def settings_warning(settings: dict) -> str | None:
+    """One line naming the settings the tabulated runs differ in, or None."""
+    differ = settings.get("differ") or {}
+    if not differ:
+        return None
+    return (f"warning: the tabulated runs differ in {', '.join(differ)} (ablation.md lists them); their means pool runs of "
+            "different settings")
+
+
 def write_summary(out, results: dict[str, dict[int, dict]]) -> dict:
     """``ablation.json``, ``ablation.md`` and ``ablation.png`` in ``out`` from variant -> seed -> metrics."""
     from mtnet.io import atomic_write_text
@@ -84,6 +224,7 @@ def write_summary(out, results: dict[str, dict[int, dict]]) -> dict:
     summary = summarise({v: list(runs.values()) for v, runs in results.items()})
     for variant, runs in results.items():
         summary[variant]["seeds"] = list(runs)
+    summary["settings"] = pooled_settings(out, results)
     atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
     atomic_write_text(out / "ablation.md", ablation_table(summary))
     plot_ablation(summary, out / "ablation.png")
@@ -115,6 +256,32 @@ def summarise(results: dict[str, list[dict]]) -> dict:
     return summary
 
 
+def settings_lines(settings: dict | None) -> list[str]:
+    """What the runs of the table were made with, and what differs between them."""
+    if not settings:
+        return []
+    config, data, differ = settings.get("config", {}), settings.get("dataset"), settings.get("differ") or {}
+    made = []
+    if data:
+        n = data.get("test_episodes")
+        size = f" (test split of {n} episode{'' if n == 1 else 's'})" if n is not None else ""
+        made.append(f"dataset `{data.get('path')}`{size}")
+    if "preset" in config:
+        made.append(f"preset {config['preset']}")
+    if "steps" in config:
+        made.append(f"{config['steps']:,} steps")
+    lines = [f"Runs: {', '.join(made)} (every setting: `ablation.json`, `settings`)." if made else "Runs: every setting in `ablation.json`, `settings`."]
+    if differ:
+        lines += ["", "**The runs pooled here differ in these settings** (run: value):", ""]
+        lines += [f"- `{key}`: " + ", ".join(f"{run} {value!r}" for run, value in values.items()) for key, values in differ.items()]
+    return lines + [""]
+
+
+def _paper_cell(mean: float, sd: float) -> str:
+    # the paper prints an SD below its 4 decimals as "< 0.0001" (stored as 0.0)
+    return f"{mean:.4f} ± {sd:.4f}" if sd else f"{mean:.4f} ± < 0.0001"
+
+
 def ablation_table(summary: dict) -> str:
     def cell(v):
         if v["mean"] is None:
@@ -123,6 +290,9 @@ def ablation_table(summary: dict) -> str:
 
     order = ("nrmse", "s_cossim", "t_iou", "w_f1", "s_ccc")  # the paper's column order
     lines = [
+        *settings_lines(summary.get("settings")),
+        "Each cell: mean ± sample SD over the seeds; a cell of one seed shows its value alone.",
+        "",
         "| variant | runs | " + " | ".join(LABELS[m] for m in order) + " |",
         "|---|---|" + "---|" * len(order),
     ]
@@ -148,5 +318,5 @@ def ablation_table(summary: dict) -> str:
     lines.append("|---|" + "---|" * len(order))
     for variant, name in VARIANTS.items():
         p = PAPER_TABLE[variant]
-        lines.append(f"| {name} | " + " | ".join(f"{p[m][0]:.4f} ± {p[m][1]:.4f}" for m in order) + " |")
+        lines.append(f"| {name} | " + " | ".join(_paper_cell(*p[m]) for m in order) + " |")
     return "\n".join(lines) + "\n"

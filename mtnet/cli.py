@@ -195,11 +195,11 @@ def _train_config(preset_name: str, config_file: Path | None):
 @click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
 @click.option("--ablate", default=None, type=click.Choice(["none", "unaligned", "no_distribution", "no_representational", "no_relational"]), help="Table S1 variant.")
-@click.option("--seed", default=None, type=int)
+@click.option("--seed", default=None, type=click.IntRange(min=0), help="Training seed: the same seed, data and settings give the same weights [default: the config's, 0].")
 @click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--resume", is_flag=True, help="Continue from the run directory's last checkpoint.")
 @click.option("--force", is_flag=True, help="Delete a run already in --out and start over (without it, or --resume, such a run is refused).")
-@click.option("--quiet", is_flag=True)
+@click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
 def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force, quiet):
     """Train MTNet (progress bar; losses to CSV, TensorBoard and a PNG)."""
@@ -227,22 +227,40 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
 @click.option("--split", default="test", type=click.Choice(["train", "val", "test"]), show_default=True)
 @click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the metrics as JSON.")
 @click.option("--markdown", default=None, type=click.Path(dir_okay=False, path_type=Path), help="Write the metrics table as Markdown.")
-@click.option("--figures", default=None, type=click.Path(file_okay=False, path_type=Path), help="Directory for prediction-versus-truth figures.")
+@click.option("--figures", default=None, type=click.Path(file_okay=False, path_type=Path),
+              help="Directory for prediction-versus-truth figures (the paper's Fig. 2b), drawn after the JSON and Markdown are written.")
+@click.option("--figure-episodes", "n_figures", default=None, type=click.IntRange(min=1),
+              help="With --figures: how many episodes with a touch to draw, the split's first, seen and unseen objects alternately [default: 3].")
+@click.option("--figure-episode", "figure_ids", multiple=True, type=click.IntRange(min=0),
+              help="With --figures: draw this episode id instead (repeatable).")
 @click.option("--quiet", is_flag=True)
 @friendly_errors
-def eval_cmd(checkpoint, data, split, json_file, markdown, figures, quiet):
+def eval_cmd(checkpoint, data, split, json_file, markdown, figures, n_figures, figure_ids, quiet):
     """The five metrics on a split: overall, per sensor, seen vs unseen objects."""
-    from mtnet.evaluate import evaluate, markdown_table, write_outputs
+    from mtnet.evaluate import evaluate, markdown_table
     from mtnet.io import writable_dir, writable_path
 
+    if figures is None and (figure_ids or n_figures is not None):
+        raise click.UsageError("--figure-episodes and --figure-episode choose the figures of --figures: give --figures DIR too")
     for path in (json_file, markdown):  # before the evaluation, not after it
         if path is not None:
             writable_path(path)
     if figures is not None:
         writable_dir(figures)
-    result = evaluate(checkpoint, data, split=split, figures=figures, progress=not quiet)
-    write_outputs(result, json_file, markdown)
+    result = evaluate(checkpoint, data, split=split, figures=figures, n_figures=n_figures or 3, figure_ids=figure_ids or None,
+                      progress=not quiet, json_path=json_file, markdown_path=markdown)
+    _warn_skipped(result)
+    if figures is not None and not result.get("figures"):
+        click.echo(f"no figure drawn: no episode of split {split!r} has a touch in its scored frames", err=True)
     click.echo(markdown_table(result))
+
+
+def _warn_skipped(result: dict) -> None:
+    skipped = result.get("skipped_short_episodes") or []
+    if skipped:
+        click.echo(f"warning: {len(skipped)} episode(s) shorter than the {result.get('window_frames')} frames of one window were "
+                   f"skipped (ids {', '.join(map(str, skipped[:20]))}{', ...' if len(skipped) > 20 else ''}); "
+                   f"{result['episodes']} scored", err=True)
 
 
 @main.command("diagnose")
@@ -263,6 +281,7 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
     if json_file:
         writable_path(json_file)  # before the work, not after it
     result = diagnose_paths(checkpoint, data, split=split, episodes=episodes, progress=not quiet)
+    _warn_skipped(result)
     if json_file:
         atomic_write_text(Path(json_file), json.dumps(result, indent=1))
     click.echo(paths_table(result))
@@ -276,13 +295,18 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
 @click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
 @click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
-@click.option("--variant", "variants", multiple=True, type=click.Choice(["unaligned", "no_distribution", "no_representational", "no_relational", "none"]), help="Only these variants [default: all five].")
+@click.option("--variant", "variants", multiple=True, type=click.Choice(["unaligned", "no_distribution", "no_representational", "no_relational", "none"]), help="Only these variants (none: the aligned MTNet, all eleven losses) [default: all five].")
 @click.option("--report", is_flag=True, help="Train nothing: tabulate every finished run under --out (any variants and seeds).")
 @click.option("--quiet", is_flag=True)
 @friendly_errors
 def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variants, report, quiet):
-    """Table S1: train and evaluate the five variants over N seeds (resumable)."""
-    from mtnet.ablate import ablation_table, finished_runs, run_ablation, write_summary
+    """Table S1: train and evaluate the five variants over N seeds (resumable).
+
+    A run already in --out is kept only if it was made with the settings and
+    on the dataset asked for (else the command stops before training). Every
+    finished run under --out is tabulated (OUT/ablation.md, .json, .png),
+    with a warning where their settings differ."""
+    from mtnet.ablate import ablation_table, finished_runs, run_ablation, settings_warning, write_summary
     from mtnet.io import writable_dir
 
     writable_dir(out)  # before any run is trained
@@ -295,6 +319,9 @@ def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variant
         if steps is not None:
             cfg.steps = steps
         summary = run_ablation(data, out, cfg, seeds=sorted(set(only_seeds)) or range(seeds), variants=variants or None, progress=not quiet)
+    warning = settings_warning(summary.get("settings") or {})
+    if warning:
+        click.echo(warning, err=True)
     click.echo(ablation_table(summary))
 
 
@@ -358,12 +385,12 @@ def _check_port(host: str, port: int) -> None:
 
 
 @main.command("serve")
-@click.option("--host", default=None, help="Interface to bind [default 127.0.0.1]; anything but loopback needs --token.")
-@click.option("--port", default=None, type=int, help="Port [default 8000].")
+@click.option("--host", default=None, help="Interface to bind [default: MTNET_HOST, or 127.0.0.1]; anything but loopback needs --token.")
+@click.option("--port", default=None, type=int, help="Port [default: MTNET_PORT, or 8000].")
 @click.option("--token", default=None, help="Bearer token every route then requires [default: MTNET_TOKEN, or none].")
-@click.option("--data-dir", default=None, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database [default: ./server-data].")
+@click.option("--data-dir", default=None, type=click.Path(file_okay=False, path_type=Path), help="Uploads, results and the job database [default: MTNET_DATA_DIR, or ./server-data].")
 @click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="MTNet run directory [default: the shipped demo model].")
-@click.option("--workers", default=None, type=int, help="Video jobs at the same time [default 1].")
+@click.option("--workers", default=None, type=int, help="Video jobs at the same time [default: MTNET_WORKERS, or 1].")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Settings file of MTNET_NAME=value lines.")
 @click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
 @friendly_errors

@@ -35,6 +35,7 @@ import torch
 
 from mtnet.data import format as fmt
 from mtnet.evaluate import LABELS, METRICS, json_safe
+from mtnet.evaluate import lag as lag_text
 
 EVIDENCE_LOGITS = (-1.0, 0.0, 1.0, 2.0)  # touch evidence counted as contact above these logits (0: p = 0.5)
 PATHS = {
@@ -85,9 +86,11 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     kin = Kinematics(hand)
     means = {"prior": [], "tactile": []}
     tactile_sd = []
+    skipped = []  # shorter than one window: nothing of them can be decoded
     for e in tqdm(chosen, desc=f"paths {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
         if ep.n_frames < k:
+            skipped.append(e["id"])
             continue
         feats = predictor.features(preprocess(ep.frames, predictor.height, predictor.width))
         z_v = predictor.window_latents(feats)
@@ -147,7 +150,9 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
         "data": str(data),
         "split": split,
-        "episodes": len(chosen),
+        "episodes": len(chosen) - len(skipped),  # those scored
+        "window_frames": k,
+        "skipped_short_episodes": skipped,
         "paths": {p: {**acc[p].result(), "timing": timing(p)} for p in PATHS},
         "touch_evidence": {
             "auroc": auroc(evidence_all, touched_all),
@@ -171,7 +176,7 @@ def timing_line(result: dict) -> str:
     def lag(t):
         if not t or not t.get("onset"):
             return "no touch found"
-        return f"{t['onset']['median_frames']:+g} / {t['offset']['median_frames']:+g} over {t['touches']} touches"
+        return f"{lag_text(t['onset']['median_frames'])} / {lag_text(t['offset']['median_frames'])} over {t['touches']} touches"
 
     parts = [f"{path.replace('_', ' ')} {lag(r.get('timing'))}" for path, r in result["paths"].items()]
     parts += [f"touch evidence > {r['logit']:g} {lag(r.get('timing'))}" for r in result["touch_evidence"]["thresholds"]]
@@ -184,7 +189,9 @@ def paths_table(result: dict) -> str:
         return "n/a" if v is None else f"{v:.4f}"
 
     lines = [
-        f"Split `{result['split']}` of `{result['data']}` ({result['episodes']} episodes), checkpoint `{result['checkpoint']}`.",
+        f"Split `{result['split']}` of `{result['data']}` ({result['episodes']} episodes scored"
+        + (f", {len(result['skipped_short_episodes'])} shorter than one window skipped" if result.get("skipped_short_episodes") else "")
+        + f"), checkpoint `{result['checkpoint']}`.",
         "",
         "| decoded from | " + " | ".join(LABELS[m] for m in METRICS) + " |",
         "|---|" + "---|" * len(METRICS),

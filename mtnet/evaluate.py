@@ -22,6 +22,7 @@ map with the right sum spread too thin sits near it).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,17 @@ PAPER_ALIGNED = {"nrmse": 0.0102, "s_cossim": 0.6097, "s_ccc": 0.9664, "t_iou": 
 LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-CCC", "t_iou": "T-IoU", "w_f1": "W-F1"}
 
 
-def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3, progress: bool = True) -> dict:
+def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3,
+             figure_ids=None, progress: bool = True, json_path: str | Path | None = None,
+             markdown_path: str | Path | None = None) -> dict:  # fmt: skip
+    """Score ``checkpoint`` on ``data``'s ``split``; return the result (see the module docstring).
+
+    ``json_path`` / ``markdown_path`` are written as soon as the metrics are
+    known, before any figure is drawn (a figure's failure cannot lose them;
+    the JSON is written again with the figures' paths). ``figures``: a folder
+    for the Fig. 2b figures of ``n_figures`` episodes with a true touch in the
+    scored frames (seen and unseen objects alternately, the split's first of
+    each), or of the episodes ``figure_ids`` (ids of the split) instead."""
     from tqdm import tqdm
 
     from mtnet.metrics import (DEFAULT_THRESHOLD, ERROR_CLASSES, FALSE_ALARM_CAUSES, MetricAccumulator, contact_error_masks,
@@ -44,28 +55,37 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     data = Path(data)
     manifest = fmt.read_manifest(data)
     hand = fmt.load_hand(data)
-    predictor = Predictor(checkpoint, hand=hand)
-    k = predictor.k
     episodes = [e for e in manifest["episodes"] if e["split"] == split]
     if not episodes:
         raise ValueError(f"{data}: no episodes in split {split!r}")
+    if figure_ids is not None:
+        figure_ids = {int(i) for i in figure_ids}
+        unknown = sorted(figure_ids - {int(e["id"]) for e in episodes})
+        if unknown:  # before the model loads, not after the split is scored
+            raise ValueError(f"{data}: split {split!r} has no episode {', '.join(map(str, unknown))}; give ids of its episodes "
+                             f"(the \"episodes\" of {data / fmt.MANIFEST} list each one's id and split)")
+    predictor = Predictor(checkpoint, hand=hand)
+    k = predictor.k
     threshold = DEFAULT_THRESHOLD
     acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
     # the error budget: T-IoU and W-F1 with one kind of contact error corrected
     budget = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in (*ERROR_CLASSES, *FALSE_ALARM_CAUSES)}
     scored = with_scene = 0
+    skipped = []
     errors: dict[str, int] = {}
     shapes = []
     onset_lags, offset_lags = [], []
-    shown = []
+    candidates = {False: [], True: []}  # figure episodes with a touch, by unseen object
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
         if ep.n_frames < k:
+            skipped.append(e["id"])
             continue
         pred = predictor.predict_video(ep.frames)
         true = ep.forces[k - 1 :]
         acc["all"].add_episode(pred.forces, true)
-        acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
+        if e.get("source") != "imported":  # a recording's objects are not known to be seen in training or not
+            acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
         acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
         pred_contact, true_contact = (sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true))
         scene = episode_scene(ep.meta, ep.arrays.get("object_pose"), first_frame=k - 1)
@@ -80,8 +100,17 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         offset_lags.append(off)
         for name, a in budget.items():
             a.add_episode(pred.forces, true, pred_contact=pred_contact ^ masks[name] if name in masks else pred_contact)
-        if figures is not None and len(shown) < n_figures and ep.contact.any():
-            shown.append((e, ep, pred))
+        if figures is None:
+            continue
+        shown = {"episode": e, "ep": ep, "pred": pred, "true_contact": true_contact, "pred_contact": pred_contact}
+        if figure_ids is not None:
+            if e["id"] in figure_ids:
+                candidates[False].append(shown)
+        # a touch in the scored frames (0 .. K-2 have no prediction): the figure shows it
+        elif true_contact.any() and len(candidates[bool(e.get("unseen_object"))]) < n_figures:
+            candidates[bool(e.get("unseen_object"))].append(shown)
+    if not scored:
+        raise ValueError(f"{data}: no episode of split {split!r} has the {k} frames of one window")
     overall = acc["all"].result()
     error_budget = {"as_is": {m: overall[m] for m in ("t_iou", "w_f1")}}
     for name, a in budget.items():
@@ -92,23 +121,79 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "split": split,
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
         "data": str(data),
-        "episodes": len(episodes),
+        "dataset": dataset_identity(data),
+        "episodes": scored,
+        "window_frames": k,
+        # shorter than one window: nothing of them can be predicted
+        "skipped_short_episodes": skipped,
         **{m: overall[m] for m in METRICS},
-        "overall": overall,
-        "seen_objects": acc["seen"].result(),
-        "unseen_objects": acc["unseen"].result(),
+        "overall": with_scale(overall, acc["all"]),
+        "seen_objects": with_scale(acc["seen"].result(), acc["seen"]),
+        "unseen_objects": with_scale(acc["unseen"].result(), acc["unseen"]),
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
         "map_shape": map_shape_summary(np.concatenate(shapes) if shapes else np.zeros((0, 4))),
         "contact_timing": timing_summary(np.concatenate(onset_lags) if onset_lags else [], np.concatenate(offset_lags) if offset_lags else [],
                                          fps=float(manifest.get("fps", 30.0))),
         "error_budget": error_budget,
-        "per_sensor": {hand.sensor_names[s]: v for s, v in acc["all"].per_sensor().items()},
+        "per_sensor": {hand.sensor_names[s]: v for s, v in per_sensor_with_scale(acc["all"]).items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
     }
+    result = json_safe(result)
+    write_outputs(result, json_path, markdown_path)  # the metrics are safe before any figure is drawn
     if figures is not None:
-        result["figures"] = [str(p) for p in prediction_figures(shown, hand, Path(figures), k)]
-    return json_safe(result)
+        chosen = candidates[False] if figure_ids is not None else alternate(candidates[False], candidates[True], n_figures)
+        result["figures"] = [str(p) for p in prediction_figures(chosen, hand, Path(figures), k, threshold)]
+        write_outputs(result, json_path, None)
+    return result
+
+
+def alternate(seen: list, unseen: list, n: int) -> list:
+    """Up to ``n`` of ``seen`` and ``unseen`` taken in turn (seen first), so a
+    figure set shows both kinds of object where the split has both."""
+    out = []
+    for pair in zip(seen, unseen):
+        out.extend(pair)
+    rest = seen[len(unseen):] or unseen[len(seen):]
+    return sorted((out + rest)[:n], key=lambda s: s["episode"]["id"])
+
+
+def dataset_identity(data) -> dict:
+    """What tells one dataset from another: a digest of its manifest (its
+    episodes, splits, generator settings and hand), with a few of its fields
+    to name what differs, and where it was."""
+    import hashlib
+
+    data = Path(data)
+    manifest = fmt.read_manifest(data)
+    return {
+        "path": str(data.resolve()),
+        "name": manifest.get("name"),
+        "generator_version": manifest.get("generator_version"),
+        "hand_identity": (manifest.get("hand") or {}).get("identity"),
+        "episodes": len(manifest["episodes"]),
+        "test_episodes": sum(e.get("split") == "test" for e in manifest["episodes"]),
+        "manifest_sha256": hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()[:16],
+    }
+
+
+def _scale(sq_sum: float, n: int, lo: float, hi: float) -> dict:
+    return {"rmse_n": math.sqrt(sq_sum / n) if n else None, "nrmse_range_n": hi - lo if n and hi > lo else None}
+
+
+def with_scale(result: dict, acc) -> dict:
+    """``result`` with the RMSE in newtons (``rmse_n``) and the range of the
+    true |F| it was divided by (``nrmse_range_n``): each set's NRMSE has its
+    own normaliser, so sets compare by RMSE. (Read from the accumulator's sums,
+    which have no public accessor.)"""
+    return {**result, **_scale(acc._sq_sum, acc._sq_n, acc._m_min, acc._m_max)}
+
+
+def per_sensor_with_scale(acc) -> dict[int, dict]:
+    """:meth:`MetricAccumulator.per_sensor` with each sensor's RMSE (N) and
+    normaliser: over its taxels in the frames it is in true contact."""
+    return {s: {**r, **_scale(acc._ps_sq_sum[s], int(acc._ps_sq_n[s]), acc._ps_m_min[s], acc._ps_m_max[s])}
+            for s, r in acc.per_sensor().items()}
 
 
 def json_safe(value):
@@ -124,6 +209,12 @@ def json_safe(value):
     return value
 
 
+def lag(frames: float) -> str:
+    """A median lag in frames, signed, to one decimal (a median of an even count can be a half frame); never "-0.0"."""
+    text = f"{frames:+.1f}"
+    return "+0.0" if text == "-0.0" else text
+
+
 def markdown_table(result: dict) -> str:
     def fmt_v(v):
         return "n/a" if v is None else f"{v:.4f}"
@@ -136,7 +227,12 @@ def markdown_table(result: dict) -> str:
         r = result[key]
         rows.append(f"| {name} | {r.get('episodes', '')} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
     rows.append("| paper, aligned MTNet (its real data) | | " + " | ".join(fmt_v(PAPER_ALIGNED[m]) for m in METRICS) + " |")
-    lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`.", "", *rows, ""]
+    skipped = result.get("skipped_short_episodes") or []
+    short = f" ({len(skipped)} shorter than the {result.get('window_frames')} frames of one window skipped)" if skipped else ""
+    lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`: {result['episodes']} episodes scored{short}.",
+             "", *rows, "",
+             "NRMSE is the RMSE of |F| per taxel over the set's frames divided by the range of the true |F| in that set, so each "
+             "set has its own normaliser (the JSON gives each set's `rmse_n`, in N, and `nrmse_range_n`).", ""]
     err = result.get("contact_errors")
     if err and err.get("segments"):
         lines += [
@@ -171,9 +267,9 @@ def markdown_table(result: dict) -> str:
         tol = timing["tolerance_frames"]
         lines += [
             f"Timing of the {timing['touches']} touches found (predicted minus true, frames; negative is early): "
-            f"contact begins a median {on['median_frames']:+.0f} (quartiles {on['quartiles_frames'][0]:+.0f} to {on['quartiles_frames'][1]:+.0f}), "
+            f"contact begins a median {lag(on['median_frames'])} (quartiles {lag(on['quartiles_frames'][0])} to {lag(on['quartiles_frames'][1])}), "
             f"{100 * on['within_tolerance']:.0f} % within {tol} frames, {100 * on['early']:.0f} % earlier, {100 * on['late']:.0f} % later; "
-            f"it ends a median {off['median_frames']:+.0f} (quartiles {off['quartiles_frames'][0]:+.0f} to {off['quartiles_frames'][1]:+.0f}), "
+            f"it ends a median {lag(off['median_frames'])} (quartiles {lag(off['quartiles_frames'][0])} to {lag(off['quartiles_frames'][1])}), "
             f"{100 * off['within_tolerance']:.0f} % within {tol} frames, {100 * off['early']:.0f} % earlier, {100 * off['late']:.0f} % later.",
             "",
         ]
@@ -190,14 +286,54 @@ def markdown_table(result: dict) -> str:
                 r = budget[f"without_{key}"]
                 lines.append(f"| {label} | {fmt_v(r['t_iou'])} | {fmt_v(r['w_f1'])} |")
         lines.append("")
-    lines += ["Per sensor:", "", "| sensor | " + " | ".join(LABELS[m] for m in METRICS) + " |", "|---|" + "---|" * len(METRICS)]
+    labels = {**LABELS, "nrmse": "NRMSE (in contact, sensor's range)"}
+    lines += ["Per sensor:", "", "| sensor | " + " | ".join(labels[m] for m in METRICS) + " |", "|---|" + "---|" * len(METRICS)]
     for name, r in result["per_sensor"].items():
         lines.append(f"| {name} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
+    lines += ["", "A sensor's NRMSE is taken over its own taxels in the frames it is in true contact and divided by the range of the "
+              "true |F| there, not by the split's: it is not comparable with the overall NRMSE above (each sensor's `rmse_n` and "
+              "`nrmse_range_n` are in the JSON)."]
     return "\n".join(lines) + "\n"
 
 
-def prediction_figures(shown, hand, out: Path, k: int) -> list[Path]:
-    """The paper's Fig. 2b: frames with the true and predicted taxel maps."""
+FIGURE_GAMMA = 0.5  # the figures' colour scale: |F|^0.5, so a prediction far weaker than the truth still shows
+
+
+def figure_frames(true_forces: np.ndarray, true_contact: np.ndarray, pred_contact: np.ndarray) -> list[tuple[int, str]]:
+    """The scored frames (indices) a Fig. 2b figure shows, each with what it
+    is: the onset, peak and release of the episode's first true touch, the
+    frames 3 before and after it (W-F1's tolerance) and the first false alarm
+    (where a predicted contact with no touch near begins, if any); evenly
+    spaced frames and that false alarm for an episode without a touch."""
+    from mtnet.metrics import contact_error_masks
+
+    t = len(true_contact)
+    chosen: dict[int, list[str]] = {}
+    touching = true_contact.any(1)
+    if touching.any():
+        on = int(np.argmax(touching))
+        after = np.flatnonzero(~touching[on:])
+        last = on + int(after[0]) - 1 if len(after) else t - 1
+        peak = on + int(np.argmax(np.linalg.norm(true_forces[on : last + 1], axis=-1).sum(1)))
+        for i, label in ((on - 3, "3 before"), (on, "onset"), (peak, "peak"), (last, "release"), (last + 3, "3 after")):
+            if 0 <= i < t:
+                chosen.setdefault(i, []).append(label)
+    else:
+        for i in np.unique(np.linspace(0, t - 1, 4).astype(int)):
+            chosen.setdefault(int(i), [])
+    alarm = contact_error_masks(pred_contact, true_contact)["fp_no_touch"]
+    # where a false alarm begins, not a late release running on from a touch; else any false-alarm frame
+    began = alarm & ~np.vstack([np.zeros((1, alarm.shape[1]), bool), pred_contact[:-1]])
+    alarms = np.flatnonzero(began.any(1)) if began.any() else np.flatnonzero(alarm.any(1))
+    if len(alarms):
+        chosen.setdefault(int(alarms[0]), []).append("first false alarm")
+    return [(i, ", ".join(chosen[i])) for i in sorted(chosen)]
+
+
+def prediction_figures(shown: list[dict], hand, out: Path, k: int, threshold: float) -> list[Path]:
+    """The paper's Fig. 2b: chosen frames (:func:`figure_frames`) with the true
+    and predicted taxel maps on one shared colour scale, the sensors in
+    contact outlined in each (true, and as the predicted forces call it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -207,23 +343,26 @@ def prediction_figures(shown, hand, out: Path, k: int) -> list[Path]:
 
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for e, ep, pred in shown:
-        contact_frames = np.flatnonzero(ep.contact[k - 1 :].any(1))
-        idx = np.unique(np.linspace(max(contact_frames[0] - 3, 0), min(contact_frames[-1] + 3, len(pred.forces) - 1), 5).astype(int))
-        fig, axes = plt.subplots(3, len(idx), figsize=(3.2 * len(idx), 8.6))
-        axes = np.atleast_2d(axes).reshape(3, -1)
-        peak = max(0.2, float(np.linalg.norm(ep.forces, axis=-1).max()))
-        for col, i in enumerate(idx):
+    for item in shown:
+        e, ep, pred = item["episode"], item["ep"], item["pred"]
+        true = ep.forces[k - 1 :]
+        frames = figure_frames(true, item["true_contact"], item["pred_contact"])
+        fig, axes = plt.subplots(3, len(frames), figsize=(3.2 * len(frames) + 1.0, 8.8), squeeze=False, layout="constrained")
+        peak = max(0.2, float(np.linalg.norm(true, axis=-1).max()), float(np.linalg.norm(pred.forces, axis=-1).max()))
+        for col, (i, label) in enumerate(frames):
             t = i + k - 1
             axes[0, col].imshow(ep.frames[t])
-            axes[0, col].set_title(f"frame {t}", fontsize=9)
+            axes[0, col].set_title(f"frame {t}" + (f": {label}" if label else ""), fontsize=10)
             axes[0, col].axis("off")
-            draw_tactile_map(axes[1, col], hand, ep.forces[t], ep.contact[t], max_force=peak)
-            draw_tactile_map(axes[2, col], hand, pred.forces[i], None, max_force=peak)
-        axes[1, 0].set_ylabel("true", fontsize=11)
-        axes[2, 0].set_ylabel("predicted", fontsize=11)
-        fig.suptitle(f"episode {e['id']} ({e['object']}{', unseen object' if e.get('unseen_object') else ''}): true (middle) and predicted (bottom) |F| per taxel, 0-{peak:.2f} N")
-        fig.tight_layout()
+            draw_tactile_map(axes[1, col], hand, true[i], item["true_contact"][i], max_force=peak, gamma=FIGURE_GAMMA)
+            coll = draw_tactile_map(axes[2, col], hand, pred.forces[i], item["pred_contact"][i], max_force=peak, gamma=FIGURE_GAMMA)
+        axes[1, 0].set_ylabel("true", fontsize=12)
+        axes[2, 0].set_ylabel("predicted", fontsize=12)
+        bar = fig.colorbar(coll, ax=axes[1:, :].ravel().tolist(), fraction=0.025, pad=0.01)
+        bar.set_label("|F| per taxel (N), square-root scale", fontsize=10)
+        seen = "unseen object" if e.get("unseen_object") else "seen object"
+        fig.suptitle(f"episode {e['id']} ({e['object']}, {seen}): true and predicted taxel forces; "
+                     f"outlined: sensors in contact (largest taxel > {threshold:g} N)", fontsize=12)
         path = out / f"prediction_episode_{e['id']:05d}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)

@@ -632,7 +632,9 @@ def episode_scene(meta: dict, object_pose: np.ndarray | None, first_frame: int =
     ``object_pose``; None for an episode without recorded events (an imported
     recording)."""
     events = meta.get("events")
-    if events is None or "frames" not in meta:
+    # an imported recording writes "events": [] and no objects: nothing is known
+    # of its scene, which all-False flags would report as "none of these"
+    if events is None or "frames" not in meta or meta.get("source") == "imported" or (not events and not meta.get("objects")):
         return None
     t = int(meta["frames"])
     flags = {name: np.zeros(t, bool) for name in ("near_miss", "touch_event", "distractor")}

@@ -216,7 +216,7 @@ def test_ablation_table_over_seeds(small_dataset, tmp_path):
                   "--variant", "unaligned", "--variant", "none", "--config", str(config), "--quiet")
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "abl" / "ablation.json").read_text())
-    assert set(summary) == {"unaligned", "none"} and summary["none"]["runs"] == 2
+    assert set(summary) == {"unaligned", "none", "settings"} and summary["none"]["runs"] == 2
     table = (tmp_path / "abl" / "ablation.md").read_text()
     assert "Aligned MTNet (ours)" in table and "±" in table and "0.8814" in table  # ours beside the paper's
     assert (tmp_path / "abl" / "none" / "seed_1" / "eval_test.json").exists()
@@ -226,7 +226,7 @@ def test_ablation_table_over_seeds(small_dataset, tmp_path):
     res = run_cli("ablate", "--data", str(small_dataset), "--out", str(tmp_path / "abl"), "--seed", "3", "--steps", "2",
                   "--variant", "unaligned", "--config", str(config), "--quiet")
     assert res.returncode == 0, res.stderr
-    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["unaligned"]["seeds"] == [3]
+    assert json.loads((tmp_path / "abl" / "ablation.json").read_text())["unaligned"]["seeds"] == [0, 1, 3]  # every finished run
     res = run_cli("ablate", "--out", str(tmp_path / "abl"), "--report")
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "abl" / "ablation.json").read_text())
@@ -375,7 +375,7 @@ def test_diagnose_scores_each_decode_path(small_dataset, tiny_run, tmp_path):
     from mtnet.metrics import timing_summary
 
     made = {"paths": {"prior_mean": {"timing": timing_summary([-2, -1], [4, 6])}}, "touch_evidence": {"thresholds": [{"logit": 1.0, "timing": timing_summary([], [])}]}}
-    assert "prior mean -1.5 / +5 over 2 touches" in timing_line(made) and "touch evidence > 1 no touch found" in timing_line(made)
+    assert "prior mean -1.5 / +5.0 over 2 touches" in timing_line(made) and "touch evidence > 1 no touch found" in timing_line(made)
     res = run_cli("diagnose", "--checkpoint", str(tiny_run), "--data", str(small_dataset), "--split", "train", "--episodes", "1", "--json", str(tmp_path / "d.json"), "--quiet")
     assert res.returncode == 0, res.stderr
     assert json.loads((tmp_path / "d.json").read_text())["episodes"] == 1

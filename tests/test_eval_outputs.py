@@ -1,0 +1,141 @@
+"""What `mtnet eval` writes: the metrics before the figures, figures chosen on
+the scored frames, no scene breakdown for recordings, the normalisers."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+import mtnet.evaluate as ev
+from mtnet.cli import main
+from mtnet.data import format as fmt
+from mtnet.metrics import episode_scene
+from mtnet.models.mtnet import MTNetConfig
+from mtnet.train import TrainConfig, train
+
+TINY = {"steps": 2, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 1, "log_every": 1, "checkpoint_every": 2, "threads": 1, "val_every": 0,
+        "model": {"channels": [4, 8], "blocks_per_stage": 1, "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}
+K = 5  # the demo preset's window, which TINY keeps
+
+
+@pytest.fixture(scope="module")
+def run(small_dataset, tmp_path_factory):
+    torch.set_num_threads(1)
+    d = json.loads(json.dumps(TINY))
+    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **{k: v for k, v in d.items() if k != "model"}, "model": {**MTNetConfig().to_dict(), **d["model"]}})
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    train(small_dataset, out, cfg, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def recordings(small_dataset, tmp_path_factory):
+    """Two imported recordings made of a synthetic episode's frames: one whose
+    only touch is in frames 0-2 (before the first full window), one of 3 frames."""
+    import cv2
+
+    from mtnet.data.importer import import_recording
+
+    tmp = tmp_path_factory.mktemp("imp")
+    hand = fmt.load_hand(small_dataset)
+    entry = next(e for e in fmt.read_manifest(small_dataset)["episodes"] if e["split"] == "test")
+    ep = fmt.read_episode(small_dataset / entry["file"], fmt.hand_sizes(hand))
+    peak = int(np.argmax(np.linalg.norm(ep.forces, axis=-1).max(1)))
+    root = tmp / "imp"
+    for name, n, touched in (("early", 24, 3), ("short", 3, 0)):
+        frames = tmp / name
+        frames.mkdir()
+        for i in range(n):
+            cv2.imwrite(str(frames / f"{i:03d}.png"), cv2.cvtColor(ep.frames[i], cv2.COLOR_RGB2BGR))
+        forces = np.zeros((n, hand.n_taxels, 3), np.float32)
+        forces[:touched] = ep.forces[peak]
+        np.save(tmp / f"{name}.npy", forces)
+        import_recording(root, frames_dir=frames, tactile=tmp / f"{name}.npy", split="test", name=name)
+    return root
+
+
+def test_a_recording_touched_only_before_the_first_window_is_scored_and_not_drawn(run, recordings, tmp_path):
+    out = tmp_path / "imp.json"
+    result = ev.evaluate(run, recordings, figures=tmp_path / "figs", progress=False, json_path=out)  # no IndexError
+    assert result["figures"] == [] and json.loads(out.read_text())["figures"] == []
+    # the 3-frame recording is shorter than one window: counted as skipped, not as scored
+    ids = {e["name"]: e["id"] for e in fmt.read_manifest(recordings)["episodes"]}
+    assert result["episodes"] == result["overall"]["episodes"] == 1 and result["skipped_short_episodes"] == [ids["short"]]
+    assert "1 episodes scored (1 shorter than the 5 frames of one window skipped)" in ev.markdown_table(result)
+    # nor whether its objects were seen in training: it is in neither group
+    assert result["seen_objects"]["episodes"] == result["unseen_objects"]["episodes"] == 0
+    # nothing is known of a recording's scene: no "what the scene held" split of its false alarms
+    assert "fa_other" not in result["contact_errors"] and not any(k.startswith("without_fa_") for k in result["error_budget"])
+    res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(recordings), "--figures", str(tmp_path / "f2"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "warning: 1 episode(s) shorter than the 5 frames of one window were skipped" in res.stderr
+    assert "no figure drawn" in res.stderr
+    res = CliRunner().invoke(main, ["diagnose", "--checkpoint", str(run), "--data", str(recordings), "--split", "test", "--quiet"])
+    assert res.exit_code == 0 and "warning: 1 episode(s) shorter than the 5 frames" in res.stderr and "(1 episodes scored, 1 shorter" in res.stdout
+
+
+def test_episode_scene_is_none_for_an_imported_recording():
+    imported = {"events": [], "objects": [], "frames": 10, "source": "imported"}
+    assert episode_scene(imported, np.zeros((10, 0, 7))) is None
+    assert episode_scene({**imported, "source": None}, None) is None  # no events and no objects: nothing known either
+    synthetic = {"events": [], "objects": [{"name": "capsule"}], "frames": 10, "source": "synthetic"}
+    assert not episode_scene(synthetic, None)["near_miss"].any()  # a synthetic episode without events: known to hold none
+
+
+def test_outputs_are_written_before_the_figures_and_survive_their_failure(run, small_dataset, tmp_path, monkeypatch):
+    def broken(*a, **k):
+        raise RuntimeError("figure failed")
+
+    monkeypatch.setattr(ev, "prediction_figures", broken)
+    with pytest.raises(RuntimeError, match="figure failed"):
+        ev.evaluate(run, small_dataset, split="train", figures=tmp_path / "f", progress=False, json_path=tmp_path / "e.json",
+                    markdown_path=tmp_path / "e.md")
+    assert {"t_iou", "w_f1", "per_sensor"} <= set(json.loads((tmp_path / "e.json").read_text()))
+    assert "Per sensor" in (tmp_path / "e.md").read_text()
+
+
+def test_metrics_carry_their_normalisers_and_the_figures_their_choice(run, small_dataset, tmp_path):
+    result = ev.evaluate(run, small_dataset, split="train", figures=tmp_path / "figs", n_figures=2, progress=False)
+    for r in (result["overall"], *result["per_sensor"].values()):
+        if r["nrmse"] is not None:
+            assert r["nrmse"] == pytest.approx(r["rmse_n"] / r["nrmse_range_n"])
+    assert result["overall"]["nrmse_range_n"] > 0 and result["overall"]["rmse_n"] > 0
+    table = ev.markdown_table(result)
+    assert "| sensor | NRMSE (in contact, sensor's range) |" in table and "not comparable with the overall NRMSE" in table
+    assert len(result["figures"]) == 2  # --figure-episodes 2
+    res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(small_dataset), "--split", "train",
+                                    "--figures", str(tmp_path / "one"), "--figure-episode", "0", "--quiet"])
+    assert res.exit_code == 0, res.output  # episode 0 has no touch: drawn all the same, as asked
+    assert sorted(p.name for p in (tmp_path / "one").iterdir()) == ["prediction_episode_00000.png"]
+    res = CliRunner().invoke(main, ["eval", "--data", str(small_dataset), "--split", "train", "--figures", str(tmp_path / "x"),
+                                    "--figure-episode", "4", "--quiet"])
+    assert res.exit_code == 1 and "split 'train' has no episode 4" in res.output
+    res = CliRunner().invoke(main, ["eval", "--data", str(small_dataset), "--figure-episodes", "2"])
+    assert res.exit_code == 2 and "give --figures DIR too" in res.output
+
+
+def test_figure_frames_show_onset_peak_release_and_the_first_false_alarm():
+    t, s = 30, 2
+    true = np.zeros((t, 4, 3))
+    true[10:15, 0, 2] = [0.1, 0.3, 0.9, 0.4, 0.1]
+    true_contact = np.zeros((t, s), bool)
+    true_contact[10:15, 0] = True
+    pred_contact = true_contact.copy()
+    pred_contact[15:17, 0] = True  # a late release, not a false alarm of its own
+    pred_contact[24:26, 1] = True  # a false alarm: no touch near
+    frames = ev.figure_frames(true, true_contact, pred_contact)
+    assert frames == [(7, "3 before"), (10, "onset"), (12, "peak"), (14, "release"), (17, "3 after"), (24, "first false alarm")]
+    assert ev.figure_frames(np.zeros((t, 4, 3)), np.zeros((t, s), bool), np.zeros((t, s), bool)) == [(0, ""), (9, ""), (19, ""), (29, "")]
+
+
+def test_figure_episodes_alternate_seen_and_unseen_objects():
+    item = lambda i: {"episode": {"id": i}}  # noqa: E731
+    chosen = ev.alternate([item(1), item(2), item(3)], [item(7)], 3)
+    assert [c["episode"]["id"] for c in chosen] == [1, 2, 7]
+    assert [c["episode"]["id"] for c in ev.alternate([item(1)], [], 3)] == [1]
+
+
+def test_timing_medians_keep_a_half_frame_and_no_minus_zero():
+    assert ev.lag(0.5) == "+0.5" and ev.lag(-0.04) == "+0.0" and ev.lag(-1.5) == "-1.5"
