@@ -3,10 +3,16 @@
 The token goes as ``Authorization: Bearer T`` or, where a browser cannot set
 headers (a WebSocket, a link to /docs), as the query parameter ``?token=T``.
 A page opened with the right ``?token=T`` also gets it as an HttpOnly,
-SameSite=Strict cookie (``mtnet_token``), so the page's own requests, its
+SameSite=Lax cookie (``mtnet_token``), so the page's own requests, its
 viser iframe and its WebSockets carry it without putting it in every URL.
-Checked in one ASGI middleware, for HTTP and WebSocket alike, so no route can
-forget it. Comparison in constant time.
+Lax, not Strict: a link to ``/?job=ID`` followed from another site (a chat, a
+mail) is a top-level GET and carries it; a cross-site POST, fetch or iframe
+does not. A WebSocket handshake is a GET too, so a WebSocket that comes with
+the cookie alone must also come from a page of this server: its ``Origin``
+must name the host it was sent to (a browser always sends ``Origin`` on a
+WebSocket; a program that sends none holds the token itself). Checked in one
+ASGI middleware, for HTTP and WebSocket alike, so no route can forget it.
+Comparison in constant time.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ COOKIE = "mtnet_token"
 COOKIE_SAFE = re.compile(r"^[A-Za-z0-9._~+/=-]+$")  # a token that is a valid cookie value as it is
 MISSING = "this server requires a token: send 'Authorization: Bearer TOKEN' (or ?token=TOKEN where headers cannot be set)"
 WRONG = "the token is wrong"
+CROSS_SITE = "a WebSocket from another site's page is refused: the cookie is this server's pages' own"
 
 
 def token_from_scope(scope) -> str | None:
@@ -53,6 +60,42 @@ def _from_query(scope) -> bool:
     return bool(parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token"))
 
 
+def _header(scope, name: bytes) -> str | None:
+    for key, value in scope.get("headers", []):
+        if key == name:
+            return value.decode("latin-1")
+    return None
+
+
+def _netloc(scheme: str, netloc: str) -> str:
+    """host[:port], lower case, without the scheme's default port."""
+    netloc = netloc.lower()
+    default = {"http": ":80", "ws": ":80", "https": ":443", "wss": ":443"}.get(scheme)
+    return netloc[: -len(default)] if default and netloc.endswith(default) else netloc
+
+
+def same_origin(scope) -> bool:
+    """A WebSocket handshake sent by a page of this server, or by a program (no ``Origin``):
+    its ``Origin`` names the host the handshake was sent to (``Host``, which a reverse proxy
+    passes on: docs/deploy.md)."""
+    from urllib.parse import urlsplit
+
+    origin = _header(scope, b"origin")
+    if origin is None:
+        return True
+    o = urlsplit(origin)
+    host = _header(scope, b"host") or ""
+    return bool(o.netloc) and _netloc(o.scheme, o.netloc) == _netloc(o.scheme, host)
+
+
+def _by_cookie_only(scope) -> bool:
+    """The token came in the cookie, the one credential a browser adds by itself."""
+    if _from_query(scope):
+        return False
+    auth = _header(scope, b"authorization") or ""
+    return not auth.lower().startswith("bearer ")
+
+
 class TokenMiddleware:
     def __init__(self, app, token: str | None):
         self.app = app
@@ -62,11 +105,14 @@ class TokenMiddleware:
         if self.token is None or scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
         given = token_from_scope(scope)
-        if given is not None and hmac.compare_digest(given.encode(), self.token.encode()):
+        ok = given is not None and hmac.compare_digest(given.encode(), self.token.encode())
+        # another site's page opening a socket with this browser's cookie (a WebSocket handshake is a GET: Lax lets it through)
+        cross_site = ok and scope["type"] == "websocket" and _by_cookie_only(scope) and not same_origin(scope)
+        if ok and not cross_site:
             if scope["type"] == "http" and _from_query(scope) and COOKIE_SAFE.match(self.token):
                 return await self.app(scope, receive, self._set_cookie(send))
             return await self.app(scope, receive, send)
-        detail = MISSING if given is None else WRONG
+        detail = CROSS_SITE if cross_site else MISSING if given is None else WRONG
         if scope["type"] == "http":
             if _wants_html(scope):  # a person at a browser: say it in words, not JSON
                 body, ctype = _html(detail).encode(), b"text/html; charset=utf-8"
@@ -84,12 +130,14 @@ class TokenMiddleware:
         if msg["type"] != "websocket.connect":
             return
         await send({"type": "websocket.accept"})
-        await send({"type": "websocket.send", "text": json.dumps({"type": "error", "status": 401, "detail": detail})})
+        status = 403 if cross_site else 401
+        await send({"type": "websocket.send", "text": json.dumps({"type": "error", "status": status, "detail": detail})})
         await send({"type": "websocket.close", "code": 1008, "reason": "unauthorized"})
 
 
     def _set_cookie(self, send):
-        cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict".encode("latin-1")
+        # Lax: see the module's docstring (links from other sites work; their POSTs and sockets do not)
+        cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Lax".encode("latin-1")
 
         async def wrapped(message):
             if message["type"] == "http.response.start":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections.abc import AsyncIterator
 
 from fastapi import HTTPException, Request
@@ -99,6 +101,16 @@ class BodyLimitMiddleware:
 
         try:
             await self.app(scope, counting_receive, guarded_send)
+        except asyncio.CancelledError:
+            if not state["started"]:
+                raise
+            # A stopping server cancels the responses still open after its grace period (a page's
+            # job-progress stream, which never ends by itself): end the response here, so that the
+            # stop is one log line, not a traceback of every open page. The client reconnects.
+            if (task := asyncio.current_task()) is not None:
+                task.uncancel()
+            with contextlib.suppress(Exception):
+                await send({"type": "http.response.body", "body": b"", "more_body": False})
         except Exception:
             if not state["rejected"]:
                 raise

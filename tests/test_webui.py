@@ -55,7 +55,8 @@ def test_pages_need_the_token_and_a_browser_gets_it_as_a_cookie(server):
     r = bare.get(f"/?token={TOKEN}")
     assert r.status_code == 200 and "<title>Mirror Touch: predict</title>" in r.text
     cookie = r.headers["set-cookie"]
-    assert cookie.startswith(f"mtnet_token={TOKEN};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    # Lax: a link to a result followed from another site (a chat) carries it; that site's POSTs and sockets do not
+    assert cookie.startswith(f"mtnet_token={TOKEN};") and "HttpOnly" in cookie and "SameSite=Lax" in cookie
     # the cookie alone opens everything a page asks for: sub-requests, the Live page, the viser client
     jar = httpx.Client(base_url=server.url, timeout=30, cookies={"mtnet_token": TOKEN})
     for path in ("/live", "/static/predict.js", "/static/vendor/uPlot.iife.min.js", "/static/samples/samples.json",
@@ -63,6 +64,33 @@ def test_pages_need_the_token_and_a_browser_gets_it_as_a_cookie(server):
         assert jar.get(path).status_code == 200, path
     assert "set-cookie" not in jar.get("/live").headers  # set only from ?token=
     assert httpx.get(server.url + "/live", cookies={"mtnet_token": "wrong"}).status_code == 401
+
+
+def test_a_websocket_with_the_cookie_alone_must_come_from_this_servers_pages(server):
+    """A WebSocket handshake is a GET, which a SameSite=Lax cookie does not keep from every other site
+    (and no SameSite keeps from another port of the same host): a socket that has only the cookie must
+    come from a page of this server (its Origin), or from a program (no Origin)."""
+    host = server.url.removeprefix("http://")
+    cookie = {"Cookie": f"mtnet_token={TOKEN}"}
+    for path in ("/v1/stream", "/viewer/control/abcdefgh56"):
+        for origin in ("http://chat.example", f"http://{host.split(':')[0]}:1", "null"):
+            with _ws(server, path, additional_headers=cookie, origin=origin) as w:
+                m = json.loads(w.recv(timeout=30))
+                assert m["type"] == "error" and m["status"] == 403 and "another site" in m["detail"], (path, origin, m)
+                with pytest.raises(Exception):  # noqa: B017 - closed with 1008
+                    w.recv(timeout=30)
+    # the pages' own sockets, a program's, and one that carries the token itself work
+    for kw in ({"additional_headers": cookie, "origin": server.url}, {"additional_headers": cookie}):
+        with _ws(server, "/v1/stream", **kw) as w:
+            assert json.loads(w.recv(timeout=30))["type"] == "hello", kw
+    with _ws(server, f"/v1/stream?token={TOKEN}", origin="http://chat.example") as w:
+        assert json.loads(w.recv(timeout=30))["type"] == "hello"
+
+
+def test_the_samples_list_says_what_the_page_must_know_of_the_server(server):
+    info = httpx.get(server.url + "/static/samples/samples.json", headers=server.headers, timeout=30).json()["server"]
+    assert info["token"] is True  # the page then says that a result's link needs the share link
+    assert info["max_upload_bytes"] == 200 * 2**20 and info["max_upload_mb"] == 200.0
 
 
 def test_the_samples_listed_are_there(server):

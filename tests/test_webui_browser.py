@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import websockets.sync.client as ws_client
 from browser_helpers import CHROMIUM, CHROMIUM_ARGS, Demo, dismiss_webgl_notice, shot
+from server_helpers import ROOT
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(600)]
 THRESHOLD = 0.02  # N: the shipped model under-predicts force; a low reflex threshold makes sure events fire
@@ -160,6 +161,18 @@ def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
     page.keyboard.press("Enter")
     t_event = max(0.0, result["events"][0]["time"] - 0.3)
     page.wait_for_function(f"() => Math.abs(document.getElementById('video').currentTime - {t_event}) < 0.05")
+    # and brings the video and the 3D hand (above the table) on screen, to see the flick
+    page.wait_for_function("() => Math.abs(document.querySelector('#results .grid').getBoundingClientRect().top) < 4")
+    # event labels on the plot that would overlap are left out (the ticks stay; the table lists them all)
+    drawn = page.evaluate("""async () => {
+      const r = window.mtnet.result, frame = () => new Promise((done) => requestAnimationFrame(done));
+      drawPlot({...r, events: [{time: 1.0, finger_name: 'middle'}, {time: 1.02, finger_name: 'index'}, {time: r.meta.duration_s - 0.5, finger_name: 'ring'}]});
+      await frame(); await frame();  // uPlot draws on a later frame
+      const n = window.mtnet.labelsDrawn;
+      drawPlot(r);
+      return n;
+    }""")
+    assert drawn == 2
     # the 3D view's banner (a lost connection, the view's own errors) is drawn over the view, not
     # clipped away below it
     where = page.evaluate("""() => {
@@ -206,16 +219,194 @@ def test_predict_page_refuses_a_file_that_is_not_a_video(open_page, demo, tmp_pa
     page.set_input_files("#file", str(notes))
     page.wait_for_selector("#error:not(.hidden)")
     assert "is not a video" in page.inner_text("#error")
-    # a file that claims to be a video but is not: the server's reason, in words
+    assert page.is_hidden("#upload-box")
+    assert page.evaluate("() => document.getElementById('file').value") == ""  # the same file again is a change again
+    # a file that claims to be a video but is not: the server's reason, in words, and the upload box says so too
     fake = tmp_path / "fake.mp4"
     fake.write_bytes(b"\x00" * 5000)
     page.set_input_files("#file", str(fake))
     page.wait_for_function("() => document.getElementById('error').textContent.includes('did not take')", timeout=60_000)
     text = page.inner_text("#error")
     assert "fake.mp4" in text and "Traceback" not in text
+    assert page.inner_text("#upload-verb") == "Not accepted:" and page.is_hidden("#upload-progress")
+    # a file over the server's upload limit is refused before its bytes are sent
+    posts = []
+    page.on("request", lambda r: posts.append(r.url) if r.method == "POST" else None)
+    huge = tmp_path / "huge.mp4"
+    with open(huge, "wb") as fh:  # sparse: 250 MiB on paper, nothing on disk
+        fh.truncate(250 * 2**20)
+    page.set_input_files("#file", str(huge))
+    page.wait_for_function("() => document.getElementById('error').textContent.includes('upload limit')")
+    assert "250.0 MiB" in page.inner_text("#error") and "200.0 MiB" in page.inner_text("#error")
+    assert page.is_hidden("#upload-box") and posts == []
     page.goto(demo.urls["Predict"].split("?")[0] + "?job=does-not-exist")
     page.wait_for_selector("#error:not(.hidden)")
     assert "cannot be shown" in page.inner_text("#error")
+    # a job id is one path segment of the API's URLs, whatever the link says (not a path to /etc)
+    asked = []
+    page.on("request", lambda r: asked.append(r.url.removeprefix(demo.base)))
+    page.goto(demo.urls["Predict"].split("?")[0] + "?job=../../etc")
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "/v1/jobs/..%2F..%2Fetc" in asked and "/etc" not in asked
+
+
+def _wait_done(client, job):
+    import time
+
+    deadline = time.monotonic() + 300  # a limit for a stuck job, not a timed assertion
+    while client.get(f"/v1/jobs/{job}").json()["state"] not in ("done", "failed") and time.monotonic() < deadline:
+        time.sleep(0.3)
+    assert client.get(f"/v1/jobs/{job}").json()["state"] == "done"
+
+
+def test_predict_page_follows_a_job_across_reloads_tabs_and_history(open_page, demo, sample_video):
+    import re
+
+    # the job's progress stream held back: the address bar must name the job from the upload's 202 on,
+    # not only once its result opens
+    page, errors = open_page()
+    page.route(re.compile(r"/v1/jobs/[^/]+/events"), lambda route: route.abort())
+    page.goto(demo.base + "/")
+    page.set_input_files("#file", str(sample_video))
+    page.wait_for_function("() => new URLSearchParams(location.search).has('job')", timeout=120_000)
+    job = page.evaluate("() => new URLSearchParams(location.search).get('job')")
+    page.unroute(re.compile(r"/v1/jobs/[^/]+/events"))
+    # so a reload (or the same link in another tab) follows the job to its result
+    page.reload()
+    page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
+    assert page.url.endswith(f"/?job={job}")
+    c = httpx.Client(base_url=demo.base, timeout=120)
+    with open(ROOT / "webui" / "samples" / "robot-touch-a.mp4", "rb") as fh:
+        other = c.post("/v1/videos", files={"file": ("robot-touch-a.mp4", fh, "video/mp4")}).json()["id"]
+    _wait_done(c, other)
+
+    # another tab that drew Recent jobs while the job was running (the list, as the server then said it)
+    tab, tab_errors = open_page()
+    tab.on("dialog", lambda dialog: dialog.accept())  # the delete's "are you sure"
+    running = {"on": True}
+
+    def jobs_list(route):
+        r = route.fetch()
+        body = r.json()
+        for j in body["jobs"]:
+            if j["id"] == job and running["on"]:
+                j.update(state="running", progress=0.5)
+        route.fulfill(response=r, json=body)
+
+    tab.route(re.compile(r"/v1/jobs\?limit="), jobs_list)
+    tab.goto(demo.base + "/")
+    row = tab.locator(f'#jobs tr[data-job="{job}"]')
+    row.wait_for()
+    assert row.locator("td.state").inner_text() == "running 50%"
+    assert row.locator("a").inner_text() == "follow"  # a link with a name, not an empty one
+    row.locator("td").first.click()  # a running row follows its job (done meanwhile: its result opens)
+    tab.wait_for_selector("#results:not(.hidden)", timeout=240_000)
+    assert tab.url.endswith(f"/?job={job}")
+    # while a job runs the list is asked for again, and no more once none does
+    running["on"] = False
+    tab.wait_for_function(f"() => document.querySelector('#jobs tr[data-job=\"{job}\"] td.state').textContent === 'done'", timeout=30_000)
+    tab.wait_for_function("() => window.mtnet.jobsTimer === null")
+    # another result, then Back and Forward go between the two
+    tab.locator(f'#jobs tr[data-job="{other}"] td').first.click()
+    tab.wait_for_function("() => document.getElementById('result-title').textContent.includes('robot-touch-a.mp4')", timeout=120_000)
+    assert tab.url.endswith(f"/?job={other}")
+    tab.go_back()
+    tab.wait_for_function("() => document.getElementById('result-title').textContent.includes('generated.mp4')", timeout=120_000)
+    assert tab.url.endswith(f"/?job={job}")
+    tab.go_forward()
+    tab.wait_for_function("() => document.getElementById('result-title').textContent.includes('robot-touch-a.mp4')", timeout=120_000)
+    # a job can be deleted from its row (after a confirmation); the page says who sees the uploads
+    assert "everyone holding its link" in tab.inner_text("#jobs + p + p")
+    tab.locator(f'#jobs tr[data-job="{other}"] button').click()
+    tab.wait_for_function(f"() => !document.querySelector('#jobs tr[data-job=\"{other}\"]')")
+    assert c.get(f"/v1/jobs/{other}").status_code == 404
+    assert tab.is_hidden("#results") and tab.url == demo.base + "/"
+    assert errors == [] and tab_errors == []
+
+
+def test_predict_page_samples_one_upload_at_a_time_and_a_server_gone(open_page, demo):
+    page, errors = open_page()
+    page.goto(demo.base + "/")
+    page.wait_for_selector("#samples button")
+    # the server gone since the page loaded (here: the sample's request refused by the network)
+    page.route("**/static/samples/*.mp4", lambda route: route.abort("connectionrefused"))
+    page.locator("#samples button").first.click()
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "cannot be reached" in page.inner_text("#error")
+    assert page.locator("#samples button").first.is_enabled()
+    page.unroute("**/static/samples/*.mp4")
+    # two presses in quick succession send one video, not two whose progress would mix
+    posts = []
+    page.on("request", lambda r: posts.append(r.url) if r.method == "POST" and "/v1/videos" in r.url else None)
+    page.evaluate("() => { const b = document.querySelectorAll('#samples button'); b[1].click(); b[2].click(); }")
+    page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
+    assert len(posts) == 1 and "robot-touch-b.mp4" in page.inner_text("#result-title")
+    assert errors == []
+
+
+# what a page sends on its stream socket (not the frames), and the camera streams it opened
+RECORD_STREAM = """
+window.__sent = [];
+const send = WebSocket.prototype.send;
+WebSocket.prototype.send = function (data) {
+  if (this.url.includes('/v1/stream') && typeof data === 'string' && !data.startsWith('{"type":"frame"')) window.__sent.push(JSON.parse(data));
+  return send.call(this, data);
+};
+window.__streams = [];
+if (navigator.mediaDevices) {
+  const open = navigator.mediaDevices.getUserMedia.bind(navigator.mediaDevices);
+  navigator.mediaDevices.getUserMedia = async (c) => { const s = await open(c); window.__streams.push(s); return s; };
+}
+"""
+
+
+def test_live_page_threshold_and_switching_what_it_streams(open_page, demo, sample_video):
+    page, errors = open_page()
+    page.add_init_script(RECORD_STREAM)
+    page.goto(demo.urls["Live"])
+    page.fill("#threshold", str(THRESHOLD))
+    page.click("#start")
+    page.wait_for_function("() => window.mtnet.predictions >= 5", timeout=180_000)
+    # the page's threshold goes to the stream before its first frame, and the reflex fires at it
+    assert page.evaluate("() => window.__sent")[0] == {"type": "config", "threshold": THRESHOLD}
+    assert page.inner_text("#threshold-shown") == str(THRESHOLD)
+    page.wait_for_function("() => document.querySelectorAll('#events tbody tr').length > 0", timeout=120_000)
+    # the camera, then a file, then another file: each switch closes the old socket on purpose,
+    # which is no lost connection
+    for _ in range(2):
+        n = page.evaluate("() => window.mtnet.predictions")
+        page.set_input_files("#clip", str(sample_video))
+        page.wait_for_function(f"() => window.mtnet.predictions >= {n + 5}", timeout=180_000)
+        page.wait_for_timeout(1000)
+        assert page.is_hidden("#error"), page.inner_text("#error")
+    # a new threshold goes to the stream at once
+    page.fill("#threshold", "0.05")
+    page.dispatch_event("#threshold", "change")
+    page.wait_for_function("() => document.getElementById('threshold-shown').textContent === '0.05'")
+    assert page.evaluate("() => window.__sent")[-1] == {"type": "config", "threshold": 0.05}
+    page.click("#stop")
+    assert page.inner_text("#latency") == "–" and page.inner_text("#rate") == "–"  # the last stream's figures go
+    assert page.evaluate("() => window.__streams.flatMap((s) => s.getTracks()).every((t) => t.readyState === 'ended')")
+    assert errors == []
+
+
+def test_live_page_start_after_a_lost_connection_keeps_one_camera(open_page, demo):
+    page, errors = open_page()
+    page.add_init_script(RECORD_STREAM)
+    page.goto(demo.urls["Live"])
+    page.click("#start")
+    page.wait_for_function("() => window.mtnet.predictions >= 3", timeout=180_000)
+    page.evaluate("() => window.mtnet.ws.close()")  # the connection lost, as when the server restarts
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "connection to the server was lost" in page.inner_text("#error")
+    n = page.evaluate("() => window.mtnet.predictions")
+    page.click("#start")
+    page.wait_for_function(f"() => window.mtnet.predictions >= {n + 3}", timeout=180_000)
+    page.click("#stop")
+    # the camera (and its light) is off after Stop: there was only ever one stream of it
+    assert page.evaluate("() => window.__streams.length") == 1
+    assert page.evaluate("() => window.__streams.flatMap((s) => s.getTracks()).every((t) => t.readyState === 'ended')")
+    assert errors == []
 
 
 def test_live_page_with_a_fake_camera(open_page, demo):
@@ -299,6 +490,26 @@ def test_remote_demo_needs_its_token(open_page, tmp_path):
         page.goto(d.urls["Predict"])
         page.wait_for_selector("#samples button")
         assert page.locator("#samples button").count() == 3
+        # the token leaves the address bar (history, bookmarks, copied links) once the page is loaded
+        assert "token" not in page.url and page.url.startswith(d.base)
+        # a result's link says it needs the share link too
+        assert page.evaluate("() => !document.getElementById('permalink-note').classList.contains('hidden')")
+        # a link to the demo followed from another site (a chat) opens it: the cookie is SameSite=Lax;
+        # a socket that other site's page opens is refused all the same
+        chat = "http://chat.example/"
+        page.route(chat, lambda route: route.fulfill(content_type="text/html", body=f'<a id="go" href="{d.base}/?job=nope">result</a>'))
+        page.goto(chat)
+        opened = page.evaluate(f"""() => new Promise((done) => {{
+          const ws = new WebSocket("{d.base.replace('http', 'ws')}/v1/stream");
+          ws.onmessage = (ev) => {{ done(JSON.parse(ev.data)); ws.close(); }};
+          ws.onclose = () => done(null);
+        }})""")
+        assert opened is None or (opened["type"] == "error" and opened["status"] in (401, 403)), opened
+        with page.expect_navigation():
+            page.click("#go")
+        assert "needs its access token" not in page.inner_text("body")
+        page.wait_for_selector("#error:not(.hidden)")  # the page itself, saying there is no job "nope"
+        assert "cannot be shown" in page.inner_text("#error")
         page.goto(d.base + "/live")  # no token in the URL: the cookie carries it, to the viser iframe too
         page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
     finally:

@@ -18,12 +18,14 @@ MT.apiError = async function (resp) {
   return detail || `The server answered ${resp.status}.`;
 };
 
+MT.UNREACHABLE = "The server cannot be reached. Is `mtnet demo` still running?";
+
 MT.getJSON = async function (url) {
   let resp;
   try {
     resp = await fetch(url, { credentials: "same-origin" });
   } catch (e) {
-    throw new Error("The server cannot be reached. Is `mtnet demo` still running?");
+    throw new Error(MT.UNREACHABLE);
   }
   if (!resp.ok) throw new Error(await MT.apiError(resp));
   return resp.json();
@@ -42,6 +44,16 @@ MT.newSession = function () {
   crypto.getRandomValues(a);
   return Array.from(a, (b) => b.toString(16).padStart(2, "0")).join("");
 };
+
+// A share link's ?token= has done its work once the page is here (the server answered it with the
+// cookie that the page's own requests carry): take it out of the address bar, so that it stays out of
+// the history, bookmarks and links copied from there (docs/demo.md, "Tokens and a remote demo").
+(function dropTokenFromURL() {
+  const url = new URL(location.href);
+  if (!url.searchParams.has("token")) return;
+  url.searchParams.delete("token");
+  history.replaceState(history.state, "", url.pathname + url.search + url.hash);
+})();
 
 const CLOCK = new Set(["play", "pause", "seek", "time"]); // the playback messages of the control socket
 

@@ -12,9 +12,27 @@ function fail(text) {
   MT.show($("error"), text);
 }
 
+// A socket this page closes on purpose (Stop, another file, Start again) is marked, so that its close,
+// which comes later, is not taken for a lost connection.
+function closeSocket() {
+  if (!state.ws) return;
+  state.ws.intentional = true;
+  state.ws.close();
+  state.ws = null;
+}
+
+function releaseCamera() {
+  if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
+  state.stream = null;
+}
+
 async function start() {
   MT.hide($("error"));
-  state.stopping = false;
+  closeSocket();
+  // After a lost connection the camera (or the file) still plays: stream it again. A second camera
+  // stream would leave the first one on, its light too, until the tab is closed.
+  if (state.clip || (state.stream && state.stream.getVideoTracks().some((t) => t.readyState === "live"))) return connect();
+  releaseCamera();
   if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
     return fail(window.isSecureContext
       ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or stream a video file instead (the button beside Start)."
@@ -39,7 +57,6 @@ async function start() {
 function startClip(file) {
   MT.hide($("error"));
   if (state.running || state.stream || state.clip) stop();
-  state.stopping = false;
   const v = $("camera");
   state.clip = URL.createObjectURL(file);
   v.srcObject = null;
@@ -54,6 +71,7 @@ function connect() {
   ws.binaryType = "arraybuffer";
   $("status").textContent = "connecting…";
   ws.onopen = () => {
+    sendConfig(); // before the first frame: the stream's reflex then uses this page's threshold from the start
     state.running = true;
     state.inflight = 0;
     state.sent.clear();
@@ -64,11 +82,11 @@ function connect() {
     $("status").textContent = "streaming";
     schedule();
   };
-  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+  ws.onmessage = (ev) => ws === state.ws && onMessage(JSON.parse(ev.data)); // not an older socket's last answers
   ws.onclose = (ev) => {
+    if (ws.intentional || ws !== state.ws) return; // closed on purpose, or an older socket: the current stream goes on
     const wasRunning = state.running;
     stopFrames();
-    if (ws !== state.ws || state.stopping) return; // stopped on purpose, or an older socket
     if (ev.code === 1008) return fail("The server refused the stream: its access token is missing or wrong. Open the share link printed by `mtnet demo`.");
     if (wasRunning && (state.stream || state.clip)) {
       fail("The connection to the server was lost. Press Start to try again (is `mtnet demo` still running?).");
@@ -84,8 +102,13 @@ function connect() {
 function onMessage(m) {
   if (m.type === "hello") {
     state.fingers = m.fingers;
-    $("threshold").textContent = m.threshold;
     buildBars(m.fingers);
+    return;
+  }
+  if (m.type === "config") {
+    // the stream's settings, as the server now holds them
+    state.threshold = m.threshold;
+    $("threshold-shown").textContent = m.threshold;
     return;
   }
   if (m.type === "error") {
@@ -131,6 +154,18 @@ function onMessage(m) {
   }
 }
 
+// The reflex threshold goes to the stream in its config message, when the socket opens and when the field
+// changes (server/routes/stream.py); the server's answer is what the bars' sentence then says.
+function sendConfig() {
+  const field = $("threshold");
+  const th = parseFloat(field.value);
+  // checked here, so that the server never answers a config with an error (which the page would take for a frame's)
+  if (!Number.isFinite(th) || th < 0) return fail("The reflex threshold is a force in newtons, 0 or more (for example 0.1).");
+  if ($("error").textContent.startsWith("The reflex threshold")) MT.hide($("error"));
+  if (!state.ws || state.ws.readyState !== WebSocket.OPEN) return; // sent when the stream opens
+  state.ws.send(JSON.stringify({ type: "config", threshold: th }));
+}
+
 function buildBars(fingers) {
   const box = $("bars");
   box.innerHTML = "";
@@ -151,7 +186,7 @@ function schedule() {
 }
 function sendFrame() {
   const v = $("camera");
-  if (!state.running || state.ws.readyState !== WebSocket.OPEN || !v.videoWidth || state.inflight >= MAX_INFLIGHT) return;
+  if (!state.running || !state.ws || state.ws.readyState !== WebSocket.OPEN || !v.videoWidth || state.inflight >= MAX_INFLIGHT) return;
   const scale = Math.min(1, 320 / v.videoWidth); // the model reads 160 x 120: no need to send more
   canvas.width = Math.round(v.videoWidth * scale);
   canvas.height = Math.round(v.videoHeight * scale);
@@ -171,10 +206,8 @@ function stopFrames() {
 
 function stop() {
   stopFrames();
-  state.stopping = true;
-  if (state.ws) state.ws.close();
-  if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
-  state.stream = null;
+  closeSocket();
+  releaseCamera();
   const v = $("camera");
   v.srcObject = null;
   if (state.clip) {
@@ -188,6 +221,11 @@ function stop() {
   $("start").disabled = false;
   $("stop").disabled = true;
   $("status").textContent = "camera off";
+  // the last stream's figures are not this one's
+  state.latencies = [];
+  state.rateWindow = [];
+  $("latency").textContent = "–";
+  $("rate").textContent = "–";
 }
 
 $("start").onclick = start;
@@ -195,6 +233,7 @@ $("clip").onchange = () => $("clip").files[0] && startClip($("clip").files[0]);
 $("clip-button").onkeydown = (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); $("clip").click(); } };
 $("stop").onclick = stop;
 $("fps").onchange = () => state.running && schedule();
+$("threshold").onchange = sendConfig;
 state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), state.session, (m) => {
   if (m.type === "error") MT.show($("viewer-banner"), "3D view: " + m.detail);
 });

@@ -8,7 +8,7 @@ const FPS = 30;
 
 const RESYNC_MS = 1000; // while playing, the server's clock for this tab is set again this often
 const state = { job: null, result: null, plot: null, viewer: null, useClock: false, clockT: 0, clockPlaying: false,
-  sync: null, syncs: 0, duration: 0, events: null };
+  sync: null, syncs: 0, duration: 0, events: null, es: null, following: null, uploading: false, server: {}, jobsTimer: null };
 window.mtnet = state; // the browser tests read this
 
 function fail(text) {
@@ -17,13 +17,27 @@ function fail(text) {
 function clearError() {
   MT.hide($("error"));
 }
+const enc = encodeURIComponent; // a job id goes into URLs as it is only if it is one (?job= comes from anywhere)
+const JOBS_REFRESH_MS = 2500; // Recent jobs is drawn again this often while one of its jobs is queued or running
+
+// The address bar names the job this page shows or follows (?job=ID), so that a reload, a second tab or
+// a copied link finds it. Opening another job is a new history entry: Back goes to the one before.
+function setJobURL(jobId) {
+  const url = `/?job=${enc(jobId)}`;
+  if (new URLSearchParams(location.search).get("job") === jobId) history.replaceState({ job: jobId }, "", url);
+  else history.pushState({ job: jobId }, "", url);
+}
 
 // ------------------------------------------------------------------ choosing
 function setupChoose() {
   const drop = $("drop"), input = $("file");
-  drop.onclick = () => input.click();
-  drop.onkeydown = (e) => { if (e.key === "Enter" || e.key === " ") input.click(); };
-  input.onchange = () => input.files[0] && choose(input.files[0], input.files[0].name);
+  drop.onclick = () => state.uploading || input.click();
+  drop.onkeydown = (e) => { if ((e.key === "Enter" || e.key === " ") && !state.uploading) input.click(); };
+  input.onchange = () => {
+    const f = input.files[0];
+    input.value = ""; // choosing the same file again (another threshold) is then a change too
+    if (f) choose(f, f.name);
+  };
   drop.ondragover = (e) => { e.preventDefault(); drop.classList.add("over"); };
   drop.ondragleave = () => drop.classList.remove("over");
   drop.ondrop = (e) => {
@@ -32,36 +46,74 @@ function setupChoose() {
     const f = e.dataTransfer.files[0];
     if (f) choose(f, f.name);
   };
+  // the list of samples comes with what the page must know of this server: its upload limit, its token
   MT.getJSON("/static/samples/samples.json").then((s) => {
+    state.server = s.server || {};
+    $("permalink-note").classList.toggle("hidden", !state.server.token);
     for (const clip of s.clips) {
       const b = document.createElement("button");
       b.className = "secondary";
       b.textContent = `${clip.title} (${clip.duration_s} s)`;
       b.onclick = async () => {
         clearError();
-        const resp = await fetch("/static/samples/" + clip.file);
-        if (!resp.ok) return fail("The sample clip is missing from the server's files.");
-        choose(await resp.blob(), clip.file);
+        if (state.uploading) return;
+        setUploading(true); // from the press on: a second press cannot start a second upload
+        let blob = null;
+        try {
+          const resp = await fetch("/static/samples/" + clip.file);
+          if (resp.ok) blob = await resp.blob();
+          else fail(resp.status === 401 ? await MT.apiError(resp) : "The sample clip is missing from the server's files.");
+        } catch (e) {
+          fail(MT.UNREACHABLE); // the server stopped (or the network went) since the page loaded
+        } finally {
+          setUploading(false);
+        }
+        if (blob) choose(blob, clip.file);
       };
       $("samples").appendChild(b);
     }
   }).catch((e) => fail(e.message));
 }
 
+// One upload at a time: while one is on its way the choose controls are off, so two quick presses
+// cannot send two videos whose progress would then mix on one line.
+function setUploading(on) {
+  state.uploading = on;
+  for (const b of $("samples").querySelectorAll("button")) b.disabled = on;
+  $("drop").classList.toggle("busy", on);
+  $("drop").setAttribute("aria-disabled", on ? "true" : "false");
+}
+
+function mib(n) {
+  return `${(n / 2 ** 20).toFixed(1)} MiB`;
+}
+
 function choose(file, name) {
   clearError();
+  if (state.uploading) return;
   const looksLikeVideo = (file.type && file.type.startsWith("video/")) || VIDEO_EXT.test(name || "");
   if (!looksLikeVideo) {
+    $("upload-box").classList.add("hidden"); // not the previous file's "Uploaded" above this file's refusal
     return fail(`“${name}” is not a video (${file.type || "unknown type"}). Choose a video file: MP4, WebM, MOV, MKV or AVI.`);
+  }
+  const limit = state.server.max_upload_bytes;
+  if (limit && file.size > limit) {
+    // the server would refuse it too, but only once every byte had been sent
+    $("upload-box").classList.add("hidden");
+    return fail(`“${name}” is ${mib(file.size)}, over this server's upload limit of ${mib(limit)} `
+      + "(its setting max_upload_mb, MTNET_MAX_UPLOAD_MB, raises it). Choose a shorter or smaller video.");
   }
   upload(file, name);
 }
 
 function upload(file, name) {
+  setUploading(true);
   $("upload-box").classList.remove("hidden");
   $("upload-name").textContent = name;
   $("upload-verb").textContent = "Uploading";
+  $("upload-note").textContent = "";
   $("upload-progress").value = 0;
+  $("upload-progress").classList.remove("hidden");
   $("job-line").classList.add("hidden");
   $("job-progress").classList.add("hidden");
   const form = new FormData();
@@ -71,27 +123,57 @@ function upload(file, name) {
   const xhr = new XMLHttpRequest();
   xhr.open("POST", "/v1/videos");
   xhr.upload.onprogress = (e) => { if (e.lengthComputable) $("upload-progress").value = e.loaded / e.total; };
-  xhr.onerror = () => fail("The upload failed: the server cannot be reached. Is `mtnet demo` still running? Try again.");
+  // every byte is there: the server now decodes the video to check it (seconds for a long one)
+  xhr.upload.onload = () => { $("upload-progress").value = 1; $("upload-note").textContent = " (sent; checking the video…)"; };
+  xhr.onerror = () => {
+    setUploading(false);
+    notAccepted();
+    fail("The upload failed: the server cannot be reached. Is `mtnet demo` still running? Try again.");
+  };
   xhr.onload = async () => {
-    $("upload-progress").value = 1;
-    $("upload-verb").textContent = "Uploaded";
+    setUploading(false);
     if (xhr.status !== 202) {
+      notAccepted();
       const resp = new Response(xhr.responseText, { status: xhr.status, statusText: xhr.statusText });
       // the server's reasons usually begin with the file name: say it once
       let why = await MT.apiError(resp);
       if (why.startsWith(name + ": ")) why = why.slice(name.length + 2);
       return fail(`The server did not take “${name}”: ${why}`);
     }
-    follow(JSON.parse(xhr.responseText).id);
+    $("upload-verb").textContent = "Uploaded";
+    $("upload-note").textContent = "";
+    const jobId = JSON.parse(xhr.responseText).id;
+    setJobURL(jobId); // from now on a reload, or this link in another tab, follows the job too
+    follow(jobId);
   };
   xhr.send(form);
 }
 
+function notAccepted() {
+  $("upload-verb").textContent = "Not accepted:";
+  $("upload-note").textContent = "";
+  $("upload-progress").value = 0;
+  $("upload-progress").classList.add("hidden");
+}
+
 // ------------------------------------------------------------------ progress
+function stopFollowing() {
+  if (state.es) state.es.close();
+  state.es = null;
+  state.following = null;
+  $("job-line").classList.add("hidden");
+  $("job-progress").classList.add("hidden");
+}
+
 function follow(jobId) {
+  stopFollowing(); // one job's progress at a time on the progress line
+  state.following = jobId;
+  $("upload-box").classList.remove("hidden");
+  $("job-stage").textContent = "queued";
+  $("job-progress").value = 0;
   $("job-line").classList.remove("hidden");
   $("job-progress").classList.remove("hidden");
-  const es = new EventSource(`/v1/jobs/${jobId}/events`);
+  const es = (state.es = new EventSource(`/v1/jobs/${enc(jobId)}/events`));
   let finished = false;
   const update = (ev) => {
     const d = JSON.parse(ev.data);
@@ -99,18 +181,33 @@ function follow(jobId) {
     $("job-stage").textContent = d.stage || d.state || ev.type;
     if (d.frames_done !== undefined) $("job-stage").textContent += ` (${d.frames_done} of ${d.frames} frames)`;
     // the job's row in Recent jobs says the same, not the state it had when the list was drawn
-    const cell = document.querySelector(`#jobs tr[data-job="${jobId}"] td.state`);
+    const cell = [...document.querySelectorAll("#jobs tr")].find((tr) => tr.dataset.job === jobId)?.querySelector("td.state");
     if (cell && d.progress !== undefined && ev.type !== "done") cell.textContent = `running ${Math.round(d.progress * 100)}%`;
   };
   for (const t of ["queued", "running", "progress", "requeued"]) es.addEventListener(t, update);
-  es.addEventListener("done", (ev) => { finished = true; update(ev); es.close(); openJob(jobId); });
+  es.addEventListener("done", (ev) => {
+    finished = true;
+    update(ev);
+    es.close();
+    state.es = state.following = null;
+    openJob(jobId);
+  });
   es.addEventListener("failed", (ev) => {
     finished = true;
     es.close();
+    $("job-stage").textContent = "failed";
+    $("job-progress").classList.add("hidden");
     fail("Processing failed: " + (JSON.parse(ev.data).error || "no reason given") + ". Try another video.");
     listJobs();
   });
-  es.addEventListener("deleted", () => { finished = true; es.close(); fail("The job was deleted before it finished."); });
+  es.addEventListener("deleted", () => {
+    finished = true;
+    es.close();
+    $("job-stage").textContent = "deleted";
+    $("job-progress").classList.add("hidden");
+    fail("The job was deleted before it finished.");
+    listJobs();
+  });
   es.onerror = () => {
     if (finished) return;
     // EventSource reconnects by itself (resuming after the last event); say so meanwhile
@@ -120,26 +217,38 @@ function follow(jobId) {
 }
 
 // ------------------------------------------------------------------ results
-async function openJob(jobId) {
+// Show a job: its result when it is done, its progress while it is queued or running. From Back or
+// Forward (fromHistory) the address bar already says which job.
+async function openJob(jobId, fromHistory = false) {
   clearError();
+  if (state.following && state.following !== jobId) stopFollowing();
   let job;
   try {
-    job = await MT.getJSON(`/v1/jobs/${jobId}`);
+    job = await MT.getJSON(`/v1/jobs/${enc(jobId)}`);
   } catch (e) {
     return fail(`That result cannot be shown: ${e.message}`);
   }
   if (job.state === "failed") return fail(`That job failed: ${job.error}. Try another video.`);
-  if (job.state !== "done") return follow(jobId);
+  if (!fromHistory) setJobURL(jobId);
+  if (job.state !== "done") {
+    if (state.following !== jobId) {
+      $("upload-name").textContent = job.filename || jobId;
+      $("upload-verb").textContent = "Following";
+      $("upload-note").textContent = "";
+      $("upload-progress").classList.add("hidden");
+      follow(jobId);
+    }
+    return;
+  }
   let result;
   try {
-    result = await MT.getJSON(`/v1/jobs/${jobId}/result?format=json`);
+    result = await MT.getJSON(`/v1/jobs/${enc(jobId)}/result?format=json`);
   } catch (e) {
     return fail(`The result cannot be read: ${e.message}`);
   }
   state.job = job;
   state.result = result;
   state.duration = result.meta.duration_s;
-  history.replaceState(null, "", `/?job=${jobId}`);
   $("results").classList.remove("hidden");
   $("result-title").textContent = `Result: ${job.filename || jobId} (${result.meta.frames} frames, ${result.meta.duration_s.toFixed(1)} s)`;
   setupVideo(jobId);
@@ -158,11 +267,11 @@ async function openJob(jobId) {
   drawPlot(result);
   fillEvents(result.events);
   for (const f of ["json", "npz", "csv"]) {
-    $(`dl-${f}`).href = `/v1/jobs/${jobId}/result?format=${f}`;
+    $(`dl-${f}`).href = `/v1/jobs/${enc(jobId)}/result?format=${f}`;
     $(`dl-${f}`).download = `${jobId}.${f}`; // as the server names the NPZ and CSV; its JSON comes without a name
   }
-  $("dl-html").href = `/v1/jobs/${jobId}/replay.html`;
-  $("permalink").href = `/?job=${jobId}`;
+  $("dl-html").href = `/v1/jobs/${enc(jobId)}/replay.html`;
+  $("permalink").href = `/?job=${enc(jobId)}`;
   $("seek").max = state.duration;
   listJobs();
   $("results").scrollIntoView({ behavior: "smooth" });
@@ -180,7 +289,7 @@ function setupVideo(jobId) {
     v.classList.add("hidden");
     MT.show($("video-error"), "This browser cannot play this video's format; the 3D view and the curves follow the Play button and the slider.", "info");
   };
-  v.src = `/v1/jobs/${jobId}/video`;
+  v.src = `/v1/jobs/${enc(jobId)}/video`;
   v.load();
 }
 
@@ -286,10 +395,17 @@ function drawPlot(r) {
         ctx.setLineDash([]);
         // reflex events: a red tick at the top, labelled with the finger
         ctx.fillStyle = "#d12"; ctx.strokeStyle = "#d12"; ctx.font = `${11 * devicePixelRatio}px sans-serif`;
+        let labelEnd = -Infinity; // where the last label drawn ends: a label that would overlap it is left out
+        state.labelsDrawn = 0; // (the tests read it)
         for (const e of events) {
           const x = u.valToPos(e.time, "x", true);
           ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.globalAlpha = 0.35; ctx.stroke();
-          ctx.globalAlpha = 1; ctx.fillText(e.finger_name, x + 3, u.bbox.top + 12 * devicePixelRatio);
+          ctx.globalAlpha = 1;
+          // (the tick stays; the table below lists every event)
+          if (x + 3 < labelEnd + 4 * devicePixelRatio) continue;
+          ctx.fillText(e.finger_name, x + 3, u.bbox.top + 12 * devicePixelRatio);
+          labelEnd = x + 3 + ctx.measureText(e.finger_name).width;
+          state.labelsDrawn += 1;
         }
         ctx.restore();
       }],
@@ -323,7 +439,11 @@ function fillEvents(events) {
   for (const e of events) {
     const tr = body.insertRow();
     for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
-    tr.onclick = () => seekTo(Math.max(0, e.time - 0.3));
+    tr.onclick = () => {
+      seekTo(Math.max(0, e.time - 0.3));
+      // the table is below the video and the 3D hand: bring them on screen to see the flick
+      document.querySelector("#results .grid").scrollIntoView({ behavior: "smooth", block: "start" });
+    };
     tr.tabIndex = 0; // rows seek: reachable and usable from the keyboard too
     tr.setAttribute("role", "button");
     tr.setAttribute("aria-label", `seek to ${e.finger_name}'s reflex at ${e.time.toFixed(2)} s`);
@@ -332,7 +452,11 @@ function fillEvents(events) {
 }
 
 // ------------------------------------------------------------------ jobs
+// The list is drawn again every JOBS_REFRESH_MS while one of its jobs is queued or running (jobs of
+// other tabs and other people move on too), and no more once none is.
 async function listJobs() {
+  clearTimeout(state.jobsTimer);
+  state.jobsTimer = null;
   let list;
   try {
     list = await MT.getJSON("/v1/jobs?limit=15");
@@ -350,16 +474,57 @@ async function listJobs() {
     const st = tr.insertCell();
     st.className = "state";
     st.textContent = j.state === "failed" ? `failed: ${j.error}` : j.state === "running" ? `running ${Math.round(j.progress * 100)}%` : j.state;
-    const a = document.createElement("a");
-    a.href = `/?job=${j.id}`;
-    a.textContent = j.state === "done" ? "open" : "";
-    tr.insertCell().appendChild(a);
-    tr.onclick = (ev) => { if (j.state === "done") { ev.preventDefault(); openJob(j.id); } };
+    const cell = tr.insertCell();
+    cell.className = "actions";
+    const opens = j.state !== "failed"; // a done job opens its result; a queued or running one, its progress
+    if (opens) {
+      const a = document.createElement("a");
+      a.href = `/?job=${enc(j.id)}`;
+      a.textContent = j.state === "done" ? "open" : "follow";
+      cell.appendChild(a);
+    }
+    const del = document.createElement("button");
+    del.className = "secondary small";
+    del.textContent = "delete";
+    del.setAttribute("aria-label", `delete the job of ${j.filename || j.id}`);
+    del.onclick = (ev) => { ev.stopPropagation(); deleteJob(j); };
+    cell.appendChild(del);
+    tr.onclick = (ev) => { if (opens) { ev.preventDefault(); openJob(j.id); } };
   }
+  if (list.jobs.some((j) => j.state === "queued" || j.state === "running")) state.jobsTimer = setTimeout(listJobs, JOBS_REFRESH_MS);
 }
+
+async function deleteJob(j) {
+  if (!confirm(`Delete “${j.filename || j.id}”, its upload and its result? Links to it stop working, for everyone.`)) return;
+  let resp;
+  try {
+    resp = await fetch(`/v1/jobs/${enc(j.id)}`, { method: "DELETE", credentials: "same-origin" });
+  } catch (e) {
+    return fail(MT.UNREACHABLE);
+  }
+  if (!resp.ok && resp.status !== 404) return fail(`The job was not deleted: ${await MT.apiError(resp)}`);
+  if (state.job && state.job.id === j.id) closeResult(); // the result on screen is gone
+  if (new URLSearchParams(location.search).get("job") === j.id) history.replaceState(null, "", "/");
+  listJobs();
+}
+
+function closeResult() {
+  $("video").pause();
+  $("results").classList.add("hidden");
+  state.job = state.result = null; // the clock loop stops sending the 3D view this job's time
+}
+
+// Back and Forward: the address bar names the job (or none) to show
+window.addEventListener("popstate", () => {
+  const jobId = new URLSearchParams(location.search).get("job");
+  clearError();
+  if (jobId) return openJob(jobId, true);
+  stopFollowing();
+  closeResult();
+});
 
 setupChoose();
 setupControls();
 listJobs();
 const wanted = new URLSearchParams(location.search).get("job");
-if (wanted) openJob(wanted);
+if (wanted) openJob(wanted, true);

@@ -71,7 +71,9 @@ class WorkerPool:
         except JobGone:
             log.info("job %s was deleted while it ran", job.id)
         except Exception as exc:  # noqa: BLE001 - a job's failure must never take the worker down
-            reason = str(exc) if isinstance(exc, ValueError) else f"internal error: {type(exc).__name__}: {exc}"
+            # a ValueError is the video's fault and says so; anything else is the server's, and its message
+            # (file paths, internals) is for the server's log, not for whoever reads the job (a remote user too)
+            reason = str(exc) if isinstance(exc, ValueError) else f"internal error ({type(exc).__name__}); the server's log has the details"
             if not isinstance(exc, ValueError):
                 log.error("job %s failed:\n%s", job.id, traceback.format_exc())
             self.queue.fail(job.id, reason)

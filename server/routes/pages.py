@@ -6,10 +6,11 @@ use the vendored uPlot (``webui/vendor/``). Nothing is fetched from elsewhere.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from fastapi import APIRouter, HTTPException
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.deps import Ctx
@@ -36,6 +37,18 @@ def predict_page():
 @router.get("/live")
 def live_page():
     return _page("live.html")
+
+
+@router.get("/static/samples/samples.json")
+def samples_list(ctx: Ctx):
+    """The samples' list (``webui/samples/samples.json``, served before the static files) with what the
+    Predict page must know of this server when it loads: its upload limit, so that a file over it is
+    refused before its bytes are sent, and whether it has a token (a link to a result then works only
+    for someone who opened the share link)."""
+    data = json.loads((WEBUI / "samples" / "samples.json").read_text())
+    s = ctx.settings
+    data["server"] = {"max_upload_bytes": s.max_upload_bytes, "max_upload_mb": s.max_upload_mb, "token": s.token is not None}
+    return JSONResponse(data, headers={"Cache-Control": "no-cache"})
 
 
 def _video_type(path: Path) -> str:
