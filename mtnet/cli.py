@@ -329,8 +329,10 @@ def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variant
 @click.argument("video", type=click.Path(dir_okay=False, exists=True, path_type=Path))
 @click.option("--checkpoint", default=None, type=click.Path(exists=True, path_type=Path), help="Run directory [default: the shipped demo model].")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="Output .npz (or .json).")
+@click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              help="Your hand's description (mtnet hand export): a checkpoint trained for another hand is refused [default: no check].")
 @friendly_errors
-def predict_cmd(video, checkpoint, out):
+def predict_cmd(video, checkpoint, out, hand_file):
     """Per-frame forces, contact states and per-finger maxima of a video.
 
     The video is resampled to the training data's 30 Hz (nearest frame in
@@ -342,8 +344,11 @@ def predict_cmd(video, checkpoint, out):
     """
     from mtnet.predict import Predictor, check_output_path, predict_video_file
 
+    from mtnet.hand.description import HandDescription
+
     check_output_path(out)  # before the model loads and the video decodes
-    result = predict_video_file(Predictor(checkpoint), video, out)
+    hand = HandDescription.load(hand_file) if hand_file else None
+    result = predict_video_file(Predictor(checkpoint, hand=hand), video, out)
     r = result["resampled"]
     rate = f", resampled from {r['source_frames']} at {r['from_fps']:g} fps to 30 Hz" if r else ""
     click.echo(f"{result['frames']} frames{rate} ({result['predicted']} predicted) -> {out}")

@@ -89,3 +89,19 @@ def test_training_on_a_dataset_without_a_train_split_says_so(small_dataset, tmp_
     res = run_cli("train", "--data", str(data), "--out", str(tmp_path / "run"), "--config", str(tmp_path / "c.json"), "--quiet")
     assert res.returncode == 1
     assert "its train split has no windows" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_predict_checks_the_checkpoint_against_a_given_hand(tmp_path):
+    import json
+    from pathlib import Path
+
+    clip = Path(__file__).resolve().parents[1] / "webui" / "samples" / "robot-touch-a.mp4"
+    assert run_cli("hand", "export", str(tmp_path / "hand.json")).returncode == 0
+    res = run_cli("predict", str(clip), "--hand", str(tmp_path / "hand.json"), "--out", str(tmp_path / "ok.json"))
+    assert res.returncode == 0, res.stderr  # the shipped model's own hand
+    d = json.loads((tmp_path / "hand.json").read_text())
+    d["taxels"]["pos"] = [[x, y, z + 0.002] for x, y, z in d["taxels"]["pos"]]  # the same hand's taxels moved 2 mm
+    (tmp_path / "moved.json").write_text(json.dumps(d))
+    res = run_cli("predict", str(clip), "--hand", str(tmp_path / "moved.json"), "--out", str(tmp_path / "no.json"))
+    assert res.returncode == 1 and "another hand of the same name" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "no.json").exists()
