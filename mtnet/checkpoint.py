@@ -135,6 +135,27 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     return model, info
 
 
+def checkpoint_identity(path: str | Path, info: dict) -> dict:
+    """What names the weights an evaluation or prediction came from: the run's
+    place, a digest of its weights file (the same weights anywhere give the
+    same digest), its step and save time, and the mtnet version that read it."""
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    path = Path(path).resolve()
+    weights = path / WEIGHTS if path.is_dir() else path.with_name(WEIGHTS)
+    digest = hashlib.sha256()
+    with open(weights, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    try:
+        mtnet_version = version("mirror-touch")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        mtnet_version = None
+    return {"path": str(weights.parent), "weights_sha256": digest.hexdigest()[:16], "step": info.get("step"),
+            "saved": info.get("saved"), "mtnet_version": mtnet_version}
+
+
 def save_training_state(out: Path, model, optimiser, sampler, step: int, average=None, ranks: list | None = None) -> None:
     """Write the resume state. ``state.pt`` is the unit of truth: it holds the
     step and every rank's sampler and torch random states beside the weights

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mtnet.checkpoint import checkpoint_identity
 from mtnet.data import format as fmt
 from mtnet.evaluate import LABELS, METRICS, json_safe
 from mtnet.evaluate import lag as lag_text
@@ -148,6 +149,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     used = spread > max(0.1 * float(spread.max()), 1e-8)  # dimensions the tactile code varies in
     return json_safe({
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
+        "model": checkpoint_identity(predictor.checkpoint, predictor.info),
         "data": str(data),
         "split": split,
         "episodes": len(chosen) - len(skipped),  # those scored

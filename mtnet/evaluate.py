@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mtnet.checkpoint import checkpoint_identity
 from mtnet.data import format as fmt
 
 METRICS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1")
@@ -120,6 +121,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     result = {
         "split": split,
         "checkpoint": str(checkpoint) if checkpoint else "shipped demo model",
+        "model": checkpoint_identity(predictor.checkpoint, predictor.info),
         "data": str(data),
         "dataset": dataset_identity(data),
         "episodes": scored,
@@ -229,7 +231,9 @@ def markdown_table(result: dict) -> str:
     rows.append("| paper, aligned MTNet (its real data) | | " + " | ".join(fmt_v(PAPER_ALIGNED[m]) for m in METRICS) + " |")
     skipped = result.get("skipped_short_episodes") or []
     short = f" ({len(skipped)} shorter than the {result.get('window_frames')} frames of one window skipped)" if skipped else ""
-    lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`: {result['episodes']} episodes scored{short}.",
+    model = result.get("model") or {}
+    weights = f" (weights sha256 {model['weights_sha256']}, step {model.get('step')}, mtnet {model.get('mtnet_version')})" if model.get("weights_sha256") else ""
+    lines = [f"Split `{result['split']}` of `{result['data']}`, checkpoint `{result['checkpoint']}`{weights}: {result['episodes']} episodes scored{short}.",
              "", *rows, "",
              "NRMSE is the RMSE of |F| per taxel over the set's frames divided by the range of the true |F| in that set, so each "
              "set has its own normaliser (the JSON gives each set's `rmse_n`, in N, and `nrmse_range_n`).", ""]

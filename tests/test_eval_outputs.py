@@ -139,3 +139,19 @@ def test_figure_episodes_alternate_seen_and_unseen_objects():
 
 def test_timing_medians_keep_a_half_frame_and_no_minus_zero():
     assert ev.lag(0.5) == "+0.5" and ev.lag(-0.04) == "+0.0" and ev.lag(-1.5) == "-1.5"
+
+
+def test_the_json_names_the_weights_it_scored(run, small_dataset, tmp_path):
+    """Two runs' JSONs can be told apart by their weights, wherever the runs lie."""
+    import shutil
+
+    moved = tmp_path / "moved"
+    shutil.copytree(run, moved)
+    a = ev.evaluate(run, small_dataset, progress=False)
+    b = ev.evaluate(moved, small_dataset, progress=False)
+    assert a["model"]["weights_sha256"] == b["model"]["weights_sha256"] and len(a["model"]["weights_sha256"]) == 16
+    assert a["model"]["path"] != b["model"]["path"] and a["model"]["step"] == 2 and a["model"]["mtnet_version"]
+    assert f"weights sha256 {a['model']['weights_sha256']}" in ev.markdown_table(a)
+    from mtnet.diagnose import diagnose_paths
+
+    assert diagnose_paths(run, small_dataset, split="test", progress=False)["model"]["weights_sha256"] == a["model"]["weights_sha256"]
