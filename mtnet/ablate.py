@@ -91,25 +91,10 @@ def check_splits(data, k: int) -> None:
                              "trains on the train split and is scored on the test split; give a dataset with both")
 
 
-def flat_config(cfg: dict | None) -> dict:
-    """A run's training config as ``section.key -> value``, completed with the
-    defaults of settings added since it was saved (as ``train --resume`` compares them)."""
-    from mtnet.train import TrainConfig, _flatten
-
-    if cfg is None:
-        return {}
-    try:
-        cfg = TrainConfig.from_dict(cfg).to_dict()
-    except ValueError:
-        pass
-    return _flatten(json.loads(json.dumps(cfg)))
-
-
 def _differences(saved: dict, given: dict, keys=None) -> list[str]:
-    missing = object()
-    keys = sorted(set(saved) | set(given)) if keys is None else keys
-    show = lambda d, k: repr(d[k]) if k in d else "(none)"  # noqa: E731
-    return [f"{k}: run {show(saved, k)}, asked {show(given, k)}" for k in keys if saved.get(k, missing) != given.get(k, missing)]
+    from mtnet.train import setting_differences
+
+    return setting_differences(saved, given, ("run", "asked"), keys)
 
 
 def dataset_differences(saved: dict | None, given: dict) -> list[str]:
@@ -136,7 +121,7 @@ def check_reused_run(run: Path, cfg, dataset: dict) -> None:
     """Refuse a run in ``run`` made with settings other than ``cfg`` or (when
     finished) scored on another dataset: it would be kept, and tabulated as
     if it were the one asked for."""
-    from mtnet.train import saved_train_config
+    from mtnet.train import flat_config, saved_train_config
 
     saved = saved_train_config(run) if run.is_dir() else None
     differ = _differences(flat_config(saved), flat_config(cfg.to_dict())) if saved is not None else []
@@ -170,7 +155,7 @@ def pooled_settings(out, results: dict[str, dict[int, dict]]) -> dict:
     ``dataset``) and those they do not (``differ``: key -> run -> value).
     Runs may be copied in from elsewhere (docs/model.md, the ablation), so
     differences are listed, not refused."""
-    from mtnet.train import saved_train_config
+    from mtnet.train import flat_config, saved_train_config
 
     out = Path(out)
     configs, datasets, unrecorded = {}, {}, []

@@ -75,7 +75,6 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     With ``hand`` given, a checkpoint made for another hand is refused.
     """
     from safetensors import SafetensorError, safe_open
-    from safetensors.torch import load_file
 
     from mtnet.hand.description import HandDescription
     from mtnet.models.mtnet import MTNet
@@ -109,9 +108,9 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
         )
     weights = run / WEIGHTS
     try:
-        with safe_open(str(weights), framework="pt") as fh:
+        with safe_open(str(weights), framework="pt", device=map_location) as fh:  # one read: the metadata and the tensors
             weights_hand = (fh.metadata() or {}).get("hand_identity")
-        state = load_file(str(weights), device=map_location)
+            state = {name: fh.get_tensor(name) for name in fh.keys()}
     except FileNotFoundError:
         raise CheckpointError(f"{weights}: not found") from None
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:

@@ -22,7 +22,6 @@ map with the right sum spread too thin sits near it).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -179,23 +178,17 @@ def dataset_identity(data) -> dict:
     }
 
 
-def _scale(sq_sum: float, n: int, lo: float, hi: float) -> dict:
-    return {"rmse_n": math.sqrt(sq_sum / n) if n else None, "nrmse_range_n": hi - lo if n and hi > lo else None}
-
-
 def with_scale(result: dict, acc) -> dict:
-    """``result`` with the RMSE in newtons (``rmse_n``) and the range of the
-    true |F| it was divided by (``nrmse_range_n``): each set's NRMSE has its
-    own normaliser, so sets compare by RMSE. (Read from the accumulator's sums,
-    which have no public accessor.)"""
-    return {**result, **_scale(acc._sq_sum, acc._sq_n, acc._m_min, acc._m_max)}
+    """``result`` with the RMSE in newtons and the range of the true |F| it
+    was divided by (:meth:`MetricAccumulator.scale`): each set's NRMSE has its
+    own normaliser, so sets compare by RMSE."""
+    return {**result, **acc.scale()}
 
 
 def per_sensor_with_scale(acc) -> dict[int, dict]:
     """:meth:`MetricAccumulator.per_sensor` with each sensor's RMSE (N) and
     normaliser: over its taxels in the frames it is in true contact."""
-    return {s: {**r, **_scale(acc._ps_sq_sum[s], int(acc._ps_sq_n[s]), acc._ps_m_min[s], acc._ps_m_max[s])}
-            for s, r in acc.per_sensor().items()}
+    return {s: {**r, **acc.sensor_scale(s)} for s, r in acc.per_sensor().items()}
 
 
 def json_safe(value):

@@ -803,6 +803,20 @@ class MetricAccumulator:
             return math.nan
         return float(math.sqrt(sq_sum / n) / (hi - lo))
 
+    @staticmethod
+    def _scale(sq_sum, n, lo, hi) -> dict:
+        return {"rmse_n": math.sqrt(sq_sum / n) if n else None, "nrmse_range_n": float(hi - lo) if n and hi > lo else None}
+
+    def scale(self) -> dict:
+        """What NRMSE is made of: the RMSE of |F| in newtons (``rmse_n``) and
+        the range of the true |F| it is divided by (``nrmse_range_n``); None
+        where there is nothing. Sets with different ranges compare by RMSE."""
+        return self._scale(self._sq_sum, self._sq_n, self._m_min, self._m_max)
+
+    def sensor_scale(self, k: int) -> dict:
+        """:meth:`scale` of sensor ``k``'s NRMSE (its taxels, its true-contact frames)."""
+        return self._scale(self._ps_sq_sum[k], int(self._ps_sq_n[k]), self._ps_m_min[k], self._ps_m_max[k])
+
     def result(self) -> dict:
         """Split-level metrics and counts.
 

@@ -405,7 +405,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     else:
         times = np.arange(len(source)) / DATASET_FPS
         resampled = {"from_fps": decoded["fps"], "to_fps": float(DATASET_FPS), "source_frames": n_source, "frames": len(source)}
-    frames = decoded["frames"][source]
+    frames = decoded["frames"] if resampled is None else decoded["frames"][source]
     if len(frames) < predictor.k:
         image = " (an image? this takes a video; send single frames to Predictor.predict_window)" if n_source == 1 else ""
         at = f" at {DATASET_FPS} Hz" if resampled else ""
@@ -421,7 +421,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
     prob[k - 1 :] = pred.contact_prob
     sensor_peak = np.full((t, hand.n_sensors), np.nan, dtype=np.float32)
     sensor_peak[k - 1 :] = sensor_max(np.linalg.norm(pred.forces, axis=-1), hand.taxel_sensor, hand.n_sensors)
-    contact = predicted[:, None] & (np.nan_to_num(sensor_peak, nan=0.0) > DEFAULT_THRESHOLD)
+    contact = np.nan_to_num(sensor_peak, nan=0.0) > DEFAULT_THRESHOLD  # False in the rows without a window
     finger_of = hand.sensor_finger_index()
     finger_max = np.full((t, hand.n_fingers), np.nan, dtype=np.float32)
     for f in range(hand.n_fingers):  # a finger without sensors feels nothing

@@ -416,6 +416,27 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return flat
 
 
+def flat_config(cfg: dict | None) -> dict:
+    """A training config (its JSON form) as ``section.key -> value``, with the
+    defaults of settings added since an older run saved it; {} for None."""
+    if cfg is None:
+        return {}
+    try:  # an older run's config lacks settings added since: they take their defaults
+        cfg = TrainConfig.from_dict(cfg).to_dict()
+    except ValueError:
+        pass
+    return _flatten(json.loads(json.dumps(cfg)))
+
+
+def setting_differences(a: dict, b: dict, labels: tuple[str, str], keys=None) -> list[str]:
+    """``key: <labels[0]> value, <labels[1]> value`` for each key (of ``keys``,
+    by default all of both) whose value differs between the flat dicts ``a`` and ``b``."""
+    missing = object()
+    keys = sorted(set(a) | set(b)) if keys is None else keys
+    show = lambda d, k: repr(d[k]) if k in d else "(none)"  # noqa: E731
+    return [f"{k}: {labels[0]} {show(a, k)}, {labels[1]} {show(b, k)}" for k in keys if a.get(k, missing) != b.get(k, missing)]
+
+
 def check_resume(out: Path, cfg: TrainConfig, hand) -> None:
     """Refuse to resume the run in ``out`` with settings (``cfg``, after the
     dataset's image size is laid over it) other than those it was started
@@ -437,17 +458,9 @@ def check_resume(out: Path, cfg: TrainConfig, hand) -> None:
     saved = saved_train_config(out)
     if saved is None:
         return
-    try:  # an older run's config lacks settings added since: they take their defaults
-        saved = TrainConfig.from_dict(saved).to_dict()
-    except ValueError:
-        pass
-    given = json.loads(json.dumps(cfg.to_dict()))
-    saved, given = _flatten(json.loads(json.dumps(saved))), _flatten(given)
-    missing = object()
-    differ = [k for k in sorted(set(saved) | set(given)) if saved.get(k, missing) != given.get(k, missing)]
+    differ = setting_differences(flat_config(saved), flat_config(cfg.to_dict()), ("saved", "given"))
     if differ:
-        show = lambda d, k: repr(d[k]) if k in d else "(none)"  # noqa: E731
-        listed = "; ".join(f"{k}: saved {show(saved, k)}, given {show(given, k)}" for k in differ)
+        listed = "; ".join(differ)
         raise ValueError(f"{out}: a resumed run keeps the settings it was started with, and these differ ({listed}); resume with the "
                          "same --preset, --ablate, --seed and --steps (a run started with a --config file needs the same --config "
                          "again, or one with these keys), or start a new run with --force or another --out to change them")

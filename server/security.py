@@ -30,16 +30,19 @@ WRONG = "the token is wrong"
 CROSS_SITE = "a WebSocket from another site's page is refused: the cookie is this server's pages' own"
 
 
-def token_from_scope(scope) -> str | None:
+def token_from_scope(scope) -> tuple[str | None, str | None]:
+    """The token a request brings and where it came from: ``header``,
+    ``query`` or ``cookie``, tried in that order; (None, None) for none."""
     for name, value in scope.get("headers", []):
         if name == b"authorization":
             scheme, _, cred = value.decode("latin-1").partition(" ")
             if scheme.lower() == "bearer" and cred.strip():
-                return cred.strip()
+                return cred.strip(), "header"
     qs = parse_qs(scope.get("query_string", b"").decode("latin-1"))
     if qs.get("token"):
-        return qs["token"][0]
-    return _cookie(scope)
+        return qs["token"][0], "query"
+    cookie = _cookie(scope)
+    return (cookie, "cookie") if cookie is not None else (None, None)
 
 
 def _cookie(scope) -> str | None:
@@ -54,10 +57,6 @@ def _cookie(scope) -> str | None:
             if COOKIE in jar and jar[COOKIE].value:
                 return jar[COOKIE].value
     return None
-
-
-def _from_query(scope) -> bool:
-    return bool(parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token"))
 
 
 def _header(scope, name: bytes) -> str | None:
@@ -88,14 +87,6 @@ def same_origin(scope) -> bool:
     return bool(o.netloc) and _netloc(o.scheme, o.netloc) == _netloc(o.scheme, host)
 
 
-def _by_cookie_only(scope) -> bool:
-    """The token came in the cookie, the one credential a browser adds by itself."""
-    if _from_query(scope):
-        return False
-    auth = _header(scope, b"authorization") or ""
-    return not auth.lower().startswith("bearer ")
-
-
 class TokenMiddleware:
     def __init__(self, app, token: str | None):
         self.app = app
@@ -104,12 +95,12 @@ class TokenMiddleware:
     async def __call__(self, scope, receive, send):
         if self.token is None or scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
-        given = token_from_scope(scope)
+        given, source = token_from_scope(scope)
         ok = given is not None and hmac.compare_digest(given.encode(), self.token.encode())
         # another site's page opening a socket with this browser's cookie (a WebSocket handshake is a GET: Lax lets it through)
-        cross_site = ok and scope["type"] == "websocket" and _by_cookie_only(scope) and not same_origin(scope)
+        cross_site = ok and scope["type"] == "websocket" and source == "cookie" and not same_origin(scope)
         if ok and not cross_site:
-            if scope["type"] == "http" and _from_query(scope) and COOKIE_SAFE.match(self.token):
+            if scope["type"] == "http" and source == "query" and COOKIE_SAFE.match(self.token):
                 return await self.app(scope, receive, self._set_cookie(send))
             return await self.app(scope, receive, send)
         detail = CROSS_SITE if cross_site else MISSING if given is None else WRONG
