@@ -49,7 +49,10 @@ class Settings(BaseSettings):
     max_image_pixels: int = Field(4096 * 3072, ge=1, description="Most pixels of one frame sent to /v1/predict or the live stream "
                                   "(width x height, read from the image's header before it is decoded): a small file can "
                                   "hold a huge image. The default takes a 12-megapixel photo; the model sees 160 x 120.")
-    max_body_bytes: int = Field(64 * 1024 * 1024, ge=1, description="Largest body of any other request but a video upload.")
+    # every JSON body is parsed holding the GIL (json and pydantic): a 53 MB /v1/reflex body froze the whole server
+    # (pages, 3D views, streams) for 30 s and took 1.5 GB; at 8 MiB the stall is about a second
+    max_body_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of any other request but a video upload "
+                                "(/v1/reflex): about 250 frames of per-taxel forces; send finger_max or magnitudes for longer ones.")
 
     # video jobs
     workers: int = Field(1, ge=1, description="Video jobs run at the same time.")

@@ -245,6 +245,24 @@ def test_other_request_bodies_are_limited_too(client):
     assert client.post("/v1/reflex", json={"finger_max": [[0.3]]}).status_code == 200
 
 
+def test_the_default_body_limit_keeps_a_reflex_body_from_freezing_the_server(checkpoint, tmp_path):
+    """A JSON body is parsed holding the GIL, so the whole server waits for it: under the old default
+    (64 MiB) a 53 MB body of forces froze every page, 3D view and stream for 30 s. By default a body of
+    forces over 8 MiB (some 250 frames) is now refused before it is read, and one under it still runs."""
+    srv = Server(tmp_path / "data", checkpoint).start()  # the default settings
+    try:
+        with srv.client() as c:
+            row = "[" + ",".join(["[0.123456,-0.012345,0.001234]"] * 1140) + "]"  # one frame, ~34 kB
+            big = ('{"forces": [' + ",".join([row] * 280) + "]}").encode()  # 9.6 MB
+            r = c.post("/v1/reflex", content=big, headers={"content-type": "application/json"})
+            assert r.status_code == 413 and "MTNET_MAX_BODY_BYTES" in r.json()["detail"], r.text[:300]
+            ok = ('{"forces": [' + ",".join([row] * 200) + "]}").encode()  # 6.9 MB
+            r = c.post("/v1/reflex", content=ok, headers={"content-type": "application/json"})
+            assert r.status_code == 200 and r.json()["frames"] == 200
+    finally:
+        srv.stop()
+
+
 def test_a_small_file_that_expands_into_a_huge_image_is_refused_before_decoding(client, server):
     """A flat 5000 x 5000 PNG is about 80 kB, under max_image_bytes, and 75 MB once
     decoded: the header's size is judged first (413), over REST and the stream alike."""

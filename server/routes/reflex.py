@@ -38,7 +38,8 @@ def _array(rows, ndim: int, name: str) -> np.ndarray:
     description=(
         "Give exactly one of `finger_max` (T, F), `magnitudes` (T, N) or `forces` (T, N, 3) of the model's hand, "
         "and `times` or `fps` (default 30). A finger flicks when its force exceeds `threshold` (default 0.2 N) and "
-        "is ready again after `reset_s` (default 0.5 s) at or below it. NaN and infinite values are refused."
+        "is ready again after `reset_s` (default 0.5 s) at or below it. NaN and infinite values are refused. The body is at "
+        "most `max_body_bytes` (8 MiB: about 250 frames of `forces`); send `finger_max` for a long recording."
     ),
     responses={415: {"description": "Not JSON"}, 422: {"description": "Malformed input, NaN values, wrong shapes"}},
     dependencies=[Depends(json_body)],
