@@ -3,6 +3,7 @@ control protocol, the viser proxy's handshake, the standalone replay, and the sc
 
 from __future__ import annotations
 
+import base64
 import json
 import time
 
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 import websockets.sync.client as ws_client
 from helpers import write_mp4
-from server_helpers import Server, frames, make_checkpoint, wait_for
+from server_helpers import K5, Server, frames, make_checkpoint, png, wait_for
 
 TOKEN = "webui-token-1"
 
@@ -233,6 +234,61 @@ def test_the_server_runs_each_viewers_playback_clock(server, done_job):
     finally:
         a.close()
         b.close()
+
+
+def test_a_live_views_flicks_are_its_streams_own(server):
+    """The Live page's 3D view draws the flicks of the stream that feeds it. A new stream (Start again,
+    another file) or a reset starts its clock at 0 again: a flick kept from the stream before, at 5 s,
+    was drawn again when the new one passed 5 s, a flick the reflex never fired."""
+    import contextlib
+    import threading
+
+    import viser
+
+    sid = "liveflick123"
+    scene = _ws(server, f"/viewer/s/{sid}", additional_headers={"Cookie": f"mtnet_token={TOKEN}"},
+                subprotocols=[f"viser-v{viser.__version__}"], max_size=None)  # fmt: skip
+    ctl = _ws(server, f"/viewer/control/{sid}", additional_headers={"Authorization": f"Bearer {TOKEN}"})
+
+    def drain():
+        with contextlib.suppress(Exception):
+            while True:
+                scene.recv()
+
+    def state():
+        ctl.send(json.dumps({"type": "state"}))
+        return json.loads(ctl.recv(timeout=30))
+
+    def stream(threshold, times):
+        """One stream into this tab's view: its events, and the view's flick pose after each frame."""
+        events, poses = [], []
+        with _ws(server, f"/v1/stream?viewer={sid}", additional_headers={"Authorization": f"Bearer {TOKEN}"}) as w:
+            json.loads(w.recv(timeout=30))  # hello
+            w.send(json.dumps({"type": "config", "threshold": threshold}))
+            assert json.loads(w.recv(timeout=30))["type"] == "config"
+            for img, t in zip(frames(len(times), seed=3), times):
+                w.send(json.dumps({"type": "frame", "image": base64.b64encode(png(img)).decode(), "t": t}))
+                m = json.loads(w.recv(timeout=60))
+                assert m["type"] == "prediction", m
+                events += m["events"]
+                poses.append(state()["flick"])
+        return events, poses
+
+    try:
+        scene.recv(timeout=30)
+        scene.send(_camera_message())
+        threading.Thread(target=drain, daemon=True).start()
+        wait_for(lambda: state()["viewer"], "the tab's 3D view is connected", limit=60)
+        times = [4.8 + 0.04 * i for i in range(K5)]  # the K-th frame, the first predicted, fires at threshold 0
+        events, poses = stream(0.0, [*times, times[-1] + 0.1])
+        assert events and events[0]["time"] == pytest.approx(times[-1])
+        assert max(poses[-1]) > 0  # 0.1 s into its flick: the finger is curled
+        # the next stream fires nothing; its clock passes the old flick's time
+        events, poses = stream(1000.0, [0.0, times[-1] + 0.1])
+        assert events == [] and poses == [[0, 0, 0, 0], [0, 0, 0, 0]]
+    finally:
+        ctl.close()
+        scene.close()
 
 
 def test_job_video_and_standalone_replay(server, done_job):

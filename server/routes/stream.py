@@ -101,7 +101,7 @@ async def stream(ws: WebSocket, ctx: Ctx):
             except (MediaError, PredictionInputError, ReflexInputError, ValueError) as exc:
                 reply = {"type": "error", "detail": str(exc)}
             if viewer_session and reply.get("type") == "prediction":  # the page's 3D view follows the stream
-                ws.app.state.viewer.show_live(viewer_session, s.last_forces, reply["events"], reply["t"])
+                ws.app.state.viewer.show_live(viewer_session, s.last_forces, reply["events"], reply["t"], s.reflex)
             await ws.send_json(reply)
     except WebSocketDisconnect:
         return

@@ -107,6 +107,7 @@ class Session:
     clock: tuple[float, float, bool, float] = (0.0, 0.0, False, 1.0)
     arrows: str = "off"
     live_events: list[dict] = field(default_factory=list)
+    live_source: object = None  # the reflex state machine that fired ``live_events`` (a stream's, until its reset)
     updates: int = 0  # frames drawn into the scene
     drawn: tuple | None = None  # what the scene shows: (view, job, frame, flick levels, arrows); None: draw anew
     frame: int | None = None  # the frame index last drawn
@@ -360,15 +361,21 @@ class Viewer:
     def state(self, s: Session) -> dict:
         """Where the session's playback is, and what its scene shows (for tests and diagnostics)."""
         return {"type": "state", "t": round(s.t, 4), "playing": s.playing, "rate": s.rate, "frame": s.frame,
-                "updates": s.updates, "job": s.job.job if s.job else None, "viewer": s.view is not None}  # fmt: skip
+                "updates": s.updates, "job": s.job.job if s.job else None, "viewer": s.view is not None,
+                "flick": s.view.flick_levels if s.view is not None else None}  # fmt: skip
 
-    def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float) -> None:
-        """One frame of a live stream (``forces`` None before the first full window)."""
+    def show_live(self, sid: str, forces: np.ndarray | None, events: list[dict], t: float, source: object = None) -> None:
+        """One frame of a live stream (``forces`` None before the first full window); ``source``: the
+        reflex state machine whose ``events`` these are."""
         with self.lock:
             s = self.sessions.get(sid)
         if s is None or s.view is None:
             return
         s.job, s.drawn = None, None
+        if source is not s.live_source:
+            # another stream, or this one after a reset: its clock starts again, and a flick kept from
+            # before (at 5 s, say) would be drawn again when the new clock passes that time
+            s.live_events, s.live_source = [], source
         s.live_events = [e for e in s.live_events + list(events) if t - float(e["time"]) < 1.0]
         n = self.geom.hand.n_taxels
         mag = np.full(n, np.nan, np.float32) if forces is None else np.linalg.norm(forces, axis=-1)

@@ -12,8 +12,8 @@
   ``{"type": "time", "t": seconds, "playing": bool}`` (the older form: the clock is set to ``t``,
   running at the session's rate if ``playing``; a client may still send it at every frame);
   ``{"type": "arrows", "mode": "off" | "top" | "all"}`` -> ``{"type": "arrows", "mode"}``;
-  ``{"type": "state"}`` -> ``{"type": "state", "t", "playing", "rate", "frame", "updates", "job", "viewer"}``
-  (where the clock is and what the scene last drew); a bad message gets ``{"type": "error", "detail"}``;
+  ``{"type": "state"}`` -> ``{"type": "state", "t", "playing", "rate", "frame", "updates", "job", "viewer", "flick"}``
+  (where the clock is and what the scene last drew; ``flick``: each finger's flick pose, 0-12); a bad message gets ``{"type": "error", "detail"}``;
 * ``GET /v1/jobs/{id}/replay.html``: the job's 3D replay as one standalone HTML file.
 
 The token middleware guards every one of these, as every other route.

@@ -268,6 +268,11 @@ class HandView:
         self.legend = scene.add_image("/legend", colourbar_image(scale_max), render_width=0.76, render_height=1.2,
                                       format="png", position=(-1.3, 0.2, 0.0))  # fmt: skip
 
+    @property
+    def flick_levels(self) -> list[int]:
+        """Per finger, the flick pose drawn (0: at rest .. FLICK_LEVELS: the peak)."""
+        return self._levels.tolist()
+
     def set_scale(self, scale_max: float) -> None:
         if scale_max != self.scale_max:
             self.scale_max = scale_max
