@@ -143,7 +143,7 @@ class ReflexRequest(Strict):
     finger_max: list[list[float]] | None = Field(None, description="(T, F) per-finger force, N.", examples=[[[0.0, 0.0], [0.3, 0.0], [0.0, 0.25]]])
     magnitudes: list[list[float]] | None = Field(None, description="(T, N) per-taxel force magnitudes of the model's hand, N.")
     forces: list[list[list[float]]] | None = Field(None, description="(T, N, 3) per-taxel force vectors of the model's hand, N.")
-    fps: float | None = Field(None, gt=0, description="Frame rate [default 30] when times are not given.")
+    fps: float | None = Field(None, gt=0, description="Frame rate [default 30]; give this or times, not both.")
     times: list[float] | None = Field(None, description="Time stamp of each frame, s.")
     fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns [default: the model's hand, when F matches].")
     threshold: float | None = Field(None, ge=0, description="N [default: the server's, 0.2].")
@@ -159,6 +159,8 @@ class ReflexRequest(Strict):
         given = [n for n in ("finger_max", "magnitudes", "forces") if getattr(self, n) is not None]
         if len(given) != 1:
             raise ValueError(f"give exactly one of finger_max, magnitudes, forces (got {', '.join(given) or 'none'})")
+        if self.times is not None and self.fps is not None:  # fps was ignored: a caller could think it was used
+            raise ValueError("give times or fps, not both")
         return self
 
 

@@ -211,6 +211,9 @@ def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
         (b'{"finger_max": [[0.1], [0.2]], "times": [1, 0]}', "must not decrease"),
         (b'{"finger_max": [[0.1]], "fps": -1}', "greater than 0"),
         (b'{"finger_max": [[0.1]], "fingers": ["a", "b"]}', "finger names"),
+        (b'{"finger_max": [[0.1]], "fingers": []}', "0 finger names for 1 fingers"),  # not the default names
+        (b'{"magnitudes": [[0.1]], "fingers": []}', "1140 taxels"),
+        (b'{"finger_max": [[0.1], [0.2]], "times": [0, 1], "fps": 10}', "times or fps, not both"),
         (b'{"finger_max": [[0.1]]', "malformed JSON at character 22"),
         (b'{"finger_max": [[true, 0.1]]}', "valid number"),  # no coercion: a boolean or a string is not a force
         (b'{"finger_max": [["0.3"]]}', "valid number"),

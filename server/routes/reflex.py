@@ -49,7 +49,8 @@ def reflex(req: ReflexRequest, ctx: Ctx) -> ReflexResponse:
     curve = None
     if req.finger_max is not None:
         fm = _array(req.finger_max, 2, "finger_max")
-        fingers = req.fingers or (hand.fingers if fm.shape[1] == hand.n_fingers else [f"finger{i}" for i in range(fm.shape[1])])
+        default = hand.fingers if fm.shape[1] == hand.n_fingers else [f"finger{i}" for i in range(fm.shape[1])]
+        fingers = req.fingers if req.fingers is not None else default  # [] is a wrong count, not "the default"
     else:
         a = _array(req.forces, 3, "forces") if req.forces is not None else _array(req.magnitudes, 2, "magnitudes")
         if a.shape[1] != hand.n_taxels:
@@ -57,7 +58,7 @@ def reflex(req: ReflexRequest, ctx: Ctx) -> ReflexResponse:
         if req.forces is not None and a.shape[2] != 3:
             raise HTTPException(422, f"forces must be (T, N, 3); got shape {a.shape}")
         fm = finger_max(a, hand.taxel_finger, hand.n_fingers)
-        fingers = req.fingers or hand.fingers
+        fingers = req.fingers if req.fingers is not None else hand.fingers
         curve = np.round(fm, 6).tolist()
     try:
         cfg = ReflexConfig(
