@@ -291,6 +291,27 @@ def test_a_live_views_flicks_are_its_streams_own(server):
         scene.close()
 
 
+def test_a_deleted_job_leaves_the_3d_views(server, client, tmp_path):
+    """Deleting a job removes it for everyone: a tab playing it stops, and its frames leave the
+    viewer's cache (they stayed, up to 512 MiB of deleted results, and open views played on)."""
+    video = write_mp4(tmp_path / "clip.mp4", frames(20), fps=30, lossless=True)
+    with open(video, "rb") as fh:
+        job_id = client.post("/v1/videos", files={"file": ("clip.mp4", fh, "video/mp4")}).json()["id"]
+    wait_for(lambda: client.get(f"/v1/jobs/{job_id}").json()["state"] == "done", "the job is done")
+    tab = _Tab(server, "deleted1234", job_id)
+    try:
+        tab.send(type="play", t=0.0, rate=0.25)
+        wait_for(lambda: tab.state()["frame"] >= 1, "it plays")
+        assert client.delete(f"/v1/jobs/{job_id}").status_code == 204
+        wait_for(lambda: tab.state()["job"] is None, "the view lets go of the deleted job", limit=10)
+        assert tab.state()["playing"] is False
+        tab.send(type="job", job=job_id)
+        m = json.loads(tab.ctl.recv(timeout=30))
+        assert m["type"] == "error" and "deleted" in m["detail"]
+    finally:
+        tab.close()
+
+
 def test_job_video_and_standalone_replay(server, done_job):
     c = httpx.Client(base_url=server.url, headers=server.headers, timeout=120)
     v = c.get(f"/v1/jobs/{done_job}/video")

@@ -56,10 +56,11 @@ def get_job(job_id: str, ctx: Ctx) -> JobPublic:
 
 
 @router.delete("/{job_id}", status_code=204, summary="Delete a job, its upload and its result", responses=NOT_FOUND)
-def delete_job(job_id: str, ctx: Ctx) -> Response:
+def delete_job(job_id: str, request: Request, ctx: Ctx) -> Response:
     _job(ctx, job_id)
     ctx.queue.delete(job_id)  # a worker running it notices at its next step and stops
     shutil.rmtree(job_dir(ctx.settings.data_dir, job_id), ignore_errors=True)
+    request.app.state.viewer.forget_job(job_id)  # its frames held for the 3D views go too
     return Response(status_code=204)
 
 

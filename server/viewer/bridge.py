@@ -298,8 +298,14 @@ class Viewer:
         return jf
 
     def forget_job(self, job_id: str) -> None:
+        """A deleted job: its frames leave the cache, and the views that show it stop playing it
+        (they keep their last picture; the page is told when it asks for the job again)."""
         with self.lock:
             self.cache.pop(job_id, None)
+            for s in self.sessions.values():
+                if s.job is not None and s.job.job == job_id:
+                    s.job, s.drawn = None, None
+                    s.set_clock(0.0, False)
 
     def show_job(self, s: Session, job_id: str) -> JobFrames:
         jf = self.job_frames(job_id)
