@@ -117,9 +117,9 @@ class SQLiteJobQueue(JobQueue):
                 "UPDATE jobs SET state = 'running', stage = 'starting', attempts = attempts + 1, started = ? WHERE id = ?",
                 (now, row["id"]),
             )
-            attempts = db.execute("SELECT attempts FROM jobs WHERE id = ?", (row["id"],)).fetchone()[0]
-            self._event(db, row["id"], "running", {"state": "running", "attempt": attempts})
-        return self.get(row["id"])
+            job = self._job(db.execute("SELECT * FROM jobs WHERE id = ?", (row["id"],)).fetchone())
+            self._event(db, job.id, "running", {"state": "running", "attempt": job.attempts})
+        return job  # read in the transaction: a claimed job is never lost to a failed read after it
 
     def progress(self, job_id, progress, stage, data=None):
         with self._tx() as db:

@@ -5,6 +5,10 @@ change it), and PyTorch releases the GIL while it computes. A graceful stop sets
 ``stopping``; a handler checks it between chunks and the job goes back to the
 queue. A hard kill leaves the job ``running`` in the store, and the next start's
 ``recover`` deals with it.
+
+The job store can fail under a worker (the disk full, the data directory turned
+read-only): a worker then logs it and tries again, and keeps trying to record how a
+job ended, so that neither the worker thread nor the job is lost to one error.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from server.jobs.queue import Job, JobGone, JobQueue
 from server.memory import trim_heap
 
 log = logging.getLogger("server.jobs")
+STORE_RETRY_S = 1.0  # between tries of a job store that failed
 
 
 class Stopping(Exception):
@@ -53,7 +58,12 @@ class WorkerPool:
 
     def _loop(self) -> None:
         while not self.stopping.is_set():
-            job = self.queue.claim()
+            try:
+                job = self.queue.claim()
+            except Exception:  # noqa: BLE001 - the store failed (disk full, read-only): the worker must live on
+                log.exception("the job store cannot take a job; trying again in %g s", STORE_RETRY_S)
+                self.stopping.wait(STORE_RETRY_S)
+                continue
             if job is None:
                 self._wake.wait(0.5)
                 self._wake.clear()
@@ -67,7 +77,7 @@ class WorkerPool:
                 raise ValueError(f"no handler for jobs of kind {job.kind!r}")
             result = handler(job, self)
         except Stopping:
-            self.queue.requeue(job.id, "the server was stopped while the job ran; it starts again from the beginning")
+            self._record(self.queue.requeue, job.id, "the server was stopped while the job ran; it starts again from the beginning")
         except JobGone:
             log.info("job %s was deleted while it ran", job.id)
         except Exception as exc:  # noqa: BLE001 - a job's failure must never take the worker down
@@ -76,8 +86,21 @@ class WorkerPool:
             reason = str(exc) if isinstance(exc, ValueError) else f"internal error ({type(exc).__name__}); the server's log has the details"
             if not isinstance(exc, ValueError):
                 log.error("job %s failed:\n%s", job.id, traceback.format_exc())
-            self.queue.fail(job.id, reason)
+            self._record(self.queue.fail, job.id, reason)
         else:
-            self.queue.complete(job.id, result)
+            self._record(self.queue.complete, job.id, result)
         finally:
             trim_heap()
+
+    def _record(self, change, job_id: str, arg) -> None:
+        """How the job ended, written to the store; tried again while the store fails. Given up only
+        when the server stops: the job is then still ``running``, and the next start's ``recover``
+        puts it back."""
+        while True:
+            try:
+                change(job_id, arg)
+                return
+            except Exception:  # noqa: BLE001
+                log.exception("cannot record the end of job %s in the job store; trying again in %g s", job_id, STORE_RETRY_S)
+                if self.stopping.wait(STORE_RETRY_S):
+                    return
