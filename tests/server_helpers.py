@@ -54,8 +54,10 @@ def stop_process(proc: subprocess.Popen | None) -> None:
 class Server:
     """``mtnet serve`` in a subprocess, on a free loopback port."""
 
-    def __init__(self, data_dir: Path, checkpoint: Path | None, token: str | None = None, **settings):
+    def __init__(self, data_dir: Path, checkpoint: Path | None, token: str | None = None, file_size_limit: int | None = None,
+                 **settings):
         self.data_dir, self.checkpoint, self.token, self.settings = Path(data_dir), checkpoint, token, settings
+        self.file_size_limit = file_size_limit  # RLIMIT_FSIZE of the process: a write past it fails, as on a full disk
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -79,7 +81,7 @@ class Server:
             cmd += ["--token", self.token]
         self.data_dir.parent.mkdir(parents=True, exist_ok=True)
         self._logfh = open(self.log, "ab")  # noqa: SIM115 - open for the life of the process
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._logfh, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._logfh, stderr=subprocess.STDOUT, preexec_fn=self._limits)
         deadline = time.monotonic() + wait  # a start-up limit, not a timed assertion
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -92,6 +94,12 @@ class Server:
             time.sleep(0.2)
         self.kill()
         raise RuntimeError(f"the server did not become ready:\n{self.log.read_text()[-3000:]}")
+
+    def _limits(self) -> None:
+        if self.file_size_limit is not None:  # Python ignores SIGXFSZ: the write fails with EFBIG instead
+            import resource
+
+            resource.setrlimit(resource.RLIMIT_FSIZE, (self.file_size_limit, self.file_size_limit))
 
     def kill(self) -> None:
         """SIGKILL: the process dies at once, as in a crash."""

@@ -8,7 +8,9 @@ from __future__ import annotations
 import logging
 import threading
 
-from server_helpers import wait_for
+import pytest
+from helpers import write_mp4
+from server_helpers import Server, frames, make_checkpoint, sse_events, wait_for
 
 from server.jobs.sqlite import SQLiteJobQueue
 from server.jobs.worker import WorkerPool
@@ -46,3 +48,42 @@ def test_a_worker_outlives_a_job_store_that_fails_under_it(tmp_path, caplog):
         finally:
             pool.stop()
             queue.close()
+
+
+# ----------------------------------------------------------------------------- a full disk
+@pytest.fixture(scope="module")
+def checkpoint(robot_hand, tmp_path_factory):
+    return make_checkpoint(tmp_path_factory.mktemp("ckpt") / "run", robot_hand)
+
+
+def _upload(client, path):
+    with open(path, "rb") as fh:
+        return client.post("/v1/videos", files={"file": (path.name, fh, "video/mp4")})
+
+
+FILE_LIMIT = 640 << 10  # no file of the server's may grow past this: as a disk with that much room
+
+
+def test_a_full_disk_is_said_at_the_upload_and_at_the_result(checkpoint, tmp_path):
+    small = write_mp4(tmp_path / "small.mp4", frames(60, seed=1))  # ~75 KB; its result ~0.9 MB
+    middle = write_mp4(tmp_path / "middle.mp4", frames(150, 120, 160, seed=2))  # ~0.75 MB: held in memory, then stored
+    large = write_mp4(tmp_path / "large.mp4", frames(300, 120, 160, seed=3))  # over 1 MB: spooled to disk as it arrives
+    assert small.stat().st_size < FILE_LIMIT < middle.stat().st_size < 1 << 20 < large.stat().st_size
+    s = Server(tmp_path / "data", checkpoint, file_size_limit=FILE_LIMIT).start()
+    try:
+        with s.client() as c:
+            job = _upload(c, small).json()
+            events = sse_events(c, f"/v1/jobs/{job['id']}/events")
+            assert events[-1]["event"] == "failed"
+            error = c.get(f"/v1/jobs/{job['id']}").json()["error"]
+            assert error.startswith("the server ran out of disk space (") and "internal error" not in error
+            assert str(tmp_path) not in error
+            for video in (middle, large):
+                r = _upload(c, video)
+                assert r.status_code == 507, (video.name, r.status_code, r.text[:200])
+                assert r.json()["detail"].startswith("the server has no room to store the upload (")
+            assert sorted(p.name for p in (s.data_dir / "jobs").iterdir()) == [job["id"]]  # nothing half-stored left
+            assert not [p for p in (s.data_dir / "jobs" / job["id"]).iterdir() if p.name != "input.video"]
+            assert c.get("/v1/jobs").json()["counts"] == {"queued": 0, "running": 0, "done": 0, "failed": 1}
+    finally:
+        s.stop()

@@ -18,6 +18,7 @@ import threading
 import traceback
 from collections.abc import Callable
 
+from server.disk import no_room
 from server.jobs.queue import Job, JobGone, JobQueue
 from server.memory import trim_heap
 
@@ -83,7 +84,13 @@ class WorkerPool:
         except Exception as exc:  # noqa: BLE001 - a job's failure must never take the worker down
             # a ValueError is the video's fault and says so; anything else is the server's, and its message
             # (file paths, internals) is for the server's log, not for whoever reads the job (a remote user too)
-            reason = str(exc) if isinstance(exc, ValueError) else f"internal error ({type(exc).__name__}); the server's log has the details"
+            full = no_room(exc)
+            if isinstance(exc, ValueError):
+                reason = str(exc)
+            elif full:  # not the video's fault, and not a bug: the job can run again once there is room
+                reason = f"the server ran out of disk space ({full}); upload the video again once its operator has freed some"
+            else:
+                reason = f"internal error ({type(exc).__name__}); the server's log has the details"
             if not isinstance(exc, ValueError):
                 log.error("job %s failed:\n%s", job.id, traceback.format_exc())
             self._record(self.queue.fail, job.id, reason)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import sqlite3
 import uuid
 
 from fastapi import APIRouter, HTTPException, Request
@@ -14,6 +15,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 
 from mtnet.io import atomic_path
 from server.deps import Ctx, retry_headers
+from server.disk import no_room
 from server.jobs.queue import QueueFull
 from server.jobs.video import job_dir
 from server.media import MediaError, VideoLimits, check_header, probe_video
@@ -85,6 +87,15 @@ def _number(form, name: str, default: float) -> float:
 UPLOAD_FIELDS = {"file", "reflex_threshold", "reflex_reset_s"}
 
 
+def _no_room(exc: Exception) -> Exception:
+    """507 for an upload the server's disk has no room for (the user can try again later);
+    any other failure is raised as it was."""
+    why = no_room(exc)
+    if why is None:
+        return exc
+    return HTTPException(507, f"the server has no room to store the upload ({why}); try again later, or ask its operator to free space")
+
+
 @router.post(
     "/videos",
     status_code=202,
@@ -101,6 +112,7 @@ UPLOAD_FIELDS = {"file", "reflex_threshold", "reflex_reset_s"}
         413: {"description": "Over the size, duration or resolution limit"}, 415: {"description": "Not multipart"},
         422: {"description": "Not a video, truncated, no frames, bad field"},
         503: {"description": "The job queue is full; see Retry-After"},
+        507: {"description": "The server's disk has no room for the upload"},
     },
 )  # fmt: skip
 async def upload_video(request: Request, ctx: Ctx):
@@ -120,6 +132,8 @@ async def upload_video(request: Request, ctx: Ctx):
         raise HTTPException(exc.status, f"the upload: {exc}") from None
     except MultiPartException as exc:
         raise HTTPException(422, f"malformed multipart body: {exc.message}") from None
+    except OSError as exc:  # spooling the upload to the temporary directory
+        raise _no_room(exc) from None
     job_id = uuid.uuid4().hex
     d = job_dir(s.data_dir, job_id)
     try:
@@ -144,11 +158,15 @@ async def upload_video(request: Request, ctx: Ctx):
             info = await run_in_threadpool(store_and_probe)
         except MediaError as exc:
             raise HTTPException(exc.status, f"{up.filename or 'the upload'}: {exc}") from None
+        except OSError as exc:
+            raise _no_room(exc) from None
         params = {"file": name, "filename": up.filename, "video": info, "reflex_threshold": threshold, "reflex_reset_s": reset_s}
         try:
             job = ctx.queue.submit("video", params, job_id=job_id, limit=s.max_queued_jobs)
         except QueueFull as exc:
             raise HTTPException(503, f"the job queue is full ({exc}); try again later", headers=retry_headers(ctx)) from None
+        except sqlite3.OperationalError as exc:
+            raise _no_room(exc) from None
     except BaseException:
         shutil.rmtree(d, ignore_errors=True)
         raise
