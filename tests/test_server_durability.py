@@ -87,3 +87,22 @@ def test_a_full_disk_is_said_at_the_upload_and_at_the_result(checkpoint, tmp_pat
             assert c.get("/v1/jobs").json()["counts"] == {"queued": 0, "running": 0, "done": 0, "failed": 1}
     finally:
         s.stop()
+
+
+# ----------------------------------------------------------------------------- files changed behind the server's back
+def test_a_job_whose_upload_was_removed_fails_saying_so(checkpoint, tmp_path):
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=4))
+    s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=0.5).start()
+    try:
+        with s.client() as c:
+            a = _upload(c, video).json()["id"]
+            wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["state"] == "running", "job A running")
+            b = _upload(c, video).json()["id"]  # waits behind A
+            (s.data_dir / "jobs" / b / "input.video").unlink()  # a clean-up script, an operator
+            assert c.delete(f"/v1/jobs/{a}").status_code == 204  # B's turn
+            events = sse_events(c, f"/v1/jobs/{b}/events")
+            assert events[-1]["event"] == "failed"
+            error = c.get(f"/v1/jobs/{b}").json()["error"]
+            assert error.startswith("the uploaded video is gone from the server's data directory"), error
+    finally:
+        s.stop()

@@ -63,7 +63,9 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     fps = float(probed.get("fps") or TARGET_FPS)
     expected = max(1, math.floor((max(int(probed.get("frames") or 1), 1) - 1) / fps * TARGET_FPS + 1e-6) + 1)
     k = predictor.k
-    queue.progress(job.id, 0.0, "decoding")
+    queue.progress(job.id, 0.0, "decoding")  # first: a job deleted meanwhile is JobGone, not a missing file
+    if not video.is_file():
+        raise ValueError("the uploaded video is gone from the server's data directory (removed outside the server); upload it again")
     resampler = Resampler(TARGET_FPS)
     source: list[int] = []
     motion = MotionStream()
