@@ -18,6 +18,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from mtnet import __version__
 from server.batching import Batcher
 from server.deps import Context
+from server.jobs.cleanup import sweep
 from server.jobs.sqlite import SQLiteJobQueue
 from server.jobs.video import load_result, run_video_job
 from server.jobs.worker import WorkerPool
@@ -69,6 +70,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         queue = SQLiteJobQueue(data / "jobs.sqlite3")
         for job in queue.recover(settings.job_max_attempts):
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
+        for path in sweep(data / "jobs", queue):
+            log.warning("removed %s, left by a server that was killed while writing it", path)
         pool = WorkerPool(queue, {}, settings.workers)
         pool.handlers["video"] = partial(_video_handler, predictor=predictor, queue=queue, settings=settings)
         batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue,

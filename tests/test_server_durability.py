@@ -106,3 +106,35 @@ def test_a_job_whose_upload_was_removed_fails_saying_so(checkpoint, tmp_path):
             assert error.startswith("the uploaded video is gone from the server's data directory"), error
     finally:
         s.stop()
+
+
+# ----------------------------------------------------------------------------- what a kill leaves
+def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tmp_path):
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=5))
+    s = Server(tmp_path / "data", checkpoint).start()
+    with s.client() as c:
+        done = _upload(c, video).json()["id"]
+        assert sse_events(c, f"/v1/jobs/{done}/events")[-1]["event"] == "done"
+    s.kill()
+    jobs = s.data_dir / "jobs"
+    # what a SIGKILL leaves: an upload being stored (its job not queued yet; seen by killing a server
+    # then by hand), one being probed, and a result being written (both read from the code)
+    storing, probing = jobs / ("a" * 32), jobs / ("b" * 32)
+    storing.mkdir()
+    (storing / ".input.video.k1ll3d00.tmp").write_bytes(video.read_bytes())
+    probing.mkdir()
+    (probing / "input.video").write_bytes(video.read_bytes())
+    half_result = jobs / done / ".result.npz.k1ll3d00.tmp"
+    half_result.write_bytes(b"PK\x03\x04 cut short")
+    theirs = jobs / "notes"  # not a job's folder: not the server's to remove
+    theirs.mkdir()
+    s2 = Server(s.data_dir, checkpoint).start()
+    try:
+        assert not storing.exists() and not probing.exists() and not half_result.exists()
+        assert theirs.is_dir()
+        assert sorted(p.name for p in (jobs / done).iterdir()) == ["input.video", "result.npz"]
+        with s2.client() as c:
+            assert c.get(f"/v1/jobs/{done}/result").status_code == 200
+            assert c.get("/v1/jobs").json()["counts"]["done"] == 1
+    finally:
+        s2.stop()
