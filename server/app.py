@@ -31,6 +31,7 @@ from server.viewer import proxy as viewer_proxy
 from server.viewer.bridge import Viewer
 
 log = logging.getLogger("server")
+JOBS_DB = "jobs.sqlite3"
 
 
 class DataDirInUse(RuntimeError):
@@ -67,7 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
         lock = _lock_data_dir(data)  # one server per data directory: recovery assumes it
-        queue = SQLiteJobQueue(data / "jobs.sqlite3")
+        queue = SQLiteJobQueue(data / JOBS_DB)
         for job in queue.recover(settings.job_max_attempts):
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
         for path in sweep(data / "jobs", queue):
@@ -184,7 +185,7 @@ def preflight(settings: Settings) -> None:
     ``mtnet serve`` and ``mtnet demo`` can say it in one line (inside uvicorn's
     start-up the same error comes as a long traceback): access without a
     token, a checkpoint that does not load, a data directory that cannot be
-    made or that another server holds."""
+    made or that another server holds, a job database that cannot be read."""
     from mtnet.checkpoint import load_checkpoint
     from mtnet.predict import demo_checkpoint
 
@@ -194,7 +195,11 @@ def preflight(settings: Settings) -> None:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"cannot use {settings.data_dir} as the data directory ({exc.strerror}); give another --data-dir") from None
-    _lock_data_dir(settings.data_dir).close()
+    lock = _lock_data_dir(settings.data_dir)
+    try:
+        SQLiteJobQueue(settings.data_dir / JOBS_DB).close()  # a damaged job database, or a newer server's
+    finally:
+        lock.close()
 
 
 def _lock_data_dir(data):

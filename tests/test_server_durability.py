@@ -6,6 +6,7 @@ that is corrupt or from a newer server."""
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 
 import pytest
@@ -138,3 +139,49 @@ def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tm
             assert c.get("/v1/jobs").json()["counts"]["done"] == 1
     finally:
         s2.stop()
+
+
+# ----------------------------------------------------------------------------- a job database it cannot use
+def _refused(data_dir, checkpoint) -> str:
+    s = Server(data_dir, checkpoint)
+    with pytest.raises(RuntimeError, match="the server exited with"):
+        s.start()
+    return s.log.read_text()
+
+
+def test_a_damaged_or_newer_job_database_is_one_line_at_start(checkpoint, tmp_path):
+    damaged = tmp_path / "damaged" / "jobs.sqlite3"
+    damaged.parent.mkdir()
+    garbage = bytes(range(256)) * 32  # as a disk error or a bad copy leaves it
+    damaged.write_bytes(garbage)
+    newer = tmp_path / "newer" / "jobs.sqlite3"
+    newer.parent.mkdir()
+    with sqlite3.connect(newer) as db:  # a later server's store: other columns, a higher version
+        db.executescript("CREATE TABLE jobs (id TEXT PRIMARY KEY, status TEXT); PRAGMA user_version = 9;")
+    other = tmp_path / "other" / "jobs.sqlite3"
+    other.parent.mkdir()
+    with sqlite3.connect(other) as db:  # some other program's database of that name
+        db.executescript("CREATE TABLE jobs (id TEXT PRIMARY KEY, status TEXT);")
+    for path, says in ((damaged, "file is not a database"), (newer, "newer Mirror Touch server (schema 9"), (other, "no such column")):
+        out = _refused(path.parent, checkpoint)
+        assert says in out, out
+        assert "Traceback" not in out and len(out.strip().splitlines()) == 1, out  # was a 77-line traceback, exit 3
+    assert damaged.read_bytes() == garbage  # left as it was, for its owner to look at
+    with sqlite3.connect(newer) as db:
+        assert db.execute("PRAGMA user_version").fetchone()[0] == 9
+
+
+def test_a_job_database_of_a_server_before_schema_versions_is_kept(checkpoint, tmp_path):
+    from server.jobs.sqlite import SCHEMA
+
+    data = tmp_path / "data"
+    data.mkdir()
+    with sqlite3.connect(data / "jobs.sqlite3") as db:  # as the servers before 2026-12-24 made it: user_version 0
+        db.executescript(SCHEMA)
+        db.execute("INSERT INTO jobs (id, kind, state, created, params) VALUES (?, 'video', 'failed', 1.0, '{}')", ("c" * 32,))
+    s = Server(data, checkpoint).start()
+    try:
+        with s.client() as c:
+            assert c.get(f"/v1/jobs/{'c' * 32}").json()["state"] == "failed"
+    finally:
+        s.stop()

@@ -43,6 +43,16 @@ CREATE TABLE IF NOT EXISTS events (
 """
 
 
+# The schema's version, in the file's user_version (0: a file of a server before versions, the same schema).
+SCHEMA_VERSION = 1
+COLUMNS = {"jobs": "id, kind, state, created, params, progress, stage, attempts, started, finished, error, result",
+           "events": "job_id, seq, type, time, data"}  # fmt: skip
+
+
+class JobStoreError(ValueError):
+    """The job database cannot be used (damaged, not a job database, or a newer server's); the message says what to do."""
+
+
 class SQLiteJobQueue(JobQueue):
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -50,9 +60,34 @@ class SQLiteJobQueue(JobQueue):
         self._lock = threading.Lock()
         self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None, timeout=30)
         self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(SCHEMA)
+        try:
+            self._open()
+        except BaseException:
+            self._db.close()
+            raise
+
+    def _open(self) -> None:
+        """Checked here, so that a damaged file or a newer server's is one clear line at start,
+        not a traceback from the first query (or a crash loop under a restarting container)."""
+        try:
+            version = self._db.execute("PRAGMA user_version").fetchone()[0]
+            if version > SCHEMA_VERSION:
+                raise JobStoreError(
+                    f"{self.path} is the job database of a newer Mirror Touch server (schema {version}; this one knows "
+                    f"{SCHEMA_VERSION}): run that server, or give this one another --data-dir"
+                )
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.executescript(SCHEMA)
+            for table, columns in COLUMNS.items():
+                self._db.execute(f"SELECT {columns} FROM {table} LIMIT 0")
+            if version < SCHEMA_VERSION:
+                self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except sqlite3.DatabaseError as exc:
+            raise JobStoreError(
+                f"cannot use {self.path} as the job database ({exc}): if it is damaged or not this server's, move it "
+                "away (the server then starts with no jobs) or put back a copy"
+            ) from None
 
     # ------------------------------------------------------------------ helpers
     def _tx(self):
