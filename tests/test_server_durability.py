@@ -185,3 +185,17 @@ def test_a_job_database_of_a_server_before_schema_versions_is_kept(checkpoint, t
             assert c.get(f"/v1/jobs/{'c' * 32}").json()["state"] == "failed"
     finally:
         s.stop()
+
+
+# ----------------------------------------------------------------------------- very many jobs
+def test_listing_jobs_newest_first_reads_an_index_not_every_job(tmp_path):
+    """The jobs list (the demo page polls it while a job runs) sorted every job for each page: 0.3 s
+    a page at 100,000 jobs, with the store's lock held, so the workers' progress waited too."""
+    queue = SQLiteJobQueue(tmp_path / "jobs.sqlite3")
+    try:
+        with queue._lock:
+            plan = queue._db.execute("EXPLAIN QUERY PLAN SELECT * FROM jobs ORDER BY created DESC, id LIMIT 100 OFFSET 0").fetchall()
+        steps = " / ".join(row[-1] for row in plan)
+        assert "USING INDEX" in steps and "TEMP B-TREE" not in steps, steps
+    finally:
+        queue.close()
