@@ -587,11 +587,17 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             else:  # the run's checkpoint is the average; raw/ keeps the last step's weights
                 save_checkpoint(out, average.model, hand, cfg.to_dict(), extra={**extra, "weights": f"average (decay {cfg.weight_average})"})
                 save_checkpoint(out / "raw", model, hand, cfg.to_dict(), extra={**extra, "weights": "the last step's, not averaged"})
-            save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
         if validate and has_val:
             metrics = _validate(out, data, step + 1, writer)
             bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))
             model.train()
+        if checkpoint:
+            # after the validation, which draws from torch's generator (loading the checkpoint
+            # builds a model): the states saved are those the next step starts from, so a
+            # resume from here is the run never interrupted
+            if ranks is not None:
+                ranks[0] = rng_states(sampler)
+            save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
     bar.close()
     if dist.world > 1:
         _check_replicas(model, out, dist)

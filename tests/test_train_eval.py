@@ -89,6 +89,20 @@ def test_resume_continues_from_the_last_checkpoint(small_dataset, tiny_run, tmp_
     assert strip(rows[1:]) == strip((tiny_run / "losses.csv").read_text().strip().splitlines()[1:])
 
 
+def test_a_run_resumed_after_a_validation_is_the_run_never_interrupted(small_dataset, tmp_path):
+    """The validation at a checkpoint (step 3) draws from torch's generator (it
+    builds a model to load the checkpoint); the resume state is saved after it,
+    so a run killed after that checkpoint resumes to the uninterrupted steps."""
+    strip = lambda run: [",".join(r.split(",")[:2] + r.split(",")[3:]) for r in (run / "losses.csv").read_text().strip().splitlines()[1:]]  # noqa: E731
+    whole = tmp_path / "whole"
+    train(small_dataset, whole, tiny_config(val_every=3), progress=False)
+    assert [int(r.split(",")[0]) for r in (whole / "val.csv").read_text().strip().splitlines()[1:]] == [3, 6]
+    resumed = tmp_path / "resumed"
+    train_killed(small_dataset, resumed, tiny_config(val_every=3), after=3)
+    train(small_dataset, resumed, tiny_config(val_every=3), resume=True, progress=False)
+    assert strip(resumed) == strip(whole)
+
+
 def test_resume_after_a_kill_logs_each_step_once(small_dataset, tmp_path):
     # a run killed between checkpoints has logged steps its checkpoint (step 3)
     # does not hold; the resumed run logs steps 4-6 again, once each
