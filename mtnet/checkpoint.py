@@ -175,8 +175,18 @@ def save_training_state(out: Path, model, optimiser, sampler, step: int, average
 
 
 def rng_states(sampler) -> dict:
-    """This process's random states a resume must restore: the batch sampler's and torch's."""
-    return {"sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}
+    """This process's random states a resume must restore: the batch sampler's and torch's
+    (and this GPU's, where CUDA is in use: the model's sampling on a GPU draws from it)."""
+    states = {"sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state().tolist()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        states["cuda_rng"] = torch.cuda.get_rng_state().tolist()
+    return states
+
+
+def _set_rng_states(states: dict) -> None:
+    torch.set_rng_state(torch.tensor(states["torch_rng"], dtype=torch.uint8))
+    if "cuda_rng" in states and torch.cuda.is_available():  # a state saved on a GPU, resumed on a CPU: nothing to restore
+        torch.cuda.set_rng_state(torch.tensor(states["cuda_rng"], dtype=torch.uint8))
 
 
 def _restart_hint(path: Path) -> str:
@@ -235,9 +245,9 @@ def load_training_state(out: Path, model, optimiser, sampler, average=None, aver
     if len(ranks) == world:
         mine = ranks[rank]
         sampler.rng.bit_generator.state = mine["sampler_rng"]
-        torch.set_rng_state(torch.tensor(mine["torch_rng"], dtype=torch.uint8))
+        _set_rng_states(mine)
     else:
-        torch.set_rng_state(torch.tensor(ranks[0]["torch_rng"], dtype=torch.uint8))
+        _set_rng_states(ranks[0])
         if rank == 0:
             sampler.rng.bit_generator.state = ranks[0]["sampler_rng"]
         else:

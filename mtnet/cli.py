@@ -199,9 +199,10 @@ def _train_config(preset_name: str, config_file: Path | None):
 @click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--resume", is_flag=True, help="Continue from the run directory's last checkpoint.")
 @click.option("--force", is_flag=True, help="Delete a run already in --out and start over (without it, or --resume, such a run is refused).")
+@click.option("--device", default="auto", show_default=True, help="cpu, cuda, cuda:N, or auto: CUDA where torch has it, else the CPU. Not a setting of the run: a resume may change it.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
-def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force, quiet):
+def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force, device, quiet):
     """Train MTNet (progress bar; losses to CSV, TensorBoard and a PNG)."""
     from mtnet.train import train
 
@@ -217,7 +218,7 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
     from mtnet.io import writable_dir
 
     writable_dir(out)
-    run = train(data, out, cfg, resume=resume, progress=not quiet, force=force)
+    run = train(data, out, cfg, resume=resume, progress=not quiet, force=force, device=device)
     click.echo(f"checkpoint and logs in {run}")
 
 

@@ -16,6 +16,7 @@ import os
 import random
 import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -339,15 +340,35 @@ class Distributed:
         return self.rank == 0
 
     @classmethod
-    def from_env(cls) -> "Distributed":
+    def from_env(cls, backend: str = "gloo") -> "Distributed":
+        """``backend``: gloo on CPUs, nccl for CUDA devices."""
         world = int(os.environ.get("WORLD_SIZE", "1"))
         if world <= 1:
             return cls()
         import torch.distributed as dist
 
         if not dist.is_initialized():
-            dist.init_process_group("gloo")  # CPU machines; NCCL is for GPUs
+            dist.init_process_group(backend)
         return cls(dist.get_rank(), dist.get_world_size())
+
+
+def training_device(name: str | None = None) -> torch.device:
+    """The device to train on: ``"cpu"``, ``"cuda"`` (or ``"cuda:N"``), or
+    None / ``"auto"``: CUDA where this torch has it, else the CPU. CUDA asked
+    for where there is none is a :class:`ValueError` saying so, before a
+    file is written (torch would fail at the first step, or never say)."""
+    if name in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {name!r}: give cpu, cuda, cuda:N or auto")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, but it finds no GPU"
+        raise ValueError(f"device {name!r}: CUDA is not available (torch {torch.__version__} is {build}); train with --device cpu")
+    return device
 
 
 def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float, average: WeightAverage | None = None) -> dict[str, torch.Tensor]:
@@ -477,7 +498,7 @@ def clear_run_directory(out: Path) -> None:
 
 
 def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = False, progress: bool = True,
-          force: bool = False) -> Path:  # fmt: skip
+          force: bool = False, device: str | None = None) -> Path:  # fmt: skip
     """Train on ``data``'s train split into run directory ``out``; return it.
 
     A directory that already holds a run is refused unless ``resume`` (go
@@ -486,7 +507,13 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     Under ``torchrun`` (``WORLD_SIZE`` > 1) every process draws its own
     batches (sampler seeded by seed + rank), gradients are averaged by
     DistributedDataParallel over gloo, and rank 0 alone logs, validates and
-    writes checkpoints; the global batch is ``runs_per_batch`` x processes."""
+    writes checkpoints; the global batch is ``runs_per_batch`` x processes.
+
+    ``device``: see :func:`training_device` (by default CUDA where there is
+    one); under ``torchrun`` on CUDA each process takes the GPU of its
+    ``LOCAL_RANK`` and gradients go over NCCL. Checkpoints and the resume
+    state hold CPU tensors, and the validation runs on the CPU from the
+    checkpoint file, as ``mtnet eval`` would."""
     from tqdm import tqdm
 
     from mtnet.checkpoint import load_training_state, rng_states, save_training_state
@@ -496,7 +523,12 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     active = cfg.loss.active()
     if "proximity" in active and not cfg.model.proximity_head:
         raise ValueError('the proximity loss needs the model\'s proximity head: add "model": {"proximity_head": true} to the config')
-    dist = Distributed.from_env()
+    device = training_device(device)
+    dist = Distributed.from_env("nccl" if device.type == "cuda" else "gloo")
+    if device.type == "cuda" and dist.world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
     out = Path(out)
     closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
     train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
@@ -513,7 +545,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // dist.world))
     seed_everything(cfg.seed)  # the same initial weights on every rank
-    model = MTNet(hand, cfg.model)
+    model = MTNet(hand, cfg.model).to(device)  # initialised on the CPU: the same weights on any device
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
     # rank 0 alone writes checkpoints, so it alone keeps the average
@@ -529,7 +561,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         from torch.nn.parallel import DistributedDataParallel
 
         # ablations and the unaligned variant leave some heads unused
-        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=True)
+        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=True, device_ids=[device.index] if device.type == "cuda" else None)
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
     writer = None
@@ -547,6 +579,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         # a resume hides the events logged past its state's step, from step 1 when it
         # starts over from none (a run killed before its first checkpoint)
         writer = _tensorboard(out, purge_step=start + 1 if resume else None)
+    if dist.main and cfg.preset == "paper" and device.type == "cpu":
+        warnings.warn("the paper preset is the full-size model, meant for a GPU: on a CPU a step takes tens of seconds "
+                      f"(its {cfg.steps:,} steps would take days); train on a GPU (--device cuda), or use --preset demo", stacklevel=2)
     model.train()
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))
     t0 = time.perf_counter() - seconds_before  # a resumed run's clock goes on from its checkpoint's
@@ -556,7 +591,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         for group in optimiser.param_groups:
             group["lr"] = lr_at(step, cfg)
         loss_pass.step = step
-        terms = optimiser_step(step_pass, model, optimiser, sampler.draw(cfg.runs_per_batch), cfg.grad_clip, average)
+        batch = {k: v.to(device, non_blocking=True) for k, v in sampler.draw(cfg.runs_per_batch).items()}  # on the CPU, the same tensors
+        terms = optimiser_step(step_pass, model, optimiser, batch, cfg.grad_clip, average)
         validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
         checkpoint = validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps
         ranks = None
@@ -617,7 +653,7 @@ def parameter_digest(model: torch.nn.Module) -> str:
     h = hashlib.sha256()
     for name, tensor in sorted(model.state_dict().items()):
         h.update(name.encode())
-        h.update(tensor.detach().contiguous().numpy().tobytes())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())  # a CUDA tensor has no numpy view
     return h.hexdigest()
 
 

@@ -595,3 +595,24 @@ def test_torchrun_resumed_run_is_the_run_never_interrupted(small_dataset, tmp_pa
     assert res.returncode == 0, res.stderr[-3000:]
     a, b = load_file(str(whole / "model.safetensors")), load_file(str(resumed / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# ------------------------------------------------------------------ the device
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a machine without CUDA")
+def test_cuda_asked_for_without_one_is_refused_before_anything_is_written(small_dataset, tmp_path):
+    run = tmp_path / "run"
+    with pytest.raises(ValueError, match=r"device 'cuda': CUDA is not available .*train with --device cpu"):
+        train(small_dataset, run, tiny_config(), progress=False, device="cuda")
+    with pytest.raises(ValueError, match=r"device 'tpu': give cpu, cuda, cuda:N or auto"):
+        train(small_dataset, run, tiny_config(), progress=False, device="tpu")
+    assert not run.exists()
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--steps", "1", "--device", "cuda:0", "--quiet")
+    assert res.returncode != 0 and "Error: device 'cuda:0': CUDA is not available" in res.stderr and "Traceback" not in res.stderr
+    assert not run.exists()
+
+
+def test_the_paper_preset_on_a_cpu_says_it_is_meant_for_a_gpu(small_dataset, tmp_path):
+    # the paper preset's name on the tiny model: the warning is the preset's, whatever its size
+    with pytest.warns(UserWarning, match=r"the paper preset .* meant for a GPU.*--device cuda"):
+        train(small_dataset, tmp_path / "paper", tiny_config(preset="paper", steps=1, val_every=0), progress=False, device="cpu")
+    assert read_info(tmp_path / "paper")["step"] == 1
