@@ -11,7 +11,7 @@ import httpx
 import numpy as np
 import pytest
 import websockets.sync.client as ws_client
-from helpers import write_mp4
+from helpers import two_sensor_hand, write_mp4
 from server_helpers import K5, Server, frames, make_checkpoint, png, wait_for
 
 TOKEN = "webui-token-1"
@@ -34,6 +34,18 @@ def done_job(client, tmp_path_factory):
     video = write_mp4(tmp_path_factory.mktemp("v") / "clip.mp4", frames(40), fps=30, lossless=True)
     with open(video, "rb") as fh:
         r = client.post("/v1/videos", files={"file": ("clip.mp4", fh, "video/mp4")}, data={"reflex_threshold": "0.01"})
+    assert r.status_code == 202, r.text
+    job_id = r.json()["id"]
+    wait_for(lambda: client.get(f"/v1/jobs/{job_id}").json()["state"] in ("done", "failed"), "the job finishes")
+    assert client.get(f"/v1/jobs/{job_id}").json()["state"] == "done"
+    return job_id
+
+
+def _run_video(client, path, n: int = 40) -> str:
+    """A job of an n-frame clip, run to its end -> its id."""
+    video = write_mp4(path, frames(n), fps=30, lossless=True)
+    with open(video, "rb") as fh:
+        r = client.post("/v1/videos", files={"file": ("clip.mp4", fh, "video/mp4")})
     assert r.status_code == 202, r.text
     job_id = r.json()["id"]
     wait_for(lambda: client.get(f"/v1/jobs/{job_id}").json()["state"] in ("done", "failed"), "the job finishes")
@@ -310,6 +322,46 @@ def test_a_deleted_job_leaves_the_3d_views(server, client, tmp_path):
         assert m["type"] == "error" and "deleted" in m["detail"]
     finally:
         tab.close()
+
+
+def test_a_job_predicted_for_another_hand_is_not_drawn_on_this_one(robot_hand, tmp_path):
+    """Jobs outlive the model that made them: a server restarted with a model for another hand drew an
+    old job's forces on its own hand's taxels without a word (wrong colours for a hand of as many taxels,
+    a 500 for one of fewer). The 3D view and the replay now say which hand the job was for and what to
+    do; the result itself, drawn on no hand, is still the job's own record."""
+    from mtnet.hand.description import HandDescription
+
+    d = robot_hand.to_dict()
+    d["taxels"]["pos"] = [[x, y, z + 0.001] for x, y, z in d["taxels"]["pos"]]
+    moved = HandDescription.from_dict(d)  # as many taxels, the same name: only its identity differs
+    data = tmp_path / "data"
+    jobs = {}
+    for i, hand in enumerate((moved, two_sensor_hand(robot_hand))):
+        first = Server(data, make_checkpoint(tmp_path / f"run{i}", hand), token=TOKEN).start()
+        try:
+            with first.client() as c:
+                jobs[hand.identity()] = _run_video(c, tmp_path / "clip.mp4", 20)
+        finally:
+            first.stop()
+    s = Server(data, None, token=TOKEN).start()  # the shipped demo model: the default robot hand
+    try:
+        for identity, job_id in jobs.items():
+            with s.client() as c:
+                r = c.get(f"/v1/jobs/{job_id}/replay.html")
+                assert r.status_code == 409, r.text
+                detail = r.json()["detail"]
+                assert f"predicted for hand {identity}" in detail and robot_hand.identity() in detail, detail
+                assert "serve the model that made it again" in detail and "run the video again" in detail
+                assert not (data / "jobs" / job_id / "replay.html").exists()
+                res = c.get(f"/v1/jobs/{job_id}/result")
+                assert res.status_code == 200 and res.json()["meta"]["hand_identity"] == identity
+            with _ws(s, "/viewer/control/otherhand12", additional_headers={"Authorization": f"Bearer {TOKEN}"}) as w:
+                w.send(json.dumps({"type": "job", "job": job_id}))
+                assert json.loads(w.recv(timeout=60)) == {"type": "error", "detail": detail}
+                w.send(json.dumps({"type": "state"}))
+                assert json.loads(w.recv(timeout=30))["job"] is None
+    finally:
+        s.stop()
 
 
 def test_job_video_and_standalone_replay(server, done_job):

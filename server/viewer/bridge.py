@@ -85,10 +85,20 @@ class JobFrames:
         return int(np.clip(round(t * FPS), 0, len(self.magnitude) - 1))
 
 
-def load_job_frames(job: str, result: dict) -> JobFrames:
+def load_job_frames(job: str, result: dict, hand: HandDescription) -> JobFrames:
+    meta = result["meta"]
+    # Jobs outlive the model that made them: a server restarted with a checkpoint for another hand
+    # would colour its taxels with forces predicted for the other hand's (wrong, or an error deep in
+    # viser when the counts differ). Results from before meta recorded the hand are checked by count.
+    identity = hand.identity()
+    made_for = meta.get("hand_identity")
+    if (made_for is not None and made_for != identity) or result["forces"].shape[1] != hand.n_taxels:
+        raise ViewerError(
+            f"job {job} was predicted for hand {made_for or '(not recorded)'} ({result['forces'].shape[1]} taxels), "
+            f"but this server serves hand {hand.name!r} ({identity}, {hand.n_taxels} taxels): to see it in 3D, "
+            "serve the model that made it again (--checkpoint), or run the video again on this one")
     forces = result["forces"].astype(np.float32)
     mag = np.linalg.norm(forces, axis=-1)
-    meta = result["meta"]
     peak = float(np.nanpercentile(mag, 99.9)) if np.isfinite(mag).any() else 0.0
     scale = nice_scale(peak)
     return JobFrames(job, colour_index(mag, scale), forces.astype(np.float16), meta["reflex"]["events"], meta["fingers"],
@@ -290,7 +300,7 @@ class Viewer:
             if jf is not None:
                 self.cache.move_to_end(job_id)
                 return jf
-        jf = load_job_frames(job_id, self.load_result(job_id))
+        jf = load_job_frames(job_id, self.load_result(job_id), self.geom.hand)
         with self.lock:
             self.cache[job_id] = jf
             while sum(j.nbytes for j in self.cache.values()) > CACHE_BYTES and len(self.cache) > 1:

@@ -183,7 +183,7 @@ async def _control(viewer, s, text: str, ctx) -> dict | None:
     description="viser's recording of the hand, its taxel colours and the reflex flicks, with viser's client, in one file "
     "that plays (play, pause, scrub) without the server. At most 900 frames: longer results are strided.",
     response_class=HTMLResponse,
-    responses={404: {"description": "No job with that id"}, 409: {"description": "Not done"}},
+    responses={404: {"description": "No job with that id"}, 409: {"description": "Not done, or predicted for another hand"}},
 )
 async def replay_html(job_id: str, request: Request, ctx: Ctx):
     job = ctx.queue.get(job_id)
@@ -196,5 +196,8 @@ async def replay_html(job_id: str, request: Request, ctx: Ctx):
         raise HTTPException(410, "the job's result file is gone from the data directory")
     out = d / REPLAY
     if not out.exists():
-        await run_in_threadpool(request.app.state.viewer.export_html, job_id, out)
+        try:
+            await run_in_threadpool(request.app.state.viewer.export_html, job_id, out)
+        except ViewerError as exc:  # predicted for another hand than this server's
+            raise HTTPException(409, str(exc)) from None
     return FileResponse(out, media_type="text/html", filename=f"mirror-touch-{job_id[:8]}.html")
