@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -134,6 +135,43 @@ def test_the_viser_proxy_speaks_viser_and_needs_its_subprotocol(server):
             pytest.raises(Exception):  # noqa: B017 - viser closes a version mismatch (1002)
         while True:
             w.recv(timeout=30)
+
+
+def _upstream_connections(pid: int, port: int) -> int:
+    """The process's open TCP connections to its own listening ports other than ``port`` (the server's):
+    the proxy's connections to the loopback viser servers."""
+    import os
+
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            link = os.readlink(fd)
+        except OSError:  # closed meanwhile
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    rows = [line.split() for line in Path(f"/proc/{pid}/net/tcp").read_text().splitlines()[1:]]
+    mine = [(int(r[1].split(":")[1], 16), int(r[2].split(":")[1], 16), r[3]) for r in rows if r[9] in inodes]
+    listening = {local for local, _, st in mine if st == "0A"} - {port}
+    return sum(1 for _, remote, st in mine if st == "01" and remote in listening)  # 01: established
+
+
+def test_a_browser_gone_before_the_proxys_answer_leaves_no_viser_connection_open(server):
+    """The proxy connects to viser before it accepts the browser's socket; when the browser had gone by
+    then, the accept raised and the connection to viser stayed open for the life of the server."""
+    import socket
+
+    import viser
+
+    wait_for(lambda: _upstream_connections(server.proc.pid, server.port) == 0, "earlier tests' views are closed", limit=30)
+    request = (f"GET /viewer/s/gonebefore12?token={TOKEN} HTTP/1.1\r\nHost: 127.0.0.1:{server.port}\r\n"
+               "Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+               f"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: viser-v{viser.__version__}\r\n\r\n").encode()  # fmt: skip
+    for _ in range(5):
+        with socket.create_connection(("127.0.0.1", server.port)) as c:
+            c.sendall(request)  # and gone at once, before the server's answer
+    time.sleep(2)  # the server connects upstream (milliseconds), then finds the browser gone
+    wait_for(lambda: _upstream_connections(server.proc.pid, server.port) == 0, "no connection to viser is left", limit=15)
 
 
 # ----------------------------------------------------------------------------- playback control

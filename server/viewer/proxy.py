@@ -73,7 +73,11 @@ async def viewer_socket(ws: WebSocket, sid: str, ctx: Ctx):
     except (TimeoutError, OSError, websockets.exceptions.WebSocketException):
         await ws.close(1011, "the 3D view is not available")
         return
-    await ws.accept(subprotocol=upstream.subprotocol)
+    try:
+        await ws.accept(subprotocol=upstream.subprotocol)
+    except BaseException:  # the browser left while we connected upstream (uvicorn: ClientDisconnected)
+        await upstream.close()  # else viser keeps that connection, and answers its pings, for the server's life
+        raise
 
     async def down():  # viser -> browser
         async for msg in upstream:
