@@ -25,12 +25,13 @@ import asyncio
 import json
 import math
 import re
+import shutil
 from pathlib import Path
 
 import websockets
-from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, HTTPException, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import HTMLResponse
 
 from server.deps import Ctx
 from server.jobs.video import RESULT, job_dir
@@ -187,7 +188,8 @@ async def _control(viewer, s, text: str, ctx) -> dict | None:
     description="viser's recording of the hand, its taxel colours and the reflex flicks, with viser's client, in one file "
     "that plays (play, pause, scrub) without the server. At most 900 frames: longer results are strided.",
     response_class=HTMLResponse,
-    responses={404: {"description": "No job with that id"}, 409: {"description": "Not done, or predicted for another hand"}},
+    responses={404: {"description": "No job with that id (or deleted while its replay was made)"},
+               409: {"description": "Not done, or predicted for another hand"}},
 )
 async def replay_html(job_id: str, request: Request, ctx: Ctx):
     job = ctx.queue.get(job_id)
@@ -199,9 +201,21 @@ async def replay_html(job_id: str, request: Request, ctx: Ctx):
     if not (d / RESULT).exists():
         raise HTTPException(410, "the job's result file is gone from the data directory")
     out = d / REPLAY
-    if not out.exists():
-        try:
+    try:
+        if not out.exists():
             await run_in_threadpool(request.app.state.viewer.export_html, job_id, out)
-        except ViewerError as exc:  # predicted for another hand than this server's
-            raise HTTPException(409, str(exc)) from None
-    return FileResponse(out, media_type="text/html", filename=f"mirror-touch-{job_id[:8]}.html")
+            if ctx.queue.get(job_id) is None:
+                # deleted while its replay waited for its turn or was recorded: the atomic write made
+                # the removed directory again for it; nothing of the job may stay
+                shutil.rmtree(d, ignore_errors=True)
+                raise FileNotFoundError(out)
+        # read now, not streamed from the file afterwards: a deletion from here on cannot make it a 500
+        html = await run_in_threadpool(out.read_bytes)
+    except ViewerError as exc:  # predicted for another hand than this server's
+        raise HTTPException(409, str(exc)) from None
+    except FileNotFoundError:  # its result (being read) or its replay went with a deletion
+        if ctx.queue.get(job_id) is None:
+            raise HTTPException(404, f"job {job_id!r} was deleted while its replay was being made") from None
+        raise HTTPException(410, "the job's result file is gone from the data directory") from None
+    name = f"mirror-touch-{job_id[:8]}.html"
+    return Response(html, media_type="text/html", headers={"Content-Disposition": f'attachment; filename="{name}"'})
