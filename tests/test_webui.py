@@ -4,6 +4,7 @@ control protocol, the viser proxy's handshake, the standalone replay, and the sc
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -174,6 +175,35 @@ def test_a_browser_gone_before_the_proxys_answer_leaves_no_viser_connection_open
     wait_for(lambda: _upstream_connections(server.proc.pid, server.port) == 0, "no connection to viser is left", limit=15)
 
 
+def test_a_view_over_the_session_limit_says_why_in_its_scene(checkpoint, tmp_path):
+    """At 256 sessions a new tab's viser client got no scene and no word: an empty frame. It now gets a
+    notification that says why, inside the frame."""
+    import viser
+
+    from server.viewer.bridge import MAX_SESSIONS
+
+    s = Server(tmp_path / "data", checkpoint, token=TOKEN).start()  # its own: the sessions stay for a minute
+    try:
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        for i in range(MAX_SESSIONS):  # each control socket makes a session, kept after it closes
+            with _ws(s, f"/viewer/control/full{i:08d}", additional_headers=auth):
+                pass
+        with _ws(s, "/viewer/control/onemore1234", additional_headers=auth) as w:
+            m = json.loads(w.recv(timeout=30))
+            assert m["type"] == "error" and f"already shows {MAX_SESSIONS} 3D views" in m["detail"], m
+        with _ws(s, "/viewer/s/onemore1234", additional_headers=auth, subprotocols=[f"viser-v{viser.__version__}"],
+                 max_size=None) as w:  # fmt: skip
+            w.send(_camera_message())  # viser counts the client as connected from then on
+            said = []
+            deadline = time.monotonic() + 30
+            while not said and time.monotonic() < deadline:
+                with contextlib.suppress(TimeoutError):
+                    said += [x["props"] for x in _viser_messages(w.recv(timeout=1)) if x["type"].startswith("Notification")]
+            assert said and said[0]["body"] == m["detail"], said
+    finally:
+        s.stop()
+
+
 # ----------------------------------------------------------------------------- playback control
 def test_control_messages_and_their_errors(server, done_job):
     with _ws(server, "/viewer/control/abcdefgh34", additional_headers={"Authorization": f"Bearer {TOKEN}"}) as w:
@@ -199,6 +229,16 @@ def _camera_message() -> bytes:
     msg = _messages.ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 3.0), fov=1.0, near=0.01, far=100.0,
                                         image_height=480, image_width=640, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 1.0, 0.0))  # fmt: skip
     return msgspec.msgpack.encode(msg.as_serializable_dict())
+
+
+def _viser_messages(frame: bytes) -> list[dict]:
+    """The messages in one of viser's frames (viser/infra/_infra.py: two sizes, then zstd-compressed msgpack)."""
+    import msgspec
+    import zstandard
+
+    size, compressed = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + compressed], max_output_size=size)
+    return msgspec.msgpack.decode(inner)["messages"]
 
 
 class _Tab:

@@ -265,7 +265,11 @@ class Viewer:
             return
         try:
             s = self.session(sid)
-        except ViewerError:
+        except ViewerError as exc:
+            # at the session limit this tab gets no scene: without a word its iframe stays empty,
+            # so say why inside it (the panel is left open; a notification shows over the canvas)
+            client.gui.configure_theme(show_logo=False, show_share_button=False)
+            client.add_notification("The 3D view is not shown", str(exc), with_close_button=False, color="red")
             return
         with self.lock:
             s.client_id = client.client_id
