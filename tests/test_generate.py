@@ -256,3 +256,37 @@ def test_workers_end_when_the_generating_process_is_killed(tmp_path):
     while any(alive(p) for p in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(alive(p) for p in workers)
+
+
+def test_a_worker_error_stops_the_generation_without_making_the_rest(tmp_path):
+    """The first failing episode ends the run: the queued ones are not made first."""
+    root = tmp_path / "f"
+    (root / "vt" / "ep_00001.npz").mkdir(parents=True)  # episode 1 cannot be written
+    with pytest.raises(ValueError, match=r"ep_00001.npz: it is a directory"):
+        generate(root, GenerateConfig(episodes=10, hand_sequences=0, width=64, height=48), workers=1, progress=False)
+    made = sorted(p.name for p in (root / "vt").glob("ep_*.npz") if p.is_file())
+    # those already started or queued when it failed, not the other 8
+    assert 1 <= len(made) <= 4, made
+
+
+def test_ctrl_c_stops_the_generation_soon(tmp_path):
+    """Ctrl+C (SIGINT to the process group) ends the run after the episodes in
+    hand, instead of after every queued one; what is written is whole."""
+    import signal
+    import time
+
+    out = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "data", "generate", "--out", str(out), "--episodes", "40",
+                             "--hand-sequences", "0", "--width", "64", "--height", "48", "--workers", "2", "--quiet"],
+                            env={**os.environ, "PYTHONPATH": os.getcwd()}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    deadline = time.monotonic() + 120  # a safety limit, not a timed assertion
+    while len(list((out / "vt").glob("ep_*.npz"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.1)  # both workers busy with episodes
+    at_interrupt = len(list((out / "vt").glob("ep_*.npz")))
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(120)
+    made = list((out / "vt").glob("ep_*.npz"))
+    assert proc.returncode != 0 and 4 <= at_interrupt <= len(made) <= at_interrupt + 6 < 40, (at_interrupt, len(made))
+    for path in made:
+        fmt.read_episode(path)

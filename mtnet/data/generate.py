@@ -370,16 +370,23 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
             else:
                 fut = pool.submit(generate_human_sequence, str(root), hand_dict, cfg_dict, item, by_id[item["episode"]])
             pending[fut] = item
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                item = pending.pop(fut)
-                item.update(fut.result())  # re-raises a worker's error here
-                bar.update(1)
-                done_since_save += 1
-            if done_since_save >= 25:  # so a resumed run knows what is finished
-                fmt.write_manifest(root, manifest)
-                done_since_save = 0
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    item = pending.pop(fut)
+                    item.update(fut.result())  # re-raises a worker's error here
+                    bar.update(1)
+                    done_since_save += 1
+                if done_since_save >= 25:  # so a resumed run knows what is finished
+                    fmt.write_manifest(root, manifest)
+                    done_since_save = 0
+        except BaseException:
+            # A worker's error or a Ctrl+C: leaving the block would wait for every
+            # queued episode (the whole dataset, for an error in its first file).
+            # Drop the ones not started; those running finish whole or not at all.
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     bar.close()
 
     rows = []
