@@ -47,16 +47,23 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
-        with open(tmp_path, "rb+") as fh:
-            os.fsync(fh.fileno())
-        if mode is None:
-            try:
-                mode = path.stat().st_mode & 0o7777
-            except FileNotFoundError:
-                mode = 0o666 & ~_UMASK
-        os.chmod(tmp_path, mode)
-        os.replace(tmp_path, path)
+        try:
+            yield tmp_path
+            with open(tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            if mode is None:
+                try:
+                    mode = path.stat().st_mode & 0o7777
+                except FileNotFoundError:
+                    mode = 0o666 & ~_UMASK
+            os.chmod(tmp_path, mode)
+            os.replace(tmp_path, path)
+        except OSError as exc:
+            if exc.errno is None or exc.filename is not None:
+                raise
+            # a full disk, say: the writer's bare "No space left on device" names
+            # no file (nor which disk), so name the one being written
+            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

@@ -68,3 +68,20 @@ def test_the_cli_words_a_system_error_in_one_line():
 
     res = CliRunner().invoke(cmd)
     assert res.exit_code == 1 and res.output.strip() == "Error: /mnt/ro/x.npz: Read-only file system"
+
+
+def test_a_write_that_fails_names_the_file(tmp_path):
+    """A full disk's error from the writer names no file: the message names it,
+    and the temporary file is gone."""
+    import errno
+
+    import pytest
+
+    from mtnet.io import atomic_path
+
+    path = tmp_path / "vt" / "ep_00007.npz"
+    with pytest.raises(OSError, match=r"cannot write .*vt/ep_00007.npz: No space left on device") as info:
+        with atomic_path(path):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # what a write to a full disk raises
+    assert info.value.errno == errno.ENOSPC
+    assert not path.exists() and not list(path.parent.iterdir())
