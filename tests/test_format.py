@@ -97,7 +97,7 @@ def test_read_pairs_without_a_hand_part_is_empty(tmp_path):
     pairs = fmt.read_pairs(tmp_path)
     assert pairs.shape == (0, 4) and pairs.dtype == np.int64
     # but a dataset that lists human sequences must have its pairs file
-    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [], "hand_sequences": [{"id": 0, "file": fmt.sequence_file(0)}]})
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [], "hand_sequences": [{"id": 0, "file": fmt.sequence_file(0), "episode": 0, "split": "train"}]})
     with pytest.raises(fmt.DatasetFormatError, match=r"pairs.csv: file not found, but .*dataset.json lists 1 human sequence"):
         fmt.read_pairs(tmp_path)
     fmt.write_pairs(tmp_path, np.array([[0, 1, 0, 0], [0, 2, 0, 1]]))
@@ -109,3 +109,42 @@ def test_corrupt_file_advice_without_a_manifest(tmp_path):
     path.write_bytes(b"\x00" * 100)
     with pytest.raises(fmt.DatasetFormatError, match=r"a synthetic episode with `mtnet data generate`.*an imported recording with `mtnet data import`"):
         fmt.read_episode(path)
+
+
+def _entry(i, split="train"):
+    return {"id": i, "file": fmt.episode_file(i), "split": split}
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda m: m.pop("episodes"), r"'episodes' is missing"),
+    (lambda m: m.update(episodes={"0": _entry(0)}), r"'episodes' is not a list"),
+    (lambda m: m["episodes"][1].pop("split"), r"episodes\[1\] \(id 1\) has 'split' None, not one of train, val, test"),
+    (lambda m: m["episodes"][1].update(split="training"), r"episodes\[1\] \(id 1\) has 'split' 'training'"),
+    (lambda m: m["episodes"][0].pop("file"), r"episodes\[0\] \(id 0\) has 'file' None"),
+    (lambda m: m["episodes"][0].update(file="../elsewhere/ep.npz"), r"episodes\[0\] \(id 0\) has 'file' '../elsewhere/ep.npz', not a path inside the dataset"),
+    (lambda m: m["episodes"][0].pop("id"), r"episodes\[0\] has no integer 'id'"),
+    (lambda m: m["episodes"].append(_entry(1)), r"episodes\[2\] \(id 1\): the id is listed twice"),
+    (lambda m: m["hand_sequences"][0].pop("episode"), r"hand_sequences\[0\] \(id 0\) has no integer 'episode'"),
+    (lambda m: m.update(hand_sequences=[7]), r"hand_sequences\[0\] is not a JSON object"),
+])
+def test_a_damaged_manifest_names_the_entry(tmp_path, change, message):
+    """Every reader gets one clear error, not a KeyError (or a silently dropped episode)."""
+    manifest = {"episodes": [_entry(0), _entry(1, "test")],
+                "hand_sequences": [{"id": 0, "file": fmt.sequence_file(0), "episode": 0, "split": "train"}]}
+    fmt.write_manifest(tmp_path, manifest)
+    fmt.read_manifest(tmp_path)  # whole, it reads
+    change(manifest)
+    fmt.write_manifest(tmp_path, manifest)
+    with pytest.raises(fmt.DatasetFormatError, match=f"dataset.json: {message}.*the manifest is damaged"):
+        fmt.read_manifest(tmp_path)
+
+
+def test_data_info_of_a_manifest_without_its_hand_says_so(tmp_path):
+    from mtnet.data.info import dataset_info
+
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [_entry(0)]})
+    with pytest.raises(fmt.DatasetFormatError, match=r"dataset.json: its 'hand' .* is missing or incomplete"):
+        dataset_info(tmp_path)
+    (tmp_path / fmt.MANIFEST).write_text("[1, 2]")
+    with pytest.raises(fmt.DatasetFormatError, match=r"dataset.json: not a Mirror Touch manifest \(not a JSON object\)"):
+        fmt.read_manifest(tmp_path)

@@ -231,8 +231,55 @@ def read_manifest(root: str | Path) -> dict:
     if not path.exists():
         raise DatasetFormatError(f"{root}: not a Mirror Touch dataset (no {MANIFEST}); create one with `mtnet data generate --out {root}`")
     manifest = read_json(path, DatasetFormatError)
+    if not isinstance(manifest, dict):
+        raise DatasetFormatError(f"{path}: not a Mirror Touch manifest (not a JSON object)")
     check_version(manifest, path)
+    check_manifest(manifest, path)
     return manifest
+
+
+def check_manifest(manifest: dict, path: Path) -> None:
+    """The manifest's structure that every reader relies on: each episode entry
+    an object with an integer ``id`` (no two alike), a ``file`` inside the
+    dataset and a ``split`` of :data:`SPLITS`; each human sequence entry the same
+    and the ``episode`` it reproduces. A damaged manifest raises naming the
+    entry, instead of a bare KeyError in whichever reader meets it first (or an
+    episode of a misspelt split silently left out of training and evaluation)."""
+
+    def damaged(what: str) -> DatasetFormatError:
+        return DatasetFormatError(
+            f"{path}: {what}; the manifest is damaged: correct it, or make the dataset again "
+            "(a synthetic one: `mtnet data generate` with the settings in its `generator`)"
+        )
+
+    for key, required in (("episodes", True), ("hand_sequences", False)):
+        if key not in manifest and not required:
+            continue
+        entries = manifest.get(key)
+        if not isinstance(entries, list):
+            raise damaged(f"{key!r} is {'missing' if entries is None else 'not a list'}")
+        ids, files = set(), set()
+        for i, entry in enumerate(entries):
+            where = f"{key}[{i}]"
+            if not isinstance(entry, dict):
+                raise damaged(f"{where} is not a JSON object")
+            ident = entry.get("id")
+            if not isinstance(ident, int) or isinstance(ident, bool):
+                raise damaged(f"{where} has no integer 'id'")
+            where = f"{where} (id {ident})"
+            if ident in ids:
+                raise damaged(f"{where}: the id is listed twice")
+            file = entry.get("file")
+            if not isinstance(file, str) or not file or Path(file).is_absolute() or ".." in Path(file).parts:
+                raise damaged(f"{where} has 'file' {file!r}, not a path inside the dataset")
+            if file in files:
+                raise damaged(f"{where}: its file {file} is listed twice")
+            if entry.get("split") not in SPLITS:
+                raise damaged(f"{where} has 'split' {entry.get('split')!r}, not one of {', '.join(SPLITS)}")
+            if key == "hand_sequences" and (not isinstance(entry.get("episode"), int) or isinstance(entry.get("episode"), bool)):
+                raise damaged(f"{where} has no integer 'episode' (the VT episode it reproduces)")
+            ids.add(ident)
+            files.add(file)
 
 
 def write_manifest(root: str | Path, manifest: dict) -> None:

@@ -20,7 +20,12 @@ from mtnet.data.generate import generator_settings, generator_version
 def dataset_info(root: str | Path) -> dict:
     root = Path(root)
     manifest = fmt.read_manifest(root)
-    hand = manifest["hand"]
+    hand = manifest.get("hand")
+    if not isinstance(hand, dict) or any(k not in hand for k in ("taxels", "sensors", "fingers", "identity")):
+        raise fmt.DatasetFormatError(
+            f"{root / fmt.MANIFEST}: its 'hand' (taxels, sensors, fingers, identity) is missing or incomplete; the manifest is "
+            f"damaged: correct it from {fmt.HAND_FILE}, or make the dataset again"
+        )
     episodes = [_on_disk(root, e, "vt") for e in manifest["episodes"]]
     sequences = [_on_disk(root, s, "human") for s in manifest.get("hand_sequences", [])]
     missing = [e["id"] for e in episodes if "frames" not in e]
