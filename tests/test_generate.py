@@ -290,3 +290,20 @@ def test_ctrl_c_stops_the_generation_soon(tmp_path):
     assert proc.returncode != 0 and 4 <= at_interrupt <= len(made) <= at_interrupt + 6 < 40, (at_interrupt, len(made))
     for path in made:
         fmt.read_episode(path)
+
+
+def test_info_of_a_dataset_whose_listed_files_are_gone_is_not_complete(small_dataset, tmp_path):
+    """A finished manifest is not taken at its word: a listed file that is not
+    there (deleted, or left out of a copy) makes the dataset incomplete, named."""
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(small_dataset, root)
+    assert dataset_info(root)["complete"] and dataset_info(root)["missing_files"] == []
+    (root / "vt/ep_00002.npz").unlink()
+    (root / fmt.PAIRS_FILE).unlink()
+    info = dataset_info(root)
+    assert not info["complete"] and info["missing_files"] == ["vt/ep_00002.npz", fmt.PAIRS_FILE]
+    assert "INCOMPLETE: 2 listed files missing: vt/ep_00002.npz, human/pairs.csv" in format_info(info)
+    (root / fmt.HAND_FILE).unlink()
+    assert dataset_info(root)["missing_files"][0] == fmt.HAND_FILE

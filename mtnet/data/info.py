@@ -30,6 +30,14 @@ def dataset_info(root: str | Path) -> dict:
     sequences = [_on_disk(root, s, "human") for s in manifest.get("hand_sequences", [])]
     missing = [e["id"] for e in episodes if "frames" not in e]
     missing_sequences = [s["id"] for s in sequences if "frames" not in s]
+    # files the manifest counts as written but that are not there (deleted, or a
+    # copy of the dataset left them out): readers would fail on them
+    absent = [e["file"] for e in episodes + sequences if "frames" in e and not (root / e["file"]).is_file()]
+    absent += [s["truth"] for s in sequences if "frames" in s and s.get("truth") and not (root / s["truth"]).is_file()]
+    if sequences and manifest.get("complete") and not (root / fmt.PAIRS_FILE).is_file():
+        absent.append(fmt.PAIRS_FILE)
+    if not (root / fmt.HAND_FILE).is_file():
+        absent.insert(0, fmt.HAND_FILE)
     imported = sum(_imported(manifest, e) for e in episodes)
     info = {
         "path": str(root),
@@ -40,7 +48,7 @@ def dataset_info(root: str | Path) -> dict:
         "source": manifest.get("source"),
         # episodes by where they came from: a synthetic dataset may have recordings imported into it
         "sources": {"synthetic": len(episodes) - imported, "imported": imported},
-        "complete": bool(manifest.get("complete")) and not missing and not missing_sequences,
+        "complete": bool(manifest.get("complete")) and not missing and not missing_sequences and not absent,
         "episodes": len(episodes),
         "frames": int(sum(e.get("frames", 0) for e in episodes)),
         "taxels": hand["taxels"],
@@ -56,6 +64,7 @@ def dataset_info(root: str | Path) -> dict:
         "pairs": int(sum(s.get("pairs", 0) for s in sequences)),
         "unfinished_episodes": len(missing),
         "unfinished_hand_sequences": len(missing_sequences),
+        "missing_files": absent,
     }
     for split in fmt.SPLITS:
         chosen = [e for e in episodes if e["split"] == split]
@@ -138,6 +147,10 @@ def _unfinished_words(info: dict) -> str:
         parts.append(f"{info['unfinished_episodes']} of {_count(info['episodes'], 'episode')} unfinished")
     if info.get("unfinished_hand_sequences"):
         parts.append(f"{info['unfinished_hand_sequences']} of {_count(info['hand_sequences'], 'human sequence')} unfinished")
+    absent = info.get("missing_files") or []
+    if absent:
+        shown = ", ".join(absent[:3]) + (f" and {len(absent) - 3} more" if len(absent) > 3 else "")
+        parts.append(f"{_count(len(absent), 'listed file')} missing: {shown}")
     return ", INCOMPLETE: " + ("; ".join(parts) if parts else "every file written, the run not finished")
 
 
