@@ -148,3 +148,26 @@ def test_data_info_of_a_manifest_without_its_hand_says_so(tmp_path):
     (tmp_path / fmt.MANIFEST).write_text("[1, 2]")
     with pytest.raises(fmt.DatasetFormatError, match=r"dataset.json: not a Mirror Touch manifest \(not a JSON object\)"):
         fmt.read_manifest(tmp_path)
+
+
+def _raw_episode(path, meta_change=None, **changes):
+    """An episode written with np.savez directly, past write_episode's checks,
+    as another tool (or a damaged copy) could leave it."""
+    a = {**arrays(), **changes}
+    meta = {"format": fmt.FORMAT_NAME, "version": fmt.FORMAT_VERSION, "kind": "vt", "frames": 5}
+    meta = meta_change(meta) if meta_change else meta
+    np.savez(path, meta=np.array(json.dumps(meta)), **a)
+
+
+@pytest.mark.parametrize("meta_change, changes, message", [
+    (lambda m: [m], {}, r"not a Mirror Touch episode \(its 'meta' is not a JSON object\)"),
+    (lambda m: {**m, "frames": "many"}, {}, r"its meta 'frames' is 'many', not a frame count"),
+    (None, {"hand_pose": np.full((5, 7), np.nan, np.float32)}, r"array 'hand_pose' holds NaN"),
+])
+def test_a_bad_meta_or_hand_pose_is_named(tmp_path, meta_change, changes, message):
+    """Each a DatasetFormatError naming the file (was: an AttributeError traceback,
+    'invalid literal for int()' with no file, a NaN hand pose read silently)."""
+    path = tmp_path / "ep.npz"
+    _raw_episode(path, meta_change, **changes)
+    with pytest.raises(fmt.DatasetFormatError, match=f"ep.npz: {message}"):
+        fmt.read_episode(path)

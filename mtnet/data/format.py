@@ -124,6 +124,8 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
             if "meta" not in z.files:
                 raise DatasetFormatError(f"{path}: not a Mirror Touch episode (no 'meta' array)")
             meta = json.loads(str(z["meta"]))
+            if not isinstance(meta, dict):
+                raise DatasetFormatError(f"{path}: not a Mirror Touch episode (its 'meta' is not a JSON object)")
             check_version(meta, path)
             fields = VT_FIELDS if meta.get("kind") == "vt" else HUMAN_FIELDS
             names = [n for n in fields if frames or n != "frames"]
@@ -203,7 +205,9 @@ def check_version(meta: dict, path: Path) -> None:
 def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict | None) -> None:
     sizes: dict[str, int] = dict(hand_sizes or {})
     if "frames" in meta:
-        sizes.setdefault("T", int(meta["frames"]))
+        if not isinstance(meta["frames"], int) or isinstance(meta["frames"], bool) or meta["frames"] < 0:
+            raise DatasetFormatError(f"{path}: its meta 'frames' is {meta['frames']!r}, not a frame count")
+        sizes.setdefault("T", meta["frames"])
     for name, (dtype, shape) in fields.items():
         a = arrays[name]
         if a.dtype != np.dtype(dtype):
@@ -220,7 +224,9 @@ def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict 
                 raise DatasetFormatError(
                     f"{path}: array {name!r} has shape {a.shape}: axis {axis} is {dim} but should be {sizes[want]} {what}"
                 )
-        if a.dtype.kind == "f" and name in ("forces", "timestamps", "joints") and not np.isfinite(a).all():
+        # object_pose alone may hold NaN (an object out of the scene); a NaN hand pose
+        # would silently turn every touch map and proximity of the episode into NaN
+        if a.dtype.kind == "f" and name in ("forces", "timestamps", "joints", "hand_pose") and not np.isfinite(a).all():
             raise DatasetFormatError(f"{path}: array {name!r} holds NaN or infinite values")
 
 
