@@ -265,6 +265,22 @@ def test_missing_episode_file(dataset, tmp_path):
         WindowDataset(root, split=ep["split"])
 
 
+@pytest.mark.parametrize("cache", [True, False])
+def test_an_interrupted_generation_says_so(dataset, tmp_path, cache):
+    """As a killed `mtnet data generate` leaves it: the manifest unfinished, an
+    entry not yet counted and its file not written. The error says to finish it."""
+    root = _copy(dataset, tmp_path)
+    manifest = json.loads((root / fmt.MANIFEST).read_text())
+    manifest["complete"] = False
+    entry = manifest["episodes"][0]
+    for key in ("frames", "stats"):
+        entry.pop(key)
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    (root / entry["file"]).unlink()
+    with pytest.raises(DatasetFormatError, match=r"not found \(the manifest says generation has not finished: run it again"):
+        WindowDataset(root, split=entry["split"], cache=cache)
+
+
 def test_wrong_taxel_count(dataset, tmp_path, files):
     root = _copy(dataset, tmp_path)
     ep = dataset[1]["episodes"][0]
