@@ -64,7 +64,7 @@ def data() -> None:
 @click.option("--antialias", default=0, show_default=True, type=click.IntRange(0, 16), help="Multisamples per pixel: edges shaded by the share of each pixel they cover, as a camera integrates light (0: off, aliased).")
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A hand description JSON [default: the built-in robot hand].")
-@click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings.")
+@click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings, or holding imported recordings, and start over.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
 def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, antialias, workers, hand_file, force, quiet):

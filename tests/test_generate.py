@@ -307,3 +307,28 @@ def test_info_of_a_dataset_whose_listed_files_are_gone_is_not_complete(small_dat
     assert "INCOMPLETE: 2 listed files missing: vt/ep_00002.npz, human/pairs.csv" in format_info(info)
     (root / fmt.HAND_FILE).unlink()
     assert dataset_info(root)["missing_files"][0] == fmt.HAND_FILE
+
+
+def test_force_over_imported_recordings_starts_over(tmp_path):
+    """--force on a dataset holding an imported recording deletes it and starts
+    over, as its help says; a resume would drop the recording from the manifest
+    and leave its file behind, orphaned."""
+    import cv2
+
+    from mtnet.data.importer import import_recording
+
+    cfg = GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48)
+    root = tmp_path / "g"
+    generate(root, cfg, workers=1, progress=False)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(6):
+        cv2.imwrite(str(frames / f"f{i}.png"), np.full((48, 64, 3), 40 * i, np.uint8))
+    np.save(tmp_path / "forces.npy", np.zeros((6, 1140, 3), np.float32))
+    import_recording(root, frames_dir=frames, tactile=tmp_path / "forces.npy")
+    recording = root / fmt.episode_file(2)
+    assert recording.exists()
+    with pytest.raises(FileExistsError, match="holds imported recordings.*--force"):
+        generate(root, cfg, workers=1, progress=False)
+    generate(root, cfg, workers=1, progress=False, force=True)
+    assert not recording.exists() and dataset_info(root)["sources"] == {"synthetic": 2, "imported": 0}

@@ -322,8 +322,10 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
     if (root / fmt.MANIFEST).exists():
         old = fmt.read_manifest(root)
-        if any(e.get("source") == "imported" for e in old.get("episodes", [])) and not force:
-            raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out")
+        imported = any(e.get("source") == "imported" for e in old.get("episodes", [])) or old.get("source") == "imported"
+        if imported and not force:
+            raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out "
+                                  "(or pass --force to delete the dataset, its recordings too, and start over)")
         other_version = generator_version(old) != GENERATOR_VERSION
         other_settings = {"generator": generator_settings(old), "hand_identity": old.get("hand", {}).get("identity")} != settings
         if (other_version or other_settings) and not force:
@@ -332,7 +334,9 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
             else:
                 why = f"made with other settings (seed {old.get('generator', {}).get('seed')}, {len(old.get('episodes', []))} episodes)"
             raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
-        if other_version or other_settings:
+        # forced, start over: a resume would rewrite the manifest from the plan and
+        # so drop the imported recordings from it, leaving their files orphaned
+        if other_version or other_settings or imported:
             shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     hand.save(root / fmt.HAND_FILE)
