@@ -99,8 +99,12 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path):
     generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48), workers=1, progress=False)
     with pytest.raises(FileExistsError, match="other settings"):
         generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False)
+    (root / "notes.txt").write_text("the user's own")  # --out may hold other things too
+    (root / "runs" / "r1").mkdir(parents=True)
     generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False, force=True)
     assert dataset_info(root)["episodes"] == 2
+    # --force deletes the dataset, not the folder's other files
+    assert (root / "notes.txt").read_text() == "the user's own" and (root / "runs" / "r1").is_dir()
 
 
 def test_bad_config_rejected():

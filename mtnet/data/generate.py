@@ -337,7 +337,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         # forced, start over: a resume would rewrite the manifest from the plan and
         # so drop the imported recordings from it, leaving their files orphaned
         if other_version or other_settings or imported:
-            shutil.rmtree(root)
+            _delete_dataset(root)
     root.mkdir(parents=True, exist_ok=True)
     hand.save(root / fmt.HAND_FILE)
     plan = make_plan(cfg)
@@ -404,6 +404,16 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     manifest["totals"] = totals(manifest)
     fmt.write_manifest(root, manifest)
     return manifest
+
+
+def _delete_dataset(root: Path) -> None:
+    """Delete the dataset in ``root`` (--force), and only it: --out may be a
+    folder that holds other things too (notes, runs), which are kept."""
+    for name in (fmt.VT_DIR, fmt.HUMAN_DIR, "preview"):
+        if (root / name).is_dir():
+            shutil.rmtree(root / name)
+    for name in (fmt.MANIFEST, fmt.HAND_FILE):
+        (root / name).unlink(missing_ok=True)
 
 
 def totals(manifest: dict) -> dict:
