@@ -336,3 +336,20 @@ def test_force_over_imported_recordings_starts_over(tmp_path):
         generate(root, cfg, workers=1, progress=False)
     generate(root, cfg, workers=1, progress=False, force=True)
     assert not recording.exists() and dataset_info(root)["sources"] == {"synthetic": 2, "imported": 0}
+
+
+def test_a_damaged_manifest_is_repaired_by_generating_again(tmp_path):
+    """The readers refuse a damaged episode list and say to make the dataset
+    again: generate, with the same settings, rewrites the manifest and keeps
+    the episode files."""
+    cfg = GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48)
+    root = tmp_path / "h"
+    generate(root, cfg, workers=1, progress=False)
+    manifest = json.loads((root / fmt.MANIFEST).read_text())
+    del manifest["episodes"][1]["split"]
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(fmt.DatasetFormatError, match="the manifest is damaged"):
+        dataset_info(root)
+    mtime = (root / "vt/ep_00001.npz").stat().st_mtime_ns
+    generate(root, cfg, workers=1, progress=False)
+    assert dataset_info(root)["complete"] and (root / "vt/ep_00001.npz").stat().st_mtime_ns == mtime

@@ -231,7 +231,9 @@ def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict 
 
 
 # --------------------------------------------------------------------- manifest
-def read_manifest(root: str | Path) -> dict:
+def read_manifest(root: str | Path, structure: bool = True) -> dict:
+    """The manifest of the dataset in ``root``, its format and version checked,
+    and (``structure``) its episode lists, :func:`check_manifest`."""
     root = Path(root)
     path = root / MANIFEST
     if not path.exists():
@@ -240,7 +242,8 @@ def read_manifest(root: str | Path) -> dict:
     if not isinstance(manifest, dict):
         raise DatasetFormatError(f"{path}: not a Mirror Touch manifest (not a JSON object)")
     check_version(manifest, path)
-    check_manifest(manifest, path)
+    if structure:
+        check_manifest(manifest, path)
     return manifest
 
 

@@ -321,8 +321,11 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     hand = hand or default_robot_hand()
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
     if (root / fmt.MANIFEST).exists():
-        old = fmt.read_manifest(root)
-        imported = any(e.get("source") == "imported" for e in old.get("episodes", [])) or old.get("source") == "imported"
+        # the episode lists unchecked: a damaged one is what resuming (with the same
+        # settings) repairs, as it rewrites the manifest from the plan
+        old = fmt.read_manifest(root, structure=False)
+        entries = old.get("episodes") if isinstance(old.get("episodes"), list) else []
+        imported = any(isinstance(e, dict) and e.get("source") == "imported" for e in entries) or old.get("source") == "imported"
         if imported and not force:
             raise FileExistsError(f"{root} holds imported recordings; generate synthetic data into another --out "
                                   "(or pass --force to delete the dataset, its recordings too, and start over)")
@@ -332,7 +335,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
             if other_version:
                 why = f"made by version {generator_version(old)} of the generator, whose episodes differ from this version's ({GENERATOR_VERSION})"
             else:
-                why = f"made with other settings (seed {old.get('generator', {}).get('seed')}, {len(old.get('episodes', []))} episodes)"
+                why = f"made with other settings (seed {(old.get('generator') or {}).get('seed')}, {len(entries)} episodes)"
             raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
         # forced, start over: a resume would rewrite the manifest from the plan and
         # so drop the imported recordings from it, leaving their files orphaned
