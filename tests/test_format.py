@@ -171,3 +171,14 @@ def test_a_bad_meta_or_hand_pose_is_named(tmp_path, meta_change, changes, messag
     _raw_episode(path, meta_change, **changes)
     with pytest.raises(fmt.DatasetFormatError, match=f"ep.npz: {message}"):
         fmt.read_episode(path)
+
+
+def test_a_listed_file_that_is_gone_says_how_to_rewrite_it(tmp_path):
+    """'file not found' alone left the user to guess; the advice follows the manifest."""
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [_entry(0)]})
+    with pytest.raises(fmt.DatasetFormatError, match=r"ep_00000.npz: file not found; run `mtnet data generate` again with the same settings"):
+        fmt.read_episode(tmp_path / fmt.episode_file(0))
+    entry = {**_entry(0), "source": "imported", "name": "take3"}
+    fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [entry]})
+    with pytest.raises(fmt.DatasetFormatError, match=r"file not found; it is imported recording 'take3': remove its entry \(id 0\)"):
+        fmt.read_episode(tmp_path / fmt.episode_file(0))

@@ -134,7 +134,7 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
                 raise DatasetFormatError(f"{path}: missing arrays {', '.join(missing)}")
             arrays = {n: z[n] for n in names}
     except FileNotFoundError:
-        raise DatasetFormatError(f"{path}: file not found") from None
+        raise DatasetFormatError(f"{path}: file not found; {_rewrite_advice(path, missing=True)}") from None
     except DatasetFormatError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
@@ -145,11 +145,13 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
     return Episode(path, meta, arrays)
 
 
-def _rewrite_advice(path: Path) -> str:
-    """How to replace the unreadable episode file ``path``, by where it came
-    from: the manifest of the dataset it lies in (``DIR/vt/ep_XXXXX.npz``)
-    says whether it is an imported recording or a synthetic episode, and
-    whether the dataset also holds imported recordings (generate refuses it)."""
+def _rewrite_advice(path: Path, missing: bool = False) -> str:
+    """How to replace the unreadable (or ``missing``) episode file ``path``, by
+    where it came from: the manifest of the dataset it lies in
+    (``DIR/vt/ep_XXXXX.npz``) says whether it is an imported recording or a
+    synthetic episode, and whether the dataset also holds imported recordings
+    (generate refuses it)."""
+    delete = "" if missing else "delete it and "
     root, rel = path.parent.parent, f"{path.parent.name}/{path.name}"
     try:
         manifest = read_json(root / MANIFEST, DatasetFormatError)
@@ -159,16 +161,16 @@ def _rewrite_advice(path: Path) -> str:
     except Exception:  # no manifest, or a broken one: advice for either kind
         entry = None
     if entry is None:
-        return ("delete it and rewrite it: a synthetic episode with `mtnet data generate` and the dataset's settings, "
+        return (f"{delete}rewrite it: a synthetic episode with `mtnet data generate` and the dataset's settings, "
                 "an imported recording with `mtnet data import`")
     if entry.get("source") == "imported" or (manifest.get("source") == "imported" and "source" not in entry):
-        return (f"it is imported recording {entry.get('name', entry.get('id'))!r}: delete the file, remove its entry "
+        return (f"it is imported recording {entry.get('name', entry.get('id'))!r}: {'' if missing else 'delete the file, '}remove its entry "
                 f"(id {entry.get('id')}) from {root / MANIFEST}, and import the recording again (`mtnet data import --out {root} ...`)")
     if imported:
         return (f"it is synthetic, but {root} also holds {len(imported)} imported recording(s), so `mtnet data generate` "
                 f"refuses it: generate the same synthetic dataset (the settings in {MANIFEST}'s `generator`) into another "
                 f"directory and copy {rel} from there (a seed gives the same files)")
-    return "delete it and run `mtnet data generate` again with the same settings to rewrite it"
+    return f"{delete}run `mtnet data generate` again with the same settings to rewrite it"
 
 
 def fill_from_file(root: str | Path, item: dict, kind: str) -> bool:
