@@ -288,6 +288,48 @@ def diagnose_cmd(checkpoint, data, split, episodes, json_file, quiet):
     click.echo(paths_table(result))
 
 
+@main.command("manifold")
+@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(exists=True, path_type=Path),
+              help="Run directory (repeatable, one row each) [default: the shipped demo model].")
+@click.option("--name", "names", multiple=True, help="A name for each --checkpoint, in order [default: the run directory's name].")
+@click.option("--untrained/--no-untrained", default=True, show_default=True,
+              help="Add the first checkpoint's architecture at its training seed's initial weights (the paper's untrained MTNet).")
+@click.option("--data", required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--split", default="test", type=click.Choice(["train", "val", "test"]), show_default=True)
+@click.option("--episodes", default=None, type=click.IntRange(min=1), help="The split's first N episodes [default: all].")
+@click.option("--per-sensor", default=150, show_default=True, type=click.IntRange(min=2), help="At most this many isolated-touch frames of each sensor.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Draws the frames and seeds t-SNE.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Directory for manifold.json, .md and the figures.")
+@click.option("--quiet", is_flag=True)
+@friendly_errors
+def manifold_cmd(checkpoints, names, untrained, data, split, episodes, per_sensor, seed, out, quiet):
+    """The paper's manifold analysis: silhouette, CKA, t-SNE and similarity of Z_v and Z_t at isolated touches."""
+    from mtnet.checkpoint import load_checkpoint
+    from mtnet.data.format import load_hand
+    from mtnet.io import writable_dir
+    from mtnet.manifold_report import UNTRAINED, analyse, markdown, untrained_like, write_report
+    from mtnet.predict import demo_checkpoint
+
+    if names and len(names) != len(checkpoints):
+        raise click.UsageError(f"{len(names)} --name for {len(checkpoints)} --checkpoint: give one name per checkpoint, or none")
+    paths = list(checkpoints) or [demo_checkpoint()]
+    labels = list(names) or [p.resolve().name if p.is_dir() else p.resolve().parent.name for p in paths]
+    if len(set(labels)) != len(labels) or UNTRAINED in labels:
+        raise click.UsageError(f"the models' names must differ, and not be {UNTRAINED!r}: {', '.join(labels)} (name them with --name)")
+    writable_dir(out)  # before the work, not after it
+    hand = load_hand(data)
+    models = {}
+    for label, path in zip(labels, paths):
+        model, info = load_checkpoint(path, hand=hand)
+        if untrained and not models:
+            models[UNTRAINED] = (untrained_like(model, info), info, path)
+        models[label] = (model.eval(), info, path)
+    result, arrays = analyse(models, data, hand, split=split, episodes=episodes, per_sensor=per_sensor, seed=seed, progress=not quiet)
+    figures = write_report(result, arrays, hand.sensor_names, out, seed=seed)
+    click.echo(markdown(result))
+    click.echo(f"wrote {out / 'manifold.json'}, {out / 'manifold.md'} and {', '.join(f.name for f in figures)}")
+
+
 @main.command("ablate")
 @click.option("--data", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Dataset directory (required unless --report).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))
