@@ -157,6 +157,19 @@ def test_mp4_and_npy_round_trip(tmp_path, robot):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "tactile.npy", "take1.mp4"]
 
 
+def test_forces_far_above_a_taxels_range_are_noted_as_maybe_not_newtons(tmp_path, robot):
+    """Millinewtons read as newtons (a press of 0.6 N stored as 600) import without a word
+    otherwise: the note says what was read and what to do, and the recording is kept."""
+    t = 12
+    video = write_mp4(tmp_path / "take.mp4", make_frames(t))
+    np.save(tmp_path / "mN.npy", make_forces(robot, t) * 1000.0)
+    out = import_recording(tmp_path / "ds", video=video, tactile=tmp_path / "mN.npy", hand=robot)
+    note = [n for n in out["notes"] if "largest taxel force" in n]
+    assert len(note) == 1 and "millinewtons" in note[0] and "above 50 N" in note[0]
+    assert "note: the largest taxel force" in importer.format_result(out)
+    assert fmt.read_episode(tmp_path / "ds" / out["file"]).meta["notes"] == out["notes"]
+
+
 def test_frames_directory_of_pngs_custom_hand(tmp_path, tiny):
     t = 12
     frames = make_frames(t, seed=3)

@@ -118,6 +118,10 @@ IDENTITY_POSE = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # position, quaternion w, x
 # pressed (docs/hand-format.md), a tared sensor's noise is a few mN, and a negated array
 # would still make contact (the contact rule reads the magnitude, threshold 0.05 N)
 NEGATIVE_NORMAL_TOLERANCE = 0.01  # N
+# A fingertip taxel of about a square millimetre seldom carries more than a few
+# newtons; one far above this is more likely millinewtons or raw counts read as
+# newtons. Noted, not refused: a hand with large taxels may carry it.
+LARGE_TAXEL_FORCE = 50.0  # N
 JOINT_LIMIT_TOLERANCE = 0.05  # rad (about 3 degrees) beyond a joint's limits: a calibration offset
 ASPECT_TOLERANCE = 0.01  # relative change of width / height that resizing an appended recording may make
 
@@ -278,6 +282,12 @@ def import_recording(
             )
         if not _same_rate(tact_fps, DATASET_FPS):
             notes.append(f"{tact_fps:g} Hz frames and rows paired one to one and stored as {DATASET_FPS} Hz")
+
+    largest = np.linalg.norm(forces, axis=-1)
+    if largest.max() > LARGE_TAXEL_FORCE:
+        t, k = np.unravel_index(int(np.argmax(largest)), largest.shape)
+        notes.append(f"the largest taxel force is {largest[t, k]:.4g} N (frame {t}, taxel {k}), above {LARGE_TAXEL_FORCE:g} N: forces are "
+                     "read as newtons; if the sensor reports millinewtons or raw counts, convert them and import again")
 
     # ---- contact and joints
     if contact is not None:
