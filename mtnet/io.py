@@ -42,8 +42,8 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:  # name the caller's path, not the temporary file's
-        raise type(exc)(exc.errno, f"cannot write {path}: {exc.strerror}") from None
+    except OSError as exc:  # name the caller's path, not the temporary file's (as the filename, as below)
+        raise type(exc)(exc.errno, exc.strerror, str(path)) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -62,8 +62,9 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
             if exc.errno is None or exc.filename is not None:
                 raise
             # a full disk, say: the writer's bare "No space left on device" names
-            # no file (nor which disk), so name the one being written
-            raise OSError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
+            # no file (nor which disk), so name the one being written, as the
+            # error's filename: the CLI prints it, a server keeps its paths to itself
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

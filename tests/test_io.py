@@ -80,8 +80,9 @@ def test_a_write_that_fails_names_the_file(tmp_path):
     from mtnet.io import atomic_path
 
     path = tmp_path / "vt" / "ep_00007.npz"
-    with pytest.raises(OSError, match=r"cannot write .*vt/ep_00007.npz: No space left on device") as info:
+    with pytest.raises(OSError, match=r"No space left on device: '.*vt/ep_00007.npz'") as info:
         with atomic_path(path):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # what a write to a full disk raises
-    assert info.value.errno == errno.ENOSPC
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(path)
+    assert info.value.strerror == os.strerror(errno.ENOSPC)  # the reason alone, for who must not show the path
     assert not path.exists() and not list(path.parent.iterdir())
