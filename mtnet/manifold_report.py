@@ -248,14 +248,16 @@ def similarity_figure(result: dict, arrays: dict, sensor_names: list[str], path:
         for c, (mat, what) in enumerate(((cosine_similarity_matrix(z_v), "Z_v with Z_v"), (cosine_similarity_matrix(z_t), "Z_t with Z_t"),
                                          (cosine_similarity_matrix(z_v, z_t), "Z_v (rows) with Z_t"))):  # fmt: skip
             ax = axes[r, c]
-            im = ax.imshow(mat, vmin=-1, vmax=1, cmap="RdBu_r", interpolation="nearest")
+            # antialiased: a matrix of a few thousand samples is drawn smaller than its size, averaged not aliased
+            im = ax.imshow(mat, vmin=-1, vmax=1, cmap="RdBu_r", interpolation="antialiased")
             for b in bounds:
                 ax.axhline(b, color="k", lw=0.3), ax.axvline(b, color="k", lw=0.3)
             ax.set_xticks(centres, [short[s] for s in np.unique(label)], fontsize=6, rotation=90)
             ax.set_yticks(centres, [short[s] for s in np.unique(label)], fontsize=6)
-            ax.set_title(f"{name}: {what}", fontsize=10)
+            ax.set_title(what, fontsize=10)
+        axes[r, 0].set_ylabel(name, fontsize=11)  # the row's model; the titles say which matrix
         fig.colorbar(im, ax=axes[r, :].tolist(), shrink=0.8, label="cosine similarity")
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path
 
