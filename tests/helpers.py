@@ -23,6 +23,25 @@ def tiny_config(**kw) -> MTNetConfig:
     return MTNetConfig(**base)
 
 
+# A run of the demo preset's window (K = 5 at 160 x 120) on a tiny network, trained for 2 steps (seconds)
+TINY_RUN = {"steps": 2, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 1, "log_every": 1, "checkpoint_every": 2, "threads": 1, "val_every": 0,
+            "model": {"channels": [4, 8], "blocks_per_stage": 1, "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}  # fmt: skip
+
+
+def train_tiny_run(data, out: Path, **over) -> Path:
+    """Train :data:`TINY_RUN` (``over`` on top: ``seed=5``, say) on ``data`` into ``out``."""
+    import json
+
+    import torch
+
+    from mtnet.train import TrainConfig, train
+
+    torch.set_num_threads(1)
+    d = {**json.loads(json.dumps(TINY_RUN)), **over}
+    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **{k: v for k, v in d.items() if k != "model"}, "model": {**MTNetConfig().to_dict(), **d["model"]}})
+    return train(data, out, cfg, progress=False)
+
+
 def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8) -> HandDescription:
     """A small hand cut out of the default one: two sensors, every ``stride``-th taxel."""
     d = robot_hand.to_dict()

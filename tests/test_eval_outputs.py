@@ -5,29 +5,20 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from click.testing import CliRunner
 
 import mtnet.evaluate as ev
+from helpers import train_tiny_run
 from mtnet.cli import main
 from mtnet.data import format as fmt
 from mtnet.metrics import episode_scene
-from mtnet.models.mtnet import MTNetConfig
-from mtnet.train import TrainConfig, train
 
-TINY = {"steps": 2, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 1, "log_every": 1, "checkpoint_every": 2, "threads": 1, "val_every": 0,
-        "model": {"channels": [4, 8], "blocks_per_stage": 1, "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}
-K = 5  # the demo preset's window, which TINY keeps
+K = 5  # the demo preset's window, which TINY_RUN keeps
 
 
 @pytest.fixture(scope="module")
 def run(small_dataset, tmp_path_factory):
-    torch.set_num_threads(1)
-    d = json.loads(json.dumps(TINY))
-    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **{k: v for k, v in d.items() if k != "model"}, "model": {**MTNetConfig().to_dict(), **d["model"]}})
-    out = tmp_path_factory.mktemp("runs") / "tiny"
-    train(small_dataset, out, cfg, progress=False)
-    return out
+    return train_tiny_run(small_dataset, tmp_path_factory.mktemp("runs") / "tiny")
 
 
 @pytest.fixture(scope="module")

@@ -9,27 +9,20 @@ import sys
 import numpy as np
 import pytest
 import torch
+from helpers import train_tiny_run
 
 from mtnet.checkpoint import load_checkpoint
 from mtnet.data import format as fmt
 from mtnet.manifold import isolated_touch_labels
 from mtnet.manifold_report import UNTRAINED, isolated_touch_samples, latents, untrained_like
 from mtnet.metrics import DEFAULT_THRESHOLD, sensor_contact
-from mtnet.models.mtnet import MTNetConfig
-from mtnet.train import TrainConfig, train
 
-TINY = {"steps": 2, "runs_per_batch": 2, "run_length": 4, "warmup_steps": 1, "log_every": 1, "checkpoint_every": 2, "threads": 1, "seed": 5,
-        "model": {"channels": [4, 8], "blocks_per_stage": 1, "feature_dim": 16, "latent_dim": 8, "tactile_hidden": [8, 16], "decoder_hidden": 16, "contrast_dim": 8}}  # fmt: skip
+SEED = 5
 
 
 @pytest.fixture(scope="module")
 def run(small_dataset, tmp_path_factory):
-    torch.set_num_threads(1)
-    d = json.loads(json.dumps(TINY))
-    cfg = TrainConfig.from_dict({**TrainConfig().to_dict(), **{k: v for k, v in d.items() if k != "model"}, "model": {**MTNetConfig().to_dict(), **d["model"]}})
-    out = tmp_path_factory.mktemp("runs") / "tiny"
-    train(small_dataset, out, cfg, progress=False)
-    return out
+    return train_tiny_run(small_dataset, tmp_path_factory.mktemp("runs") / "tiny", seed=SEED)
 
 
 def test_the_samples_are_isolated_touches_capped_per_sensor_and_drawn_by_the_seed(small_dataset, robot_hand):
@@ -75,9 +68,9 @@ def test_the_untrained_model_is_the_runs_starting_point(run, robot_hand):
     before = torch.random.get_rng_state()
     fresh = untrained_like(model, info)
     assert torch.equal(torch.random.get_rng_state(), before)  # the caller's random draws are left as they were
-    seed_everything(TINY["seed"])
+    seed_everything(SEED)
     start = MTNet(robot_hand, model.config).state_dict()
-    seed_everything(TINY["seed"] + 1)
+    seed_everything(SEED + 1)
     other = MTNet(robot_hand, model.config).state_dict()
     w = "frame_encoder.stem.0.weight"
     assert torch.equal(fresh.state_dict()[w], start[w]) and not torch.equal(fresh.state_dict()[w], other[w])
