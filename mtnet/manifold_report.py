@@ -110,7 +110,10 @@ def latents(model, data, hand, samples: Samples, progress: bool = True, name: st
     for e, frames in tqdm(list(zip(samples.episodes, samples.frames)), desc=f"features {name}".strip(), unit="ep", disable=not progress):
         ep = fmt.read_episode(Path(data) / e["file"], fmt.hand_sizes(hand))
         needed = np.unique(np.concatenate([frames - d for d in range(k)]))  # every sample's window
-        feats = model.encode_frames(preprocess(ep.frames[needed], cfg.image_height, cfg.image_width))
+        x = preprocess(ep.frames[needed], cfg.image_height, cfg.image_width)
+        # in batches of 64 frames, as Predictor.features: a long recording's frames at once would hold
+        # every layer's activations for all of them
+        feats = torch.cat([model.encode_frames(x[i : i + 64]) for i in range(0, len(x), 64)])
         row = np.searchsorted(needed, np.stack([frames - k + 1 + d for d in range(k)], axis=1))  # (B, K), oldest first
         z_v.append(model.fuse(feats[torch.from_numpy(row)]).numpy())
         z_t.append(model.tactile(torch.as_tensor(ep.forces[frames], dtype=torch.float32)).numpy())
