@@ -73,6 +73,9 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     """Load a run directory (or its ``model.safetensors``) -> (model in eval mode, info).
 
     With ``hand`` given, a checkpoint made for another hand is refused.
+    ``map_location``: where the weights are read to (``cpu``, ``cuda`` or
+    ``cuda:N``); CUDA asked for where there is none is a ``ValueError`` saying
+    so, before any file is read.
     """
     from safetensors import SafetensorError, safe_open
 
@@ -80,6 +83,7 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     from mtnet.models.mtnet import MTNet
     from mtnet.train import ConfigError, model_config_from_dict
 
+    _check_map_location(map_location)
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}")
@@ -132,6 +136,21 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
         raise CheckpointError(f"{weights}: weights do not fit the model its {INFO} describes ({str(exc)[:300]})") from None
     model.eval()
     return model, info
+
+
+def _check_map_location(where) -> None:
+    """Refuse a device the weights cannot be read to, naming it: safetensors
+    would fail inside the read (a CPU build of torch has no pinned memory for
+    ``cuda``), which the reader reports as a damaged weights file."""
+    try:
+        device = torch.device(where)
+    except (RuntimeError, TypeError):
+        device = None
+    if device is None or device.type not in ("cpu", "cuda"):
+        raise ValueError(f"map_location {where!r}: give cpu, cuda or cuda:N")
+    if device.type == "cuda" and not torch.cuda.is_available():
+        build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, but it finds no GPU"
+        raise ValueError(f"map_location {where!r}: CUDA is not available (torch {torch.__version__} is {build}); load with map_location='cpu'")
 
 
 def checkpoint_identity(path: str | Path, info: dict) -> dict:

@@ -244,6 +244,23 @@ def test_weights_with_a_missing_tensor(copy_of):
     assert "decoder.coefficients.0.weight" in str(err.value)
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a machine without CUDA")
+@pytest.mark.parametrize("where", ["cuda", "cuda:0"])
+def test_cuda_asked_for_without_one_says_so_not_that_the_file_is_damaged(saved, where):
+    # torch's own error here (pinned memory) was reported as "not a readable safetensors file"
+    _, run = saved
+    with pytest.raises(ValueError, match=rf"map_location '{where}': CUDA is not available \(torch .*\); load with map_location='cpu'") as err:
+        load_checkpoint(run, map_location=where)
+    assert not isinstance(err.value, CheckpointError) and "safetensors" not in str(err.value)
+
+
+@pytest.mark.parametrize("where", ["tpu", "mps", "gpu"])
+def test_a_device_that_is_not_cpu_or_cuda_is_named(saved, where):
+    _, run = saved
+    with pytest.raises(ValueError, match=rf"map_location '{where}': give cpu, cuda or cuda:N"):
+        load_checkpoint(run, map_location=where)
+
+
 def test_missing_run_directory_is_named(tmp_path):
     missing = tmp_path / "no_such_run"
     with pytest.raises(CheckpointError) as err:
