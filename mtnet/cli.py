@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from functools import wraps
 from pathlib import Path
@@ -219,7 +220,8 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
 
     writable_dir(out)
     run = train(data, out, cfg, resume=resume, progress=not quiet, force=force, device=device)
-    click.echo(f"checkpoint and logs in {run}")
+    if int(os.environ.get("RANK", "0")) == 0:  # under torchrun every rank gets here; rank 0 wrote the run
+        click.echo(f"checkpoint and logs in {run}")
 
 
 @main.command("eval")
@@ -499,8 +501,6 @@ def demo_cmd(host, port, token, data_dir, checkpoint, open_browser, log_level):
         click.echo(f"  {label}: {url}", err=True)
     click.echo("  (Ctrl+C stops it)", err=True)
     if open_browser is None:
-        import os
-
         open_browser = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
     if open_browser:
         import threading

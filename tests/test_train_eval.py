@@ -283,7 +283,7 @@ def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
 
 def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     """``torchrun`` with 2 processes (DDP over gloo): both ranks step together,
-    end with the same weights, and rank 0 alone writes the run."""
+    end with the same weights, and rank 0 alone writes the run and says where."""
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 0}))
     run = tmp_path / "ddp_run"
@@ -294,6 +294,7 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
         capture_output=True, text=True, env=env, timeout=300,
     )
     assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count(f"checkpoint and logs in {run}") == 1, res.stdout  # once, not once per rank
     replicas = json.loads((run / "replicas.json").read_text())
     assert replicas["processes"] == 2 and len(replicas["digests"]) == 2
     assert replicas["digests"][0] == replicas["digests"][1]
