@@ -608,6 +608,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             running[k] = 0.9 * running.get(k, v) + 0.1 * v
         log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in (*LOSS_NAMES, *AUX_LOSSES)]])
         if writer is not None:
+            writer.add_scalar("lr", optimiser.param_groups[0]["lr"], step + 1)
             for k, v in values.items():
                 writer.add_scalar(f"loss/{k}", v, step + 1)
         if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or checkpoint:  # a resume keeps the rows up to its checkpoint

@@ -71,6 +71,14 @@ def test_training_writes_a_complete_run(tiny_run):
     last = dict(zip(header, rows[-1].split(",")))
     assert all(last[n] != "" for n in LOSS_NAMES)  # all eleven logged
     assert list((tiny_run / "tensorboard").glob("events.*"))
+    # TensorBoard has each step's learning rate beside its losses, as losses.csv does
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tiny_run / "tensorboard"))
+    events.Reload()
+    lr = [(int(r.split(",")[0]), float(r.split(",")[1])) for r in rows[1:]]
+    assert [e.step for e in events.Scalars("lr")] == [e.step for e in events.Scalars("loss/total")] == [s for s, _ in lr]
+    assert [e.value for e in events.Scalars("lr")] == pytest.approx([v for _, v in lr], rel=1e-6)  # float32 in the events
     info = read_info(tiny_run)
     from mtnet.hand.description import HandDescription
 
