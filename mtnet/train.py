@@ -371,6 +371,23 @@ def training_device(name: str | None = None) -> torch.device:
     return device
 
 
+def logged_terms(terms: dict[str, torch.Tensor], world: int = 1) -> dict[str, float]:
+    """A step's loss terms as the logs show them (progress bar, ``losses.csv``,
+    TensorBoard). Under ``torchrun`` (``world`` > 1) their mean over the
+    ranks, one all-reduce of the detached terms a step: each rank's are of its
+    own share of the global batch, whose mean the averaged gradients follow;
+    rank 0's alone would be a sample as noisy as a single process's batch.
+    Every rank must call it, with the same terms (the config decides them)."""
+    names = sorted(terms)
+    stacked = torch.stack([terms[n].detach().float() for n in names])
+    if world > 1:
+        import torch.distributed as tdist
+
+        tdist.all_reduce(stacked)
+        stacked = stacked / world
+    return dict(zip(names, stacked.tolist()))
+
+
 def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float, average: WeightAverage | None = None) -> dict[str, torch.Tensor]:
     """One training step on ``batch``: the loss pass (``step_pass``, a
     :class:`LossPass`, DDP-wrapped or not), backward, gradient clipping, the
@@ -593,6 +610,7 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         loss_pass.step = step
         batch = {k: v.to(device, non_blocking=True) for k, v in sampler.draw(cfg.runs_per_batch).items()}  # on the CPU, the same tensors
         terms = optimiser_step(step_pass, model, optimiser, batch, cfg.grad_clip, average)
+        values = logged_terms(terms, dist.world)  # every rank takes part: the mean over them
         validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
         checkpoint = validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps
         ranks = None
@@ -603,7 +621,6 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
             tdist.all_gather_object(ranks, rng_states(sampler))
         if not dist.main:
             continue
-        values = {k: float(v.detach()) for k, v in terms.items()}
         for k, v in values.items():
             running[k] = 0.9 * running.get(k, v) + 0.1 * v
         log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in (*LOSS_NAMES, *AUX_LOSSES)]])

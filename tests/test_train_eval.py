@@ -289,15 +289,35 @@ def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
     assert res.returncode == 1 and "checkpoint.json" in res.stderr and "Traceback" not in res.stderr
 
 
+# mtnet train, recording (not changing) what each rank does: the loss total of each of its steps
+SPY_SCRIPT = """
+import json, os, sys
+import mtnet.train as mt
+from mtnet.cli import main
+seen, real_step = {"totals": []}, mt.optimiser_step
+def step(*a, **k):
+    terms = real_step(*a, **k)
+    seen["totals"].append(float(terms["total"].detach()))
+    with open(os.path.join(sys.argv[1], "rank%s.json" % os.environ["RANK"]), "w") as fh:
+        json.dump(seen, fh)
+    return terms
+mt.optimiser_step = step
+main(sys.argv[2:])
+"""
+
+
 def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     """``torchrun`` with 2 processes (DDP over gloo): both ranks step together,
-    end with the same weights, and rank 0 alone writes the run and says where."""
+    end with the same weights, and rank 0 alone writes the run and says where;
+    the losses it logs are the mean of both ranks', not its own."""
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 0}))
     run = tmp_path / "ddp_run"
+    script = tmp_path / "spy_train.py"
+    script.write_text(SPY_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     res = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtnet",
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script), str(tmp_path),
          "train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet"],
         capture_output=True, text=True, env=env, timeout=300,
     )
@@ -309,6 +329,10 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert read_info(run)["processes"] == 2
     rows = (run / "losses.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 3  # header and one row per step, written once (by rank 0)
+    ranks = [json.loads((tmp_path / f"rank{r}.json").read_text())["totals"] for r in (0, 1)]
+    assert ranks[0] != ranks[1]  # each rank's own batches
+    logged = [float(r.split(",")[rows[0].split(",").index("total")]) for r in rows[1:]]
+    assert logged == pytest.approx([(a + b) / 2 for a, b in zip(*ranks)], rel=1e-6)
 
 
 def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_path):
