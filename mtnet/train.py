@@ -327,6 +327,21 @@ class LossPass(torch.nn.Module):
         output, forces, contact = forward_runs(self.model, batch, self.loss.ablate == "unaligned")
         return mtnet_losses(output, forces, contact, self.model.taxel_sensor, self.loss)
 
+    def unused_parameters(self) -> list[str]:
+        """The model's parameters no pass of this loss configuration gives a
+        gradient (the config decides it, not the batch): DDP must be told there
+        are some (``find_unused_parameters``), or it fails at the second step,
+        and only then, or it warns and walks the autograd graph every step.
+        The projections feed the InfoNCE alone; the unaligned variant decodes
+        the visual path from the prior, never from the visual posterior.
+        tests/test_train_eval.py checks this against a real pass per ablation."""
+        heads = set()
+        if "infonce" not in self.loss.active():
+            heads |= {"proj_visual", "proj_tactile"}
+        if self.loss.ablate == "unaligned":
+            heads.add("visual_posterior_head")
+        return [n for n, p in self.model.named_parameters() if p.requires_grad and n.split(".")[0] in heads]
+
 
 @dataclass
 class Distributed:
@@ -577,8 +592,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     if dist.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        # ablations and the unaligned variant leave some heads unused
-        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=True, device_ids=[device.index] if device.type == "cuda" else None)
+        # unaligned and no_representational leave some heads unused; the default and the others none
+        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=bool(loss_pass.unused_parameters()),
+                                            device_ids=[device.index] if device.type == "cuda" else None)
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
     writer = None

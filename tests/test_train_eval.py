@@ -309,7 +309,9 @@ main(sys.argv[2:])
 def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     """``torchrun`` with 2 processes (DDP over gloo): both ranks step together,
     end with the same weights, and rank 0 alone writes the run and says where;
-    the losses it logs are the mean of both ranks', not its own."""
+    the losses it logs are the mean of both ranks', not its own. DDP looks for
+    unused parameters only where there are some (else it warns): none in this
+    config, the projection and visual-posterior heads in the unaligned one."""
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 0}))
     run = tmp_path / "ddp_run"
@@ -323,6 +325,7 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     )
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count(f"checkpoint and logs in {run}") == 1, res.stdout  # once, not once per rank
+    assert "find_unused_parameters" not in res.stderr, res.stderr[-3000:]
     replicas = json.loads((run / "replicas.json").read_text())
     assert replicas["processes"] == 2 and len(replicas["digests"]) == 2
     assert replicas["digests"][0] == replicas["digests"][1]
@@ -333,6 +336,35 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert ranks[0] != ranks[1]  # each rank's own batches
     logged = [float(r.split(",")[rows[0].split(",").index("total")]) for r in rows[1:]]
     assert logged == pytest.approx([(a + b) / 2 for a, b in zip(*ranks)], rel=1e-6)
+    # the variant that leaves the most parameters unused trains too (DDP told of them)
+    unaligned = tmp_path / "ddp_unaligned"
+    res = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtnet", "train", "--data",
+         str(small_dataset), "--out", str(unaligned), "--config", str(config), "--ablate", "unaligned", "--steps", "2", "--quiet"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert len(set(json.loads((unaligned / "replicas.json").read_text())["digests"])) == 1
+
+
+@pytest.mark.parametrize("ablate", ["none", "unaligned", "no_distribution", "no_representational", "no_relational"])
+def test_the_parameters_a_loss_pass_leaves_unused_are_known(small_dataset, ablate):
+    """What DDP is told (find_unused_parameters) is what a pass leaves without a
+    gradient: told wrongly that none are, DDP fails at the second step; told
+    that some are where none are, it warns and walks the graph each step."""
+    import mtnet.train as mt
+    from mtnet.data.windows import WindowDataset
+
+    cfg = tiny_config()
+    cfg.loss.ablate = ablate
+    ds = WindowDataset(small_dataset, split="train", k=cfg.model.k, touch_maps=True, touch_cell=cfg.model.touch_map_stride)
+    torch.manual_seed(0)
+    model = mt.MTNet(ds.hand, cfg.model)
+    loss_pass = mt.LossPass(model, cfg.loss)
+    loss_pass(mt.RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, 0).draw(2))["total"].backward()
+    unused = {n for n, p in model.named_parameters() if p.requires_grad and p.grad is None}
+    assert set(loss_pass.unused_parameters()) == unused
+    assert bool(unused) == (ablate in ("unaligned", "no_representational"))
 
 
 def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_path):
