@@ -36,8 +36,12 @@ LABELS = {"nrmse": "NRMSE (lower better)", "s_cossim": "S-CosSim", "s_ccc": "S-C
 
 def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | Path | None = None, n_figures: int = 3,
              figure_ids=None, progress: bool = True, json_path: str | Path | None = None,
-             markdown_path: str | Path | None = None) -> dict:  # fmt: skip
+             markdown_path: str | Path | None = None, predictions: dict | None = None) -> dict:  # fmt: skip
     """Score ``checkpoint`` on ``data``'s ``split``; return the result (see the module docstring).
+
+    ``predictions``: each episode's :class:`~mtnet.predict.Prediction` by id, as
+    :func:`predict_split` makes them (several processes' shares put together),
+    scored instead of predicting the episodes here; the result is the same.
 
     ``json_path`` / ``markdown_path`` are written as soon as the metrics are
     known, before any figure is drawn (a figure's failure cannot lose them;
@@ -81,7 +85,13 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         if ep.n_frames < k:
             skipped.append(e["id"])
             continue
-        pred = predictor.predict_video(ep.frames)
+        if predictions is None:
+            pred = predictor.predict_video(ep.frames)
+        elif e["id"] in predictions:
+            pred = predictions[e["id"]]
+        else:
+            raise ValueError(f"{data}: no prediction given for episode {e['id']} of split {split!r}; predict_split's shares "
+                             "of all the processes must be put together")
         true = ep.forces[k - 1 :]
         acc["all"].add_episode(pred.forces, true)
         if e.get("source") != "imported":  # a recording's objects are not known to be seen in training or not
@@ -147,6 +157,28 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         result["figures"] = [str(p) for p in prediction_figures(chosen, hand, Path(figures), k, threshold)]
         write_outputs(result, json_path, None)
     return result
+
+
+def predict_split(checkpoint, data: str | Path, split: str, share: tuple[int, int] = (0, 1)) -> dict:
+    """Predict ``split``'s episodes (those of one window or more) from
+    ``checkpoint``: episode id -> :class:`~mtnet.predict.Prediction`, for
+    :func:`evaluate`'s ``predictions``. ``share`` (i, n): only every n-th
+    episode of the split from the i-th, so n processes can share the
+    predicting, the costly part of an evaluation, each episode predicted
+    whole by one of them as :func:`evaluate` would."""
+    from mtnet.predict import Predictor
+
+    data = Path(data)
+    manifest = fmt.read_manifest(data)
+    hand = fmt.load_hand(data)
+    predictor = Predictor(checkpoint, hand=hand)
+    index, count = share
+    out = {}
+    for e in [e for e in manifest["episodes"] if e["split"] == split][index::count]:
+        ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
+        if ep.n_frames >= predictor.k:
+            out[e["id"]] = predictor.predict_video(ep.frames)
+    return out
 
 
 def alternate(seen: list, unseen: list, n: int) -> list:

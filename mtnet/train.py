@@ -538,8 +538,10 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
 
     Under ``torchrun`` (``WORLD_SIZE`` > 1) every process draws its own
     batches (sampler seeded by seed + rank), gradients are averaged by
-    DistributedDataParallel over gloo, and rank 0 alone logs, validates and
-    writes checkpoints; the global batch is ``runs_per_batch`` x processes.
+    DistributedDataParallel over gloo, and rank 0 alone logs (the mean of
+    every rank's losses), writes checkpoints and scores the validation, whose
+    episodes every rank predicts a share of (:func:`_validate`); the global
+    batch is ``runs_per_batch`` x processes.
 
     ``device``: see :func:`training_device` (by default CUDA where there is
     one); under ``torchrun`` on CUDA each process takes the GPU of its
@@ -629,45 +631,44 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         values = logged_terms(terms, dist.world)  # every rank takes part: the mean over them
         validate = cfg.val_every > 0 and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps)
         checkpoint = validate or (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps
-        ranks = None
-        if checkpoint and dist.world > 1:  # every rank's random states, for rank 0 to save: a resume restores each rank's own
-            import torch.distributed as tdist
-
-            ranks = [None] * dist.world
-            tdist.all_gather_object(ranks, rng_states(sampler))
-        if not dist.main:
-            continue
-        for k, v in values.items():
-            running[k] = 0.9 * running.get(k, v) + 0.1 * v
-        log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in (*LOSS_NAMES, *AUX_LOSSES)]])
-        if writer is not None:
-            writer.add_scalar("lr", optimiser.param_groups[0]["lr"], step + 1)
+        if dist.main:
             for k, v in values.items():
-                writer.add_scalar(f"loss/{k}", v, step + 1)
-        if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or checkpoint:  # a resume keeps the rows up to its checkpoint
-            with open(log_path, "a", newline="") as fh:
-                csv.writer(fh).writerows(log_rows)
-            log_rows = []
-            bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map", "proximity") if k in running})
-        bar.update(1)
-        if checkpoint:
-            extra = {"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1), "processes": dist.world}
-            if average is None:
-                save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
-            else:  # the run's checkpoint is the average; raw/ keeps the last step's weights
-                save_checkpoint(out, average.model, hand, cfg.to_dict(), extra={**extra, "weights": f"average (decay {cfg.weight_average})"})
-                save_checkpoint(out / "raw", model, hand, cfg.to_dict(), extra={**extra, "weights": "the last step's, not averaged"})
-        if validate and has_val:
-            metrics = _validate(out, data, step + 1, writer)
-            bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))
+                running[k] = 0.9 * running.get(k, v) + 0.1 * v
+            log_rows.append([step + 1, optimiser.param_groups[0]["lr"], round(time.perf_counter() - t0, 2), values["total"], *[values.get(n, "") for n in (*LOSS_NAMES, *AUX_LOSSES)]])
+            if writer is not None:
+                writer.add_scalar("lr", optimiser.param_groups[0]["lr"], step + 1)
+                for k, v in values.items():
+                    writer.add_scalar(f"loss/{k}", v, step + 1)
+            if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps or checkpoint:  # a resume keeps the rows up to its checkpoint
+                with open(log_path, "a", newline="") as fh:
+                    csv.writer(fh).writerows(log_rows)
+                log_rows = []
+                bar.set_postfix({k: f"{running[k]:.3g}" for k in ("total", "wmse_visual", "bce_contact", "kl_visual", "touch_map", "proximity") if k in running})
+            bar.update(1)
+            if checkpoint:
+                extra = {"step": step + 1, "train_seconds": round(time.perf_counter() - t0, 1), "processes": dist.world}
+                if average is None:
+                    save_checkpoint(out, model, hand, cfg.to_dict(), extra=extra)
+                else:  # the run's checkpoint is the average; raw/ keeps the last step's weights
+                    save_checkpoint(out, average.model, hand, cfg.to_dict(), extra={**extra, "weights": f"average (decay {cfg.weight_average})"})
+                    save_checkpoint(out / "raw", model, hand, cfg.to_dict(), extra={**extra, "weights": "the last step's, not averaged"})
+        if validate and has_val:  # every rank takes part (see _validate)
+            metrics = _validate(out, data, step + 1, writer, dist)
+            if dist.main:
+                bar.write(f"step {step + 1} val: " + "  ".join(f"{k} {v:.3f}" for k, v in metrics.items() if v is not None))
             model.train()
         if checkpoint:
-            # after the validation, which draws from torch's generator (loading the checkpoint
-            # builds a model): the states saved are those the next step starts from, so a
-            # resume from here is the run never interrupted
-            if ranks is not None:
-                ranks[0] = rng_states(sampler)
-            save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
+            # after the validation, which draws from torch's generator on every rank (loading
+            # the checkpoint builds a model): the states saved are those the next step starts
+            # from, so a resume from here is the run never interrupted
+            ranks = None
+            if dist.world > 1:  # every rank's random states, for rank 0 to save: a resume restores each rank's own
+                import torch.distributed as tdist
+
+                ranks = [None] * dist.world
+                tdist.all_gather_object(ranks, rng_states(sampler))
+            if dist.main:
+                save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
     bar.close()
     if dist.world > 1:
         _check_replicas(model, out, dist)
@@ -713,13 +714,32 @@ def _check_replicas(model: MTNet, out: Path, dist: Distributed) -> None:
 VAL_COLUMNS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1", "t_iou_head", "w_f1_head")
 
 
-def _validate(out: Path, data, step: int, writer) -> dict:
+def _validate(out: Path, data, step: int, writer, dist: Distributed | None = None) -> dict | None:
     """The five metrics on the val split from the checkpoint just written,
     appended to ``val.csv`` (and TensorBoard): a run shows how its inference
-    path (the visual prior) is doing while it trains, not only its losses."""
-    from mtnet.evaluate import evaluate
+    path (the visual prior) is doing while it trains, not only its losses.
 
-    result = evaluate(out, data, split="val", progress=False)
+    Under ``torchrun`` every rank calls it: each predicts its share of the val
+    episodes from the checkpoint file (rank r every world-th from the r-th),
+    rank 0 gathers the predictions and scores the split from them as one
+    process would (the same figures; it holds the whole split's predicted
+    forces meanwhile). So no rank waits at the next collective while rank 0
+    validates alone, which with a large model on a CPU could pass the process
+    group's timeout (gloo's default is 30 minutes); each waits at most for the
+    slowest share and rank 0's scoring. Returns the row on rank 0, None on the others."""
+    from mtnet.evaluate import evaluate, predict_split
+
+    predictions = None
+    if dist is not None and dist.world > 1:
+        import torch.distributed as tdist
+
+        tdist.barrier()  # rank 0 has written the checkpoint the others read
+        shares = [None] * dist.world if dist.main else None
+        tdist.gather_object(predict_split(out, data, "val", share=(dist.rank, dist.world)), shares, dst=0)
+        if not dist.main:
+            return None
+        predictions = {k: v for share in shares for k, v in share.items()}
+    result = evaluate(out, data, split="val", progress=False, predictions=predictions)
     flat = {**result, **result.get("contact_head", {})}
     row = {k: flat.get(k, float("nan")) for k in VAL_COLUMNS}
     path = out / "val.csv"

@@ -217,6 +217,19 @@ def test_evaluate_reports_the_five_metrics(small_dataset, tiny_run, tmp_path):
         assert on["early"] + on["late"] + on["within_tolerance"] == pytest.approx(1.0)
 
 
+def test_an_evaluation_of_shared_predictions_is_the_evaluation(small_dataset, tiny_run):
+    """What a validation under torchrun does: each process predicts its share
+    of a split, one scores them all; the result is the single-process one."""
+    from mtnet.evaluate import predict_split
+
+    shares = [predict_split(tiny_run, small_dataset, "train", share=(r, 2)) for r in (0, 1)]
+    assert sorted(shares[0]) == [0, 3] and sorted(shares[1]) == [2, 5]  # every other train episode
+    assert evaluate(tiny_run, small_dataset, split="train", progress=False, predictions={**shares[0], **shares[1]}) == \
+        evaluate(tiny_run, small_dataset, split="train", progress=False)
+    with pytest.raises(ValueError, match=r"no prediction given for episode 2 of split 'train'"):
+        evaluate(tiny_run, small_dataset, split="train", progress=False, predictions=shares[0])
+
+
 def test_checkpoint_predicts_like_the_trained_model(tiny_run, small_dataset):
     model, info = load_checkpoint(tiny_run)
     x = torch.randint(0, 255, (2, 5, 3, 120, 160), dtype=torch.uint8)
@@ -289,19 +302,27 @@ def test_cli_train_eval_and_ablate(small_dataset, tmp_path):
     assert res.returncode == 1 and "checkpoint.json" in res.stderr and "Traceback" not in res.stderr
 
 
-# mtnet train, recording (not changing) what each rank does: the loss total of each of its steps
+# mtnet train, recording (not changing) what each rank does: the loss total
+# of each of its steps, and how many episodes it predicts (the validation's)
 SPY_SCRIPT = """
 import json, os, sys
+import mtnet.predict as mp
 import mtnet.train as mt
 from mtnet.cli import main
-seen, real_step = {"totals": []}, mt.optimiser_step
+seen, real_step, real_predict = {"totals": [], "predicted": 0}, mt.optimiser_step, mp.Predictor.predict_video
+def note():
+    with open(os.path.join(sys.argv[1], "rank%s.json" % os.environ["RANK"]), "w") as fh:
+        json.dump(seen, fh)
 def step(*a, **k):
     terms = real_step(*a, **k)
     seen["totals"].append(float(terms["total"].detach()))
-    with open(os.path.join(sys.argv[1], "rank%s.json" % os.environ["RANK"]), "w") as fh:
-        json.dump(seen, fh)
+    note()
     return terms
-mt.optimiser_step = step
+def predict_video(*a, **k):
+    seen["predicted"] += 1
+    note()
+    return real_predict(*a, **k)
+mt.optimiser_step, mp.Predictor.predict_video = step, predict_video
 main(sys.argv[2:])
 """
 
@@ -309,18 +330,31 @@ main(sys.argv[2:])
 def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     """``torchrun`` with 2 processes (DDP over gloo): both ranks step together,
     end with the same weights, and rank 0 alone writes the run and says where;
-    the losses it logs are the mean of both ranks', not its own. DDP looks for
-    unused parameters only where there are some (else it warns): none in this
-    config, the projection and visual-posterior heads in the unaligned one."""
+    the losses it logs are the mean of both ranks', not its own. Both ranks
+    predict a share of the val episodes (neither waits at a collective for a
+    whole validation) and rank 0 scores them: the figures one process scores
+    from the same checkpoint. DDP looks for unused parameters only where there
+    are some (else it warns): none in this config, the projection and
+    visual-posterior heads in the unaligned one."""
+    import csv
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(small_dataset, data)
+    manifest = json.loads((data / fmt.MANIFEST).read_text())
+    for e in manifest["episodes"]:
+        if e["id"] in (4, 5):  # three val episodes (1, 4, 5), two of them touched: rank 0 predicts 1 and 5, rank 1 episode 4
+            e["split"] = "val"
+    (data / fmt.MANIFEST).write_text(json.dumps(manifest))
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 0}))
+    config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 3}))
     run = tmp_path / "ddp_run"
     script = tmp_path / "spy_train.py"
     script.write_text(SPY_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     res = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script), str(tmp_path),
-         "train", "--data", str(small_dataset), "--out", str(run), "--config", str(config), "--quiet"],
+         "train", "--data", str(data), "--out", str(run), "--config", str(config), "--quiet"],
         capture_output=True, text=True, env=env, timeout=300,
     )
     assert res.returncode == 0, res.stderr[-3000:]
@@ -336,11 +370,21 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert ranks[0] != ranks[1]  # each rank's own batches
     logged = [float(r.split(",")[rows[0].split(",").index("total")]) for r in rows[1:]]
     assert logged == pytest.approx([(a + b) / 2 for a, b in zip(*ranks)], rel=1e-6)
+    ranks = [json.loads((tmp_path / f"rank{r}.json").read_text())["predicted"] for r in (0, 1)]
+    assert ranks == [2, 1]  # each val episode predicted once, by one rank
+    torch.set_num_threads(1)  # as each rank predicted
+    alone = evaluate(run, data, split="val", progress=False)
+    alone = {**alone, **alone["contact_head"]}
+    with open(run / "val.csv", newline="") as fh:
+        validated = list(csv.DictReader(fh))
+    assert validated == [{"step": "3", **{k: "" if alone[k] is None else f"{alone[k]:.5f}" for k in ("nrmse", "s_cossim", "s_ccc",
+                                                                                                     "t_iou", "w_f1", "t_iou_head", "w_f1_head")}}]
+    assert validated[0]["nrmse"] and validated[0]["s_ccc"]  # scored: the touched episodes are in
     # the variant that leaves the most parameters unused trains too (DDP told of them)
     unaligned = tmp_path / "ddp_unaligned"
     res = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtnet", "train", "--data",
-         str(small_dataset), "--out", str(unaligned), "--config", str(config), "--ablate", "unaligned", "--steps", "2", "--quiet"],
+         str(data), "--out", str(unaligned), "--config", str(config), "--ablate", "unaligned", "--steps", "2", "--quiet"],
         capture_output=True, text=True, env=env, timeout=300,
     )
     assert res.returncode == 0, res.stderr[-3000:]
@@ -637,11 +681,13 @@ main(sys.argv[2:])
 
 def test_torchrun_resumed_run_is_the_run_never_interrupted(small_dataset, tmp_path):
     """Both ranks' samplers are saved and restored: 2 processes killed after
-    step 2 and resumed train the weights of 4 steps uninterrupted."""
+    step 2 and resumed train the weights of 4 steps uninterrupted. Every rank
+    takes part in the validation at step 2, which draws from its torch
+    generator (it loads the checkpoint): the states are saved after it."""
     from safetensors.torch import load_file
 
     config = tmp_path / "tiny.json"
-    config.write_text(json.dumps({**TINY, "steps": 4, "checkpoint_every": 2, "val_every": 0}))
+    config.write_text(json.dumps({**TINY, "steps": 4, "checkpoint_every": 2, "val_every": 2}))
     script = tmp_path / "killed_train.py"
     script.write_text(KILL_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
