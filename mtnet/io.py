@@ -4,17 +4,22 @@ whose errors name the file.
 Everything the package stores goes through here: the data is written to a
 temporary file in the same directory, flushed to disk and renamed over the
 target (``os.replace`` is atomic on POSIX), so an interrupted run leaves either
-the old file or the new one, never a truncated one.
+the old file or the new one, never a truncated one. A writer killed outright (kill -9,
+a power cut) leaves its temporary file, ``.NAME.XXXXXXXX.tmp``, which readers
+ignore; the writer holds a lock on it while it lives, so that
+:func:`stale_temp_files` tells a dead writer's leftover from a file being written.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -28,6 +33,9 @@ def _read_umask() -> int:
 # read once, at import: setting the umask to read it is process-wide, and the
 # server writes files from several threads
 _UMASK = _read_umask()
+
+# atomic_path's temporary files: "." + the target's name + tempfile's 8 random characters + ".tmp"
+_TEMP_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}\.tmp")
 
 
 @contextlib.contextmanager
@@ -44,7 +52,10 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:  # name the caller's path, not the temporary file's (as the filename, as below)
         raise type(exc)(exc.errno, exc.strerror, str(path)) from None
-    os.close(fd)
+    # held until the file is renamed or removed: while it is, the file is no leftover
+    # (stale_temp_files); the kernel lets go of it when the process dies, however it dies
+    with contextlib.suppress(OSError):  # a file system without locks: then no clean-up takes it for a leftover
+        fcntl.flock(fd, fcntl.LOCK_EX)
     tmp_path = Path(tmp)
     try:
         try:
@@ -66,8 +77,49 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
             # error's filename: the CLI prints it, a server keeps its paths to itself
             raise OSError(exc.errno, exc.strerror, str(path)) from None
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        try:
+            if tmp_path.exists():
+                tmp_path.unlink()
+        finally:
+            os.close(fd)
+
+
+def stale_temp_files(directory: str | Path, target: Callable[[str], bool] | None = None) -> list[Path]:
+    """The temporary files :func:`atomic_path` left in ``directory`` when their
+    writer died (a kill -9, a power cut), of targets whose name ``target``
+    accepts (default: any). A file being written is not one: its writer holds
+    its lock. Only files of atomic_path's own pattern are considered."""
+    directory = Path(directory)
+    found: list[Path] = []
+    try:
+        entries = sorted(directory.iterdir())
+    except OSError:  # no such directory (yet), or unreadable: nothing of ours to find
+        return found
+    for p in entries:
+        m = _TEMP_NAME.fullmatch(p.name)
+        if m is None or (target is not None and not target(m["target"])):
+            continue
+        if p.is_symlink() or not p.is_file() or in_use(p):
+            continue
+        found.append(p)
+    return found
+
+
+def in_use(path: Path) -> bool:
+    """Whether a live process holds a lock on ``path`` (a file or a directory),
+    as :func:`atomic_path` on its temporary file; when it cannot be told (it
+    cannot be opened, or locked, here) it is taken to be in use."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)  # releases the lock, if this took it
 
 
 def writable_path(path: str | Path) -> Path:

@@ -79,3 +79,27 @@ def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = F
         for packet in stream.encode():
             container.mux(packet)
     return Path(path)
+
+
+# A writer of the project's own, to be killed mid-write: atomic_path's temporary file
+# is then left behind (readers ignore it). It waits on stdin until it is killed.
+WRITER = """
+import sys
+from mtnet.io import atomic_path
+with atomic_path(sys.argv[1]) as tmp:
+    tmp.write_bytes(b"half an episode " * 4096)
+    print("writing", flush=True)
+    sys.stdin.read()
+"""
+
+
+def start_writer(target: Path):
+    """A process writing ``target`` with :func:`mtnet.io.atomic_path`, stopped inside the write."""
+    import os
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(target)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
+    assert proc.stdout.readline() == b"writing\n"
+    return proc

@@ -11,6 +11,7 @@ from mtnet.data import format as fmt
 from mtnet.data.generate import GenerateConfig, generate, make_plan
 from mtnet.data.info import dataset_info, format_info
 from mtnet.sim.objects import UNSEEN_OBJECTS
+from helpers import start_writer
 
 
 def all_arrays(root):
@@ -353,3 +354,82 @@ def test_a_damaged_manifest_is_repaired_by_generating_again(tmp_path):
     mtime = (root / "vt/ep_00001.npz").stat().st_mtime_ns
     generate(root, cfg, workers=1, progress=False)
     assert dataset_info(root)["complete"] and (root / "vt/ep_00001.npz").stat().st_mtime_ns == mtime
+
+
+def temp_files(root: Path) -> set[Path]:
+    return {p for p in root.rglob(".*.tmp") if p.is_file()}
+
+
+def test_leftovers_of_a_killed_run_are_reported_by_info_and_removed_by_the_next_generate(tmp_path):
+    """A kill -9 mid-write leaves atomic_path's temporary file (as large as the
+    episode); `mtnet data info` tells of it, and the next generate into the
+    folder removes it, but not a file being written nor a file of the user's."""
+    import signal
+
+    root = tmp_path / "d"
+    args = ("--out", str(root), "--episodes", "2", "--hand-sequences", "1", "--seed", "4", "--width", "64", "--height", "48")
+    generate(root, GenerateConfig(episodes=2, hand_sequences=1, seed=4, width=64, height=48), workers=1, progress=False)
+    killed = [start_writer(root / name) for name in ("vt/ep_00001.npz", "dataset.json", "human/seq_00000.npz", "human/truth/seq_00000.json")]
+    for proc in killed:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    left = temp_files(root)
+    assert len(left) == 4
+    alive = start_writer(root / "vt/ep_00000.npz")  # a write still going on
+    try:
+        writing = temp_files(root) - left
+        mine = [root / ".notes.txt.abcdefgh.tmp", root / "vt" / ".mine.npz.abcdefgh.tmp", root / "vt" / ".ep_00003.npz.x.tmp"]
+        for p in mine:  # not the dataset's temporary files: never removed
+            p.write_text("the user's own")
+
+        info = run_cli("data", "info", str(root))
+        assert info.returncode == 0, info.stderr
+        assert "4 temporary files" in info.stdout and "next `mtnet data generate`" in info.stdout
+        as_json = json.loads(run_cli("data", "info", str(root), "--json").stdout)
+        assert as_json["leftover_temp_files"]["count"] == 4 and as_json["leftover_temp_files"]["bytes"] >= 4 * 16 * 4096
+
+        res = run_cli("data", "generate", *args)
+        assert res.returncode == 0, res.stderr
+        assert "removed 4 temporary file(s)" in res.stderr
+        assert temp_files(root) == writing | set(mine)
+        assert all(p.read_text() == "the user's own" for p in mine)
+        info = dataset_info(root)
+        assert info["complete"] and info["leftover_temp_files"] == {"count": 0, "bytes": 0}
+    finally:
+        alive.send_signal(signal.SIGKILL)
+        alive.wait(30)
+    # killed too, its writer's file is now a leftover like the others
+    assert "1 temporary file (" in format_info(dataset_info(root))
+
+
+def test_a_generate_killed_mid_episode_leaves_nothing_once_resumed(tmp_path):
+    """SIGKILL of `mtnet data generate` and its workers while an episode is being
+    written; the resumed run removes the half-written temporary file."""
+    import signal
+    import time
+
+    root = tmp_path / "k"
+    args = ["data", "generate", "--out", str(root), "--episodes", "3", "--hand-sequences", "0", "--workers", "2", "--quiet"]
+    for _ in range(5):  # the kill can come as the file is renamed into place: then again
+        proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", *args], env={**os.environ, "PYTHONPATH": os.getcwd()},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+        deadline = time.monotonic() + 120  # a safety limit, not a timed assertion
+        while not temp_files(root / "vt") and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+        while time.monotonic() < deadline:  # until the workers are gone too (their locks with them)
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        if temp_files(root / "vt"):
+            break
+    left = temp_files(root)
+    assert temp_files(root / "vt"), "no episode was being written when the run was killed"
+    assert dataset_info(root)["leftover_temp_files"]["count"] == len(left)
+    res = run_cli(*args[:-1])
+    assert res.returncode == 0, res.stderr
+    assert f"removed {len(left)} temporary file(s)" in res.stderr
+    assert not temp_files(root) and dataset_info(root)["complete"]

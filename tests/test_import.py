@@ -545,3 +545,56 @@ def test_imported_recordings_train_without_a_camera(tmp_path, robot):
     header, last = rows[0].split(","), rows[-1].split(",")
     assert int(last[0]) == 3 and float(last[header.index("touch_map")]) == 0.0  # present, and zero: no frame has a map
     assert np.isfinite(float(last[header.index("total")]))
+
+
+def test_leftovers_of_killed_imports_are_removed_by_the_next_import(tmp_path, dataset, tiny):
+    """An import killed (SIGKILL) while it writes leaves atomic_path's temporary
+    file in the dataset, or, creating a dataset, the folder it was building it
+    in beside it; the next import there removes them, and nothing else."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from helpers import start_writer
+
+    # appending: a write of the episode cut short
+    writer = start_writer(dataset / "vt/ep_00002.npz")
+    writer.send_signal(signal.SIGKILL)
+    writer.wait(30)
+    assert len(list(dataset.glob("vt/.ep_00002.npz.*.tmp"))) == 1
+    out = import_recording(dataset, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy")
+    assert out["removed_leftovers"][0] == 1 and "removed 1 temporary file(s)" in importer.format_result(out)
+    assert not list(dataset.rglob(".*.tmp")) and out["file"] == "vt/ep_00002.npz"
+
+    # creating: a real `mtnet data import` killed while it builds the dataset
+    frames = make_frames(400, 320, 240)
+    write_pngs(tmp_path / "big", frames + np.random.default_rng(0).integers(0, 40, frames.shape, dtype=np.uint8))
+    np.save(tmp_path / "big.npy", make_forces(tiny, 400))
+    tiny.save(tmp_path / "tiny.json")
+    root = tmp_path / "new"
+    cmd = [sys.executable, "-m", "mtnet.cli", "data", "import", "--out", str(root), "--frames", str(tmp_path / "big"),
+           "--tactile", str(tmp_path / "big.npy"), "--hand", str(tmp_path / "tiny.json")]  # fmt: skip
+    building = []
+    for _ in range(5):  # the kill can come as the folder is renamed into place: then again
+        proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": os.getcwd()}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120  # a safety limit, not a timed assertion
+        while not building and proc.poll() is None and time.monotonic() < deadline:
+            building = list(tmp_path.glob(".new.*.import.tmp"))
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+        if building and building[0].is_dir() and not root.exists():
+            break
+        import shutil
+
+        shutil.rmtree(root, ignore_errors=True)
+        building = []
+    assert building and building[0].is_dir(), "the import was not killed while it built the dataset"
+    others = [tmp_path / ".new.abc.import.tmp", tmp_path / ".other.abcdefgh.import.tmp"]  # not that import's: kept
+    for d in others:
+        d.mkdir()
+    out = import_recording(root, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy", hand=tiny)
+    assert out["created"] and out["removed_leftovers"][0] == 1 and out["removed_leftovers"][1] > 0
+    assert not building[0].exists() and all(d.is_dir() for d in others)

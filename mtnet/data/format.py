@@ -19,13 +19,14 @@ shape, and that the tactile arrays agree with the hand; a failure raises
 from __future__ import annotations
 
 import json
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from mtnet.io import atomic_savez, atomic_write_text, read_json
+from mtnet.io import atomic_savez, atomic_write_text, read_json, stale_temp_files
 
 FORMAT_NAME = "mtnet-dataset"
 FORMAT_VERSION = 1
@@ -331,6 +332,39 @@ def read_pairs(root: str | Path) -> np.ndarray:
     if data.size and data.shape[1] != 4:
         raise DatasetFormatError(f"{path}: expected 4 columns (sequence, human_frame, episode, robot_frame)")
     return data.reshape(-1, 4)
+
+
+# --------------------------------------------------------------------- leftovers
+# the files of a dataset, by folder, whose atomic writes may leave a temporary file
+_DATASET_FILES = {
+    ".": re.compile(rf"{re.escape(MANIFEST)}|{re.escape(HAND_FILE)}"),
+    VT_DIR: re.compile(r"ep_\d+\.npz"),
+    HUMAN_DIR: re.compile(r"seq_\d+\.npz|pairs\.csv"),
+    TRUTH_DIR: re.compile(r"seq_\d+\.json"),
+}
+
+
+def leftover_temp_files(root: str | Path) -> list[Path]:
+    """The temporary files that writers of the dataset in ``root`` killed
+    mid-write (a kill -9 of `mtnet data generate` or import) left there:
+    readers ignore them, but an episode's is as large as the episode. Only
+    the temporary files of the dataset's own files count, and none being
+    written (:func:`mtnet.io.stale_temp_files`)."""
+    root = Path(root)
+    return [p for folder, names in _DATASET_FILES.items() for p in stale_temp_files(root / folder, names.fullmatch)]
+
+
+def remove_leftover_temp_files(root: str | Path) -> tuple[int, int]:
+    """Delete :func:`leftover_temp_files`; return how many and their bytes."""
+    count = size = 0
+    for p in leftover_temp_files(root):
+        try:
+            n = p.stat().st_size
+            p.unlink()
+        except FileNotFoundError:  # another clean-up was first
+            continue
+        count, size = count + 1, size + n
+    return count, size
 
 
 def write_pairs(root: str | Path, rows: np.ndarray) -> None:

@@ -342,6 +342,9 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         if other_version or other_settings or imported:
             _delete_dataset(root)
     root.mkdir(parents=True, exist_ok=True)
+    removed, freed = fmt.remove_leftover_temp_files(root)
+    if removed and progress:
+        print(f"removed {removed} temporary file(s) ({freed / 1e6:.1f} MB) left by an interrupted run", file=sys.stderr)
     hand.save(root / fmt.HAND_FILE)
     plan = make_plan(cfg)
     manifest = {

@@ -149,7 +149,11 @@ def format_result(result: dict) -> str:
     """One line for the CLI about what :func:`import_recording` did."""
     verb = "created dataset with" if result["created"] else "added"
     line = f"{result['root']}: {verb} episode {result['id']} ({result['frames']} frames, {result['split']}) -> {result['file']}"
-    return "\n".join([line] + [f"  note: {n}" for n in result.get("notes", [])])
+    lines = [line] + [f"  note: {n}" for n in result.get("notes", [])]
+    count, size = result.get("removed_leftovers") or (0, 0)
+    if count:
+        lines.append(f"  removed {count} temporary file(s) ({size / 1e6:.1f} MB) left by an interrupted import or generate")
+    return "\n".join(lines)
 
 
 class RecordingError(fmt.DatasetFormatError):
@@ -355,13 +359,14 @@ def import_recording(
         "source": "imported",
         "name": rec_name,
     }
+    removed = _remove_leftovers(root)
     if existing is None:
         path = _create_dataset(root, hand, meta, arrays, entry, clip["size"])
         created = True
     else:
         path = _append(root, hand, existing, meta, arrays, entry)
         created = False
-    return {**entry, "root": str(root), "path": str(path), "created": created, "notes": notes}
+    return {**entry, "root": str(root), "path": str(path), "created": created, "notes": notes, "removed_leftovers": removed}
 
 
 # ----------------------------------------------------------------- writing
@@ -388,12 +393,39 @@ def _ordered_entry(eid: int, file: str, entry: dict) -> dict:
     return {"id": eid, "file": file, **entry}
 
 
+IMPORT_TMP = ".import.tmp"  # the suffix of the folder a new dataset is built in, beside it
+
+
+def _remove_leftovers(root: Path) -> tuple[int, int]:
+    """Delete what imports (or generates) into ``root`` that were killed
+    mid-write left: the dataset's temporary files, and the folders beside it
+    that an import creating it was building it in. Never anything being
+    written (its writer holds a lock on it). -> (how many, bytes)."""
+    from mtnet.io import in_use
+
+    count, size = fmt.remove_leftover_temp_files(root) if (root / fmt.MANIFEST).is_file() else (0, 0)
+    building = re.compile(rf"\.{re.escape(root.name)}\.[a-z0-9_]{{8}}{re.escape(IMPORT_TMP)}")  # mkdtemp's name, below
+    try:
+        beside = sorted(root.parent.iterdir())
+    except OSError:
+        beside = []
+    for d in beside:
+        if building.fullmatch(d.name) and d.is_dir() and not d.is_symlink() and not in_use(d):
+            size += sum(f.stat().st_size for f in d.rglob("*") if f.is_file() and not f.is_symlink())
+            shutil.rmtree(d, ignore_errors=True)
+            count += 1
+    return count, size
+
+
 def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, size: tuple[int, int]) -> Path:
     """Build the whole dataset in a temporary directory and rename it into place."""
     if root.exists() and not root.is_dir():
         raise RecordingError(f"{root}: exists and is not a directory")
     root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=".import.tmp", dir=root.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", suffix=IMPORT_TMP, dir=root.parent))
+    # locked while it is built: a later import's clean-up then knows it from a dead import's leftover
+    held = os.open(tmp, os.O_RDONLY)
+    fcntl.flock(held, fcntl.LOCK_EX)
     try:
         eid, file = 0, fmt.episode_file(0)
         meta = {**meta, "episode": eid}
@@ -422,6 +454,8 @@ def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, siz
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        os.close(held)
     entry.update(id=eid, file=file)
     return root / file
 

@@ -39,6 +39,7 @@ def dataset_info(root: str | Path) -> dict:
     if not (root / fmt.HAND_FILE).is_file():
         absent.insert(0, fmt.HAND_FILE)
     imported = sum(_imported(manifest, e) for e in episodes)
+    leftovers = fmt.leftover_temp_files(root)
     info = {
         "path": str(root),
         "rendering": rendering(manifest),
@@ -65,6 +66,8 @@ def dataset_info(root: str | Path) -> dict:
         "unfinished_episodes": len(missing),
         "unfinished_hand_sequences": len(missing_sequences),
         "missing_files": absent,
+        # temporary files of writes cut short (a kill -9): readers ignore them; the next generate or import removes them
+        "leftover_temp_files": {"count": len(leftovers), "bytes": int(sum(_size(p) for p in leftovers))},
     }
     for split in fmt.SPLITS:
         chosen = [e for e in episodes if e["split"] == split]
@@ -98,6 +101,13 @@ def dataset_info(root: str | Path) -> dict:
             for s in range(hand["sensors"])
         ]
     return info
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:  # removed since it was listed
+        return 0
 
 
 def _imported(manifest: dict, entry: dict) -> bool:
@@ -171,6 +181,10 @@ def format_info(info: dict) -> str:
         "splits       " + "   ".join(f"{k}: {v['episodes']} ep / {v['frames']} fr ({v['unseen_object_episodes']} unseen-object, {v['hand_sequences']} human)" for k, v in info["splits"].items()),
         "objects      " + ", ".join(f"{k} {sum(v.values())}" + (" (test only)" if v["train"] == v["val"] == 0 and v["test"] else "") for k, v in sorted(info["objects"].items())),
     ]
+    left = info.get("leftover_temp_files") or {}
+    if left.get("count"):
+        lines.append(f"leftovers    {_count(left['count'], 'temporary file')} ({left['bytes'] / 1e6:.1f} MB) of writes cut short (a killed run); "
+                     "readers ignore them, and the next `mtnet data generate` or `mtnet data import` into it removes them")
     if "sensor_stats" in info:
         lines.append(f"contact      {info['contact_fraction']:.0%} of episodes have contact")
         lines.append(f"  {'sensor':<18}{'contact frames':>15}{'episodes':>10}{'onsets':>8}{'max N':>8}")
