@@ -66,9 +66,10 @@ def data() -> None:
 @click.option("--workers", default=None, type=int, help="Processes [default: all cores].")
 @click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="A hand description JSON [default: the built-in robot hand].")
 @click.option("--force", is_flag=True, help="Delete an existing dataset made with other settings, or holding imported recordings, and start over.")
+@click.option("--ignore-disk-space", is_flag=True, help="Go ahead even when the dataset's estimated size clearly exceeds the free disk space.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @friendly_errors
-def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, antialias, workers, hand_file, force, quiet):
+def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, antialias, workers, hand_file, force, ignore_disk_space, quiet):
     """Generate the synthetic VT and Hand datasets (resumable)."""
     import time
 
@@ -81,7 +82,7 @@ def data_generate(out, episodes, hand_sequences, seed, width, height, shadows, a
         hand_sequences = min(DEFAULT_HAND_SEQUENCES, max(episodes, 0))
     cfg = GenerateConfig(episodes=episodes, hand_sequences=hand_sequences, seed=seed, width=width, height=height, shadows=shadows, antialias=antialias)
     start = time.perf_counter()
-    generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force)
+    generate(out, cfg, hand=hand, workers=workers, progress=not quiet, force=force, check_space=not ignore_disk_space)
     if not quiet:
         click.echo(f"wrote {out} in {time.perf_counter() - start:.1f} s")
         click.echo(format_info(dataset_info(out)))

@@ -433,3 +433,47 @@ def test_a_generate_killed_mid_episode_leaves_nothing_once_resumed(tmp_path):
     assert res.returncode == 0, res.stderr
     assert f"removed {len(left)} temporary file(s)" in res.stderr
     assert not temp_files(root) and dataset_info(root)["complete"]
+
+
+def test_a_dataset_that_clearly_does_not_fit_is_refused_before_anything_is_written(tmp_path):
+    """The estimate (episodes x frames x a frame's measured bytes) against the free
+    space: below half of it refused, below all of it a warning; the episodes of a
+    dataset already there count as done; the CLI refuses on the real disk."""
+    import errno
+    from dataclasses import replace
+
+    from mtnet.data.generate import NotEnoughSpace, check_disk_space, estimate_size
+
+    cfg = GenerateConfig(episodes=4, hand_sequences=1, seed=4, width=64, height=48)
+    need = estimate_size(cfg, 1140)
+    root = tmp_path / "d"
+    assert check_disk_space(root, cfg, 1140, free=need) is None
+    assert "may not fit" in check_disk_space(root, cfg, 1140, free=int(need * 0.6))
+    with pytest.raises(NotEnoughSpace, match=r"4 episodes and 1 human sequences of 64x48 frames need about .* kB, and only 1\.0 kB is free") as info:
+        check_disk_space(root, cfg, 1140, free=1000)
+    assert info.value.errno == errno.ENOSPC and "--ignore-disk-space" in str(info.value)
+    # the estimate is calibrated: within 2x of what the dataset really takes
+    generate(root, cfg, workers=1, progress=False)
+    real = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
+    assert real / 2 < need < real * 2, (need, real)
+    # resuming it needs nothing more; a lost episode is still to make; --force counts the old dataset's room free
+    assert check_disk_space(root, cfg, 1140, free=0) is None
+    (root / "vt/ep_00002.npz").unlink()
+    with pytest.raises(NotEnoughSpace, match="1 episodes still to make of 64x48 frames need about"):
+        check_disk_space(root, cfg, 1140, free=0)
+    # over another dataset (--force), its files' room is free: no refusal on a disk with no other room
+    warning = check_disk_space(root, replace(cfg, seed=5), 1140, free=0, restart=True)
+    assert warning is None or "may not fit" in warning
+    # shadows and anti-aliasing compress worse: the estimate grows
+    assert estimate_size(GenerateConfig(shadows=True, antialias=4), 1140) > 1.5 * estimate_size(GenerateConfig(), 1140)
+
+    # the real disk: a million 8192 x 8192 episodes (over a petabyte) fit on none
+    out = tmp_path / "huge"
+    res = run_cli("data", "generate", "--out", str(out), "--episodes", "1000000", "--width", "8192", "--height", "8192")
+    assert res.returncode == 1 and "not enough free space" in res.stderr and "PB" not in res.stderr and "TB" in res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()  # nothing written
+    # --ignore-disk-space skips the check (here on a dataset that fits)
+    generate(root, cfg, workers=1, progress=False)
+    res = run_cli("data", "generate", "--out", str(root), "--episodes", "4", "--hand-sequences", "1", "--seed", "4",
+                  "--width", "64", "--height", "48", "--ignore-disk-space", "--quiet")
+    assert res.returncode == 0, res.stderr

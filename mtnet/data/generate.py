@@ -8,6 +8,7 @@ written atomically (a file exists whole or not at all).
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -61,6 +62,91 @@ class GenerateConfig:
             raise ValueError("images must be at least 32 x 24 pixels")
         if not 0 <= self.antialias <= MAX_ANTIALIAS:
             raise ValueError(f"--antialias must be 0 (off) to {MAX_ANTIALIAS} samples per pixel, not {self.antialias}")
+
+
+# ------------------------------------------------------------------ disk space
+# What a dataset takes on disk, measured on small datasets of every rendering
+# (2026-12-27, seed 1, 4-8 episodes each; the default dataset's 6.4 KiB a frame in
+# docs/benchmarks.md agrees): a compressed frame takes 5-17 % of its w x h x 3 bytes
+# (0.11 at the default 160 x 120, more with anti-aliasing or shadows, whose gradients
+# compress worse); a human frame about twice a robot one's; the other arrays about
+# 0.3 bytes a taxel a frame (the forces are mostly zeros). Episodes last 46-62 frames.
+FRAME_SHARE = 0.11
+FRAME_SHARE_ANTIALIAS = 1.3  # times FRAME_SHARE
+FRAME_SHARE_SHADOWS = 1.5
+HUMAN_FRAME_FACTOR = 1.9
+TACTILE_BYTES_PER_TAXEL = 0.3
+VT_FRAMES, HUMAN_FRAMES = 54, 60  # the means
+FIXED_BYTES = 250_000  # the manifest, the hand and pairs.csv
+
+
+class NotEnoughSpace(OSError):
+    """The dataset would clearly not fit on the disk; the message says by how much."""
+
+
+def estimate_size(cfg: GenerateConfig, n_taxels: int) -> int:
+    """The bytes the dataset of ``cfg`` typically takes on disk (see the constants above;
+    a dataset whose scenes compress unusually well or badly differs by up to 2x)."""
+    pixels = cfg.width * cfg.height * 3
+    if cfg.compress:
+        share = FRAME_SHARE * (FRAME_SHARE_ANTIALIAS if cfg.antialias else 1.0) * (FRAME_SHARE_SHADOWS if cfg.shadows else 1.0)
+        robot = share * pixels + TACTILE_BYTES_PER_TAXEL * n_taxels
+        human = share * HUMAN_FRAME_FACTOR * pixels
+    else:  # raw arrays: the frame, float32 forces, and the small rest
+        robot = pixels + 12 * n_taxels + 200
+        human = pixels + 100
+    return int(cfg.episodes * VT_FRAMES * robot + cfg.hand_sequences * HUMAN_FRAMES * human + FIXED_BYTES)
+
+
+def check_disk_space(root: str | Path, cfg: GenerateConfig, n_taxels: int, free: int | None = None, restart: bool = False) -> str | None:
+    """Refuse a dataset that clearly does not fit where it is to be written:
+    raise :class:`NotEnoughSpace` when the free space (``free``, else
+    ``shutil.disk_usage``) is below half of the :func:`estimate_size` of what
+    is still to make (the episodes and sequences whose files are not in
+    ``root`` yet, which a resume keeps; all of them when ``restart``, --force
+    deleting the dataset there, whose room then counts as free); return a
+    warning when it is below the whole estimate (it may not fit); None when it fits."""
+    root = Path(root)
+    if restart:
+        left = cfg
+        freed = sum(_file_bytes(root / d) for d in (fmt.VT_DIR, fmt.HUMAN_DIR, "preview", fmt.MANIFEST, fmt.HAND_FILE))
+    else:
+        left = replace(cfg, episodes=_missing(root, fmt.episode_file, cfg.episodes), hand_sequences=_missing(root, fmt.sequence_file, cfg.hand_sequences))
+        freed = 0
+    need = estimate_size(left, n_taxels) - (FIXED_BYTES if (root / fmt.MANIFEST).is_file() and not restart else 0)
+    if free is None:
+        free = shutil.disk_usage(next(p for p in (root, *root.parents) if p.is_dir())).free
+    free += freed
+    if free >= need:
+        return None
+    todo = f"{left.episodes} episodes" + (f" and {left.hand_sequences} human sequences" if left.hand_sequences else "")
+    what = f"{todo} {'still to make ' if left != cfg else ''}of {cfg.width}x{cfg.height} frames need about {_size(need)}"
+    if free < need / 2:
+        raise NotEnoughSpace(errno.ENOSPC, f"not enough free space for {root}: {what}, and only {_size(free)} is free there; "
+                             "free some space, choose another --out, or make fewer --episodes (or smaller frames); "
+                             "--ignore-disk-space goes ahead anyway (a dataset cut short by a full disk is resumed, "
+                             "its finished files kept)")
+    return f"warning: {what}, and {_size(free)} is free at {root}: it may not fit (a run cut short by a full disk can be resumed)"
+
+
+def _missing(root: Path, name, n: int) -> int:
+    """How many of files ``name(0)`` .. ``name(n - 1)`` are not in ``root``."""
+    folder = (root / name(0)).parent
+    return sum(not (root / name(i)).is_file() for i in range(n)) if folder.is_dir() else n
+
+
+def _file_bytes(path: Path) -> int:
+    if path.is_file():
+        return path.stat().st_size
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink()) if path.is_dir() else 0
+
+
+def _size(n: float) -> str:
+    for unit in ("bytes", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1000
+    return ""
 
 
 # ------------------------------------------------------------------ the plan
@@ -308,8 +394,12 @@ def _die_with(parent: int) -> None:
 
 
 # ------------------------------------------------------------------ driver
-def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None = None, workers: int | None = None, progress: bool = True, force: bool = False) -> dict:
-    """Generate (or finish generating) a dataset in ``root``; return its manifest."""
+def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None = None, workers: int | None = None, progress: bool = True, force: bool = False,
+             check_space: bool = True) -> dict:
+    """Generate (or finish generating) a dataset in ``root``; return its manifest.
+
+    A dataset that clearly does not fit on the disk is refused before anything
+    is written (:func:`check_disk_space`) unless ``check_space`` is False."""
     from tqdm import tqdm
 
     from mtnet.hand.robot import default_robot_hand
@@ -320,6 +410,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     root = Path(root)
     hand = hand or default_robot_hand()
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
+    restart = False  # --force over another dataset: delete it first
     if (root / fmt.MANIFEST).exists():
         # the episode lists unchecked: a damaged one is what resuming (with the same
         # settings) repairs, as it rewrites the manifest from the plan
@@ -337,10 +428,15 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
             else:
                 why = f"made with other settings (seed {(old.get('generator') or {}).get('seed')}, {len(entries)} episodes)"
             raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
+        restart = other_version or other_settings or imported
+    if check_space:  # before anything is deleted or written
+        warning = check_disk_space(root, cfg, hand.n_taxels, restart=restart)
+        if warning and progress:
+            print(warning, file=sys.stderr)
+    if restart:
         # forced, start over: a resume would rewrite the manifest from the plan and
         # so drop the imported recordings from it, leaving their files orphaned
-        if other_version or other_settings or imported:
-            _delete_dataset(root)
+        _delete_dataset(root)
     root.mkdir(parents=True, exist_ok=True)
     removed, freed = fmt.remove_leftover_temp_files(root)
     if removed and progress:
