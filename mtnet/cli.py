@@ -107,11 +107,20 @@ def data_info(root, as_json):
 @click.option("--video-episode", default=None, type=int, help="Episode id for the MP4 [default: one with contact].")
 @friendly_errors
 def data_preview(root, out, episodes, video_episode):
-    """A contact-sheet PNG and short MP4s of episodes with their tactile maps."""
-    from mtnet.data.preview import write_preview
+    """A contact-sheet PNG and short MP4s of episodes with their tactile maps.
 
-    paths = write_preview(root, out, n_episodes=episodes, video_episode=video_episode)
-    for p in paths.values() if isinstance(paths, dict) else paths:
+    An episode file that cannot be read is named, with what is wrong with it,
+    and others are shown in its place; the command then exits with status 1,
+    after writing the preview of the rest."""
+    from mtnet.data.preview import PreviewIncomplete, write_preview
+
+    try:
+        paths = write_preview(root, out, n_episodes=episodes, video_episode=video_episode)
+    except PreviewIncomplete as exc:
+        for p in exc.written.values():
+            click.echo(str(p))
+        raise click.ClickException(str(exc)) from None
+    for p in paths.values():
         click.echo(str(p))
 
 

@@ -336,3 +336,42 @@ def test_preview_with_a_custom_hand(tmp_path):
     assert set(paths) == {"contact_sheet", "episode_video", "sequence_video"}
     frames, _ = decode(paths["sequence_video"])
     assert len(frames) == 12
+
+
+def test_preview_reports_unreadable_episodes_and_shows_the_others(tmp_path, robot_hand):
+    """A truncated episode file, and one that is not an episode, do not stop the
+    preview: it shows other episodes in their place, names each bad file with
+    what is wrong, and the command exits 1 after writing the rest."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from mtnet.data.preview import PreviewIncomplete, write_preview
+
+    root = build_dataset(tmp_path / "bad", robot_hand, n_episodes=5, human=True)
+    truncated = root / fmt.episode_file(2)  # listed with its stats: chosen, read only when drawn
+    truncated.write_bytes(truncated.read_bytes()[:2000])
+    np.savez(root / fmt.episode_file(4), meta=np.array(json.dumps({"format": "something-else"})))
+    with pytest.raises(PreviewIncomplete) as info:
+        write_preview(root, n_episodes=4)
+    problems = info.value.problems
+    assert set(problems) == {fmt.episode_file(2), fmt.episode_file(4)}
+    assert "corrupt or truncated episode file" in problems[fmt.episode_file(2)]
+    assert "not a Mirror Touch file" in problems[fmt.episode_file(4)]
+    assert set(info.value.written) == {"contact_sheet", "episode_video", "sequence_video"}
+    assert all(p.is_file() for p in info.value.written.values())
+    assert "2 episode or sequence file(s) could not be read" in str(info.value)
+
+    res = subprocess.run([sys.executable, "-m", "mtnet.cli", "data", "preview", str(root), "--out", str(tmp_path / "p")],
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert "ep_00002.npz: corrupt or truncated" in res.stderr and "ep_00004.npz: not a Mirror Touch file" in res.stderr
+    shown = [Path(line) for line in res.stdout.split()]
+    assert {p.name for p in shown} >= {"contact_sheet.png", "sequence_00000.mp4"} and all(p.is_file() for p in shown)
+
+    # a requested episode that cannot be read is reported too; with none readable, nothing is written
+    with pytest.raises(PreviewIncomplete, match="no preview was made"):
+        write_preview(root, out_dir=tmp_path / "none", episodes=[2, 4], sequences=[], video_episode=2)
+    assert not (tmp_path / "none").exists()

@@ -87,24 +87,31 @@ class _Row:
         return (self.human if self.human is not None else self.robot).frames
 
 
-def _contact_frames(root: Path, item: dict, hand: HandDescription) -> int:
+def _contact_frames(root: Path, item: dict, hand: HandDescription, bad: dict[str, str] | None = None) -> int:
+    """The episode's contact frames (from its manifest entry, else its file);
+    -1 for a file that cannot be read (why, by its file, into ``bad``)."""
     stats = item.get("stats") or {}
     if "contact_frames" in stats:
         return int(sum(stats["contact_frames"]))
     try:
         ep = fmt.read_episode(root / item["file"], fmt.hand_sizes(hand), frames=False)
-    except fmt.DatasetFormatError:
+    except fmt.DatasetFormatError as exc:
+        if bad is not None:
+            bad[item["file"]] = str(exc)
         return -1
     item.setdefault("stats", {})["contact_frames"] = ep.contact.sum(0).astype(int).tolist()
     item["stats"].setdefault("max_force", finger_max_force(hand, ep.forces).max(0).tolist())
     return int(ep.contact.sum())
 
 
-def choose_episodes(root: Path, manifest: dict, hand: HandDescription, n: int) -> list[dict]:
+def choose_episodes(root: Path, manifest: dict, hand: HandDescription, n: int, bad: dict[str, str] | None = None) -> list[dict]:
     """Up to ``n`` episodes for the sheet: with contact first, on different
-    objects, one unseen-object test episode among them if there is one."""
-    items = [e for e in manifest.get("episodes", []) if (root / e["file"]).exists()]
-    touched = {e["id"]: _contact_frames(root, e, hand) for e in items}
+    objects, one unseen-object test episode among them if there is one.
+    Files listed in ``bad`` (file -> why) are passed over, and those found
+    unreadable are added to it."""
+    bad = {} if bad is None else bad
+    items = [e for e in manifest.get("episodes", []) if (root / e["file"]).exists() and e["file"] not in bad]
+    touched = {e["id"]: _contact_frames(root, e, hand, bad) for e in items}
     items = [e for e in items if touched[e["id"]] >= 0]  # unreadable files are left out
     chosen: list[dict] = []
     unseen = [e for e in items if e.get("unseen_object") and e.get("split") == "test"]
@@ -122,16 +129,20 @@ def choose_episodes(root: Path, manifest: dict, hand: HandDescription, n: int) -
     return sorted(chosen, key=lambda e: e["id"])
 
 
-def choose_sequences(root: Path, manifest: dict, hand: HandDescription, n: int) -> list[dict]:
-    seqs = [s for s in manifest.get("hand_sequences", []) if (root / s["file"]).exists()]
+def choose_sequences(root: Path, manifest: dict, hand: HandDescription, n: int, bad: dict[str, str] | None = None) -> list[dict]:
+    """Up to ``n`` human sequences, of episodes with contact and on different
+    objects first; as :func:`choose_episodes`, passing over ``bad`` files
+    (the sequence's or its episode's)."""
+    bad = {} if bad is None else bad
+    seqs = [s for s in manifest.get("hand_sequences", []) if (root / s["file"]).exists() and s["file"] not in bad]
     by_id = {e["id"]: e for e in manifest.get("episodes", [])}
-    seqs = [s for s in seqs if s.get("episode") in by_id and (root / by_id[s["episode"]]["file"]).exists()]
+    seqs = [s for s in seqs if s.get("episode") in by_id and (root / by_id[s["episode"]]["file"]).exists() and by_id[s["episode"]]["file"] not in bad]
     chosen: list[dict] = []
     while len(chosen) < min(n, len(seqs)):
         objects = {by_id[s["episode"]].get("object") for s in chosen}
         rest = [s for s in seqs if s not in chosen]
         chosen.append(
-            max(rest, key=lambda s: (_contact_frames(root, by_id[s["episode"]], hand) > 0, by_id[s["episode"]].get("object") not in objects, -s["id"]))
+            max(rest, key=lambda s: (_contact_frames(root, by_id[s["episode"]], hand, bad) > 0, by_id[s["episode"]].get("object") not in objects, -s["id"]))
         )
     return sorted(chosen, key=lambda s: s["id"])
 
@@ -567,6 +578,18 @@ def _episode_frames(row: _Row, hand: HandDescription, max_force: float):
 
 
 # ----------------------------------------------------------------------- entry point
+class PreviewIncomplete(fmt.DatasetFormatError):
+    """Some episode or sequence files could not be read: the preview was made
+    of the others (``written``, as :func:`write_preview` returns it), and
+    ``problems`` says, by file, what is wrong with each."""
+
+    def __init__(self, root: Path, problems: dict[str, str], written: dict[str, Path]):
+        self.problems, self.written = problems, written
+        made = f"the preview was made of the others ({', '.join(p.name for p in written.values())})" if written else "no preview was made"
+        super().__init__(f"{root}: {len(problems)} episode or sequence file(s) could not be read, and {made}:\n"
+                         + "\n".join(f"  {why}" for why in problems.values()))
+
+
 def write_preview(
     root: str | Path,
     out_dir: str | Path | None = None,
@@ -588,13 +611,17 @@ def write_preview(
     round number at or above the 95th percentile of the per-frame largest
     taxel force over the shown episodes' contact frames). Keys of the result: ``contact_sheet``, ``episode_video`` and,
     where the dataset has human sequences, ``sequence_video``.
+
+    A file that cannot be read (corrupt, truncated, of another hand) is left
+    out, and chosen episodes are replaced by others; after the preview of the
+    rest is written, :class:`PreviewIncomplete` names each such file and what is
+    wrong with it (nothing is written when none can be read).
     """
     root = Path(root)
     manifest = fmt.read_manifest(root)
     hand = fmt.load_hand(root)
     sizes = fmt.hand_sizes(hand)
     out = Path(out_dir) if out_dir is not None else root / "preview"
-    out.mkdir(parents=True, exist_ok=True)
     ep_items = {e["id"]: e for e in manifest.get("episodes", [])}
     seq_items = {s["id"]: s for s in manifest.get("hand_sequences", [])}
 
@@ -604,32 +631,59 @@ def write_preview(
             raise ValueError(f"{root}: no {what} {', '.join(map(str, missing))} in this dataset")
         return [table[i] for i in ids]
 
-    shown_eps = pick(episodes, ep_items, "episode") if episodes is not None else choose_episodes(root, manifest, hand, n_episodes)
-    shown_seqs = pick(sequences, seq_items, "human sequence") if sequences is not None else choose_sequences(root, manifest, hand, n_sequences)
+    bad: dict[str, str] = {}  # file -> what is wrong with it
+    cache: dict[str, fmt.Episode | None] = {}
+
+    def read(item: dict, checked: dict | None) -> fmt.Episode | None:
+        """The file of manifest entry ``item``, or None (and why, into ``bad``)."""
+        if item["file"] not in cache:
+            try:
+                cache[item["file"]] = fmt.read_episode(root / item["file"], checked)
+            except fmt.DatasetFormatError as exc:
+                cache[item["file"]], bad[item["file"]] = None, str(exc)
+        return cache[item["file"]]
+
+    def episode(i: int) -> fmt.Episode | None:
+        return read(ep_items[i], sizes)
+
+    def sequence_ok(s: dict) -> bool:
+        return s["episode"] in ep_items and episode(s["episode"]) is not None and read(s, None) is not None
+
+    # chosen ones that cannot be read are passed over, and others chosen in their place
+    if episodes is not None:
+        shown_eps = [e for e in pick(episodes, ep_items, "episode") if episode(e["id"]) is not None]
+    else:
+        shown_eps = choose_episodes(root, manifest, hand, n_episodes, bad)
+        while not all(episode(e["id"]) is not None for e in shown_eps):
+            shown_eps = choose_episodes(root, manifest, hand, n_episodes, bad)
+    if sequences is not None:
+        shown_seqs = [s for s in pick(sequences, seq_items, "human sequence") if sequence_ok(s)]
+    else:
+        shown_seqs = choose_sequences(root, manifest, hand, n_sequences, bad)
+        while not all(sequence_ok(s) for s in shown_seqs):
+            shown_seqs = choose_sequences(root, manifest, hand, n_sequences, bad)
     if video_episode is None:
         video_item = max(shown_eps, key=lambda e: (_contact_frames(root, e, hand), -e["id"])) if shown_eps else None
-        if video_item is None and ep_items:
-            video_item = next(iter(ep_items.values()))
+        if video_item is None:
+            video_item = next((e for e in ep_items.values() if e["file"] not in bad and episode(e["id"]) is not None), None)
     else:
         video_item = pick([video_episode], ep_items, "episode")[0]
+        video_item = video_item if episode(video_item["id"]) is not None else None
     if video_sequence is None:
         vseq = shown_seqs[0] if shown_seqs else None
     else:
         vseq = pick([video_sequence], seq_items, "human sequence")[0]
-
-    cache: dict[int, fmt.Episode] = {}
-
-    def episode(i: int) -> fmt.Episode:
-        if i not in cache:
-            cache[i] = fmt.read_episode(root / ep_items[i]["file"], sizes)
-        return cache[i]
+        vseq = vseq if sequence_ok(vseq) else None
 
     rows = [_Row("vt", e, episode(e["id"])) for e in shown_eps]
     for s in shown_seqs:
-        rows.append(_Row("human", s, episode(s["episode"]), fmt.read_episode(root / s["file"])))
+        rows.append(_Row("human", s, episode(s["episode"]), read(s, None)))
+    if bad and not rows and video_item is None and vseq is None:
+        raise PreviewIncomplete(root, bad, {})
     if max_force is None:
         max_force = nice_max_force(robust_peak([r.robot for r in rows]))
 
+    out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     sheet = out / CONTACT_SHEET
     _write_contact_sheet(sheet, rows, hand, manifest, max_force)
@@ -640,8 +694,10 @@ def write_preview(
         write_mp4(path, _episode_frames(row, hand, max_force))
         written["episode_video"] = path
     if vseq is not None:
-        row = _Row("human", vseq, episode(vseq["episode"]), fmt.read_episode(root / vseq["file"]))
+        row = _Row("human", vseq, episode(vseq["episode"]), read(vseq, None))
         path = out / f"sequence_{vseq['id']:05d}.mp4"
         write_mp4(path, _episode_frames(row, hand, max_force))
         written["sequence_video"] = path
+    if bad:
+        raise PreviewIncomplete(root, bad, written)
     return written
