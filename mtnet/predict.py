@@ -41,6 +41,11 @@ class PredictionInputError(ValueError):
 #: conversion) before they are refused rather than clipped.
 FLOAT_SLACK = 1e-3
 
+#: Frames are checked, converted and resized this many bytes of input at a time
+#: (at least one frame): a whole float video at once held its float temporaries,
+#: each as large as the video (a minute of 640 x 480 float32 is 6.6 GB).
+PREPROCESS_CHUNK_BYTES = 16 * 2**20
+
 
 def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tensor:
     """(T, H, W, 3) or (H, W, 3) frames -> uint8 tensor (T, 3, height, width), RGB.
@@ -68,21 +73,34 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
         raise PredictionInputError("no frames given")
     if a.shape[1] == 0 or a.shape[2] == 0:
         raise PredictionInputError(f"frames of {a.shape[2]} x {a.shape[1]} pixels hold no image")
+    step = max(1, PREPROCESS_CHUNK_BYTES // max(1, a[0].nbytes))
+    chunks = [slice(i, i + step) for i in range(0, a.shape[0], step)]
     if a.dtype != np.uint8:
         if not np.issubdtype(a.dtype, np.floating):
             raise PredictionInputError(f"frames must be uint8 or float in [0, 1]; got dtype {a.dtype}")
-        if not np.isfinite(a).all():
+        if not all(np.isfinite(a[c]).all() for c in chunks):
             raise PredictionInputError("frames hold NaN or infinite values")
         lo, hi = float(a.min()), float(a.max())
         if lo < -FLOAT_SLACK or hi > 1 + FLOAT_SLACK:  # clipped, 0-255 values would all turn white
             hint = " (values of 0-255? divide them by 255, or pass uint8)" if hi > 1.5 else ""
             raise PredictionInputError(f"float frames must lie in [0, 1]; these span {lo:g} to {hi:g}{hint}")
-        a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-    if bgr:
-        a = a[..., ::-1]
-    if a.shape[1:3] != (height, width):
-        a = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in a])
-    return torch.from_numpy(np.ascontiguousarray(a.transpose(0, 3, 1, 2)))
+    resize = a.shape[1:3] != (height, width)
+    if a.dtype == np.uint8 and not resize:
+        out = a[..., ::-1] if bgr else a
+    else:  # a chunk at a time, into the model's size: memory holds the input, the output and one chunk
+        out = np.empty((a.shape[0], height, width, 3), np.uint8)
+        for c in chunks:
+            part = a[c]
+            if part.dtype != np.uint8:
+                part = (np.clip(part, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+            if bgr:
+                part = part[..., ::-1]
+            if resize:
+                for j, f in enumerate(part, start=c.start):
+                    out[j] = cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA)
+            else:
+                out[c] = part
+    return torch.from_numpy(np.ascontiguousarray(out.transpose(0, 3, 1, 2)))
 
 
 @dataclass

@@ -109,6 +109,55 @@ def test_preprocess_float_frames_in_unit_range(dtype):
     assert torch.equal(preprocess(u8, H, W), x)
 
 
+def _preprocess_at_once(a, height, width, bgr=False):
+    """The conversion as it was, the whole array at once (the reference)."""
+    import cv2
+
+    if a.dtype != np.uint8:
+        a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    if bgr:
+        a = a[..., ::-1]
+    if a.shape[1:3] != (height, width):
+        a = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in a])
+    return torch.from_numpy(np.ascontiguousarray(a.transpose(0, 3, 1, 2)))
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.uint8])
+@pytest.mark.parametrize("bgr", [False, True])
+@pytest.mark.parametrize("size", [(H, W), (2 * H + 3, 2 * W + 1), (H // 2, W // 2)])
+def test_preprocess_a_chunk_at_a_time_gives_what_the_whole_array_at_once_gave(monkeypatch, dtype, bgr, size):
+    """Float frames are converted (and any frames resized) a few frames at a
+    time; the result is the whole-array conversion's, bit for bit."""
+    import mtnet.predict
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-1e-3, 1 + 1e-3, (11, *size, 3))  # the edges, and just past them (clipped)
+    a[0, 0, :4, 0] = (0.0, 1.0, 0.5, 127.5 / 255)
+    a = (a * 255).astype(np.uint8) if dtype == np.uint8 else a.astype(dtype)
+    want = _preprocess_at_once(a, H, W, bgr)
+    monkeypatch.setattr(mtnet.predict, "PREPROCESS_CHUNK_BYTES", 3 * a[0].nbytes + 1)  # 4 chunks: 3 + 3 + 3 + 2 frames
+    assert torch.equal(preprocess(a, H, W, bgr=bgr), want)
+    monkeypatch.setattr(mtnet.predict, "PREPROCESS_CHUNK_BYTES", 1)  # a frame at a time
+    assert torch.equal(preprocess(a, H, W, bgr=bgr), want)
+
+
+def test_preprocess_of_a_float_video_holds_no_float_copy_of_it():
+    """Converting a float64 video at once took a float copy as large as the
+    video (numpy reuses it for the rest); a chunk at a time, the peak is the
+    uint8 result and one chunk's temporaries, well under half the video."""
+    import tracemalloc
+
+    a = np.random.default_rng(0).random((240, 120, 160, 3))  # 111 MB of float64, at the model's size: no resize
+    tracemalloc.start()
+    try:
+        x = preprocess(a, 120, 160)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert x.shape == (240, 3, 120, 160)
+    assert peak < a.nbytes / 2, f"peak {peak / 1e6:.0f} MB converting {a.nbytes / 1e6:.0f} MB"
+
+
 @pytest.mark.parametrize(
     "shape",
     [(H, W), (2, H, W, 4), (2, H, W, 1), (2, 3, H, W), (0, H, W, 3), (1, 2, H, W, 3), (3,)],
