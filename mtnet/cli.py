@@ -404,6 +404,8 @@ def predict_cmd(video, checkpoint, out, hand_file):
     check_output_path(out)  # before the model loads and the video decodes
     hand = HandDescription.load(hand_file) if hand_file else None
     result = predict_video_file(Predictor(checkpoint, hand=hand), video, out)
+    for warning in result["warnings"]:
+        click.echo(f"warning: {warning}", err=True)
     r = result["resampled"]
     rate = f", resampled from {r['source_frames']} at {r['from_fps']:g} fps to 30 Hz" if r else ""
     click.echo(f"{result['frames']} frames{rate} ({result['predicted']} predicted) -> {out}")

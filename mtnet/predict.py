@@ -459,6 +459,7 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
         "checkpoint_saved": predictor.info.get("saved"),
         "contact_threshold_n": DEFAULT_THRESHOLD,
         "units": "newtons, per taxel (normal, shear-u, shear-v)",
+        "warnings": decoded["warnings"],  # a video stream cut short, say
     }
     if out.suffix.lower() == ".json":
         def rows(a):  # null where a row has no window
@@ -472,4 +473,5 @@ def predict_video_file(predictor: Predictor, video: str | Path, out: str | Path)
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, forces=forces, contact_prob=prob, contact=contact, finger_max=finger_max, predicted=predicted,
                                     timestamps=np.asarray(times, np.float64), source_frame=source.astype(np.int64), meta=np.array(json.dumps(meta)))
-    return {"frames": t, "predicted": len(pred.forces), "source_frames": n_source, "resampled": resampled, "path": str(out)}
+    return {"frames": t, "predicted": len(pred.forces), "source_frames": n_source, "resampled": resampled, "path": str(out),
+            "warnings": decoded["warnings"]}

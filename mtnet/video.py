@@ -51,14 +51,47 @@ def truncation(n: int, declared: int, span: float | None, fps: float | None, dur
     return None
 
 
+# An MPEG-TS file is a run of fixed-size packets: 188 bytes, 192 for Blu-ray's and
+# AVCHD's M2TS (a 4-byte time stamp first), 204 with Reed-Solomon bytes after.
+TS_PACKET_SIZES = ((188, 0), (192, 4), (204, 0))  # (size, where the 0x47 sync byte lies in it)
+
+
+def ts_cut_short(path: str | Path, container) -> str | None:
+    """Why the MPEG-TS file ``path`` was cut short, or None. A stream format
+    has no index nor declared length (FFmpeg estimates the duration from the
+    file's own last time stamps), and its decoder logs the half-delivered last
+    frame without reporting it, so a truncated file decodes as a shorter
+    video; but a file that ends inside a packet was cut (an interrupted copy,
+    download or recording). One cut at a packet's boundary cannot be told."""
+    if container.format.name != "mpegts":
+        return None
+    path = Path(path)
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(204 * 6 + 204)
+    for packet, sync in TS_PACKET_SIZES:
+        for start in range(packet):  # a capture may begin inside a packet: where the first whole one starts
+            at = range(start + sync, start + sync + 5 * packet + 1, packet)
+            if at[-1] < len(head) and all(head[i] == 0x47 for i in at):
+                tail = (size - start) % packet
+                if not tail:
+                    return None
+                return (f"it ends inside an MPEG-TS packet ({tail} of its {packet} bytes): the file was cut short (an interrupted "
+                        "copy, download or recording), so the frames after the cut are lost and the last may be damaged")
+    return None
+
+
 def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, int]] | None = None) -> dict:
     """Decode every frame of ``path`` with PyAV -> dict with ``frames`` (T, H, W, 3)
-    RGB uint8, ``times`` (s, from 0), ``fps``, ``native`` and ``size`` (w, h).
+    RGB uint8, ``times`` (s, from 0), ``fps``, ``native`` and ``size`` (w, h),
+    and ``warnings`` (a list of sentences).
 
     The file is validated by decoding it, not by its name: a file that is not
     a video, holds no video stream, has no frames, changes size or is
-    truncated raises :class:`VideoError`. ``target_size(w, h) -> (w, h)``
-    resizes the frames (area interpolation)."""
+    truncated raises :class:`VideoError`; an MPEG-TS stream cut short, which
+    declares no length to hold it against, decodes up to the cut with a
+    warning (:func:`ts_cut_short`). ``target_size(w, h) -> (w, h)`` resizes
+    the frames (area interpolation)."""
     import av
 
     path = Path(path)
@@ -84,6 +117,7 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
         declared = int(stream.frames or 0)
         duration = declared_duration(container, stream)
         rate = stream.average_rate or stream.guessed_rate
+        cut = ts_cut_short(path, container)
         try:
             for frame in container.decode(stream):
                 img = frame.to_ndarray(format="rgb24")
@@ -119,7 +153,8 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
     else:
         t = np.asarray(times, dtype=np.float64)
         t = t - t[0]
-    return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path)}
+    warnings = [f"{path}: {cut}"] if cut else []
+    return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path), "warnings": warnings}
 
 
 def resample_indices(times, target_fps: float = 30.0, tolerance: float = 0.01) -> np.ndarray | None:

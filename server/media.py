@@ -67,10 +67,11 @@ def check_header(head: bytes, limits: VideoLimits) -> bool:
 def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> dict:
     """Check ``path`` is a decodable video within ``limits``: the container's
     header first (size, duration), then every frame is decoded (not converted),
-    stopping as soon as a limit is passed. -> fps, frames, width, height, duration_s."""
+    stopping as soon as a limit is passed. -> fps, frames, width, height, duration_s, and
+    warnings where one was found (an MPEG-TS stream cut short: :func:`mtnet.video.ts_cut_short`)."""
     import av
 
-    from mtnet.video import declared_duration, truncation
+    from mtnet.video import declared_duration, truncation, ts_cut_short
 
     path = Path(path)
     if path.stat().st_size == 0:
@@ -95,6 +96,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
         fps = float(rate) if rate else None
         declared = int(stream.frames or 0)
         declared_duration_s = declared_duration(container, stream)
+        cut = ts_cut_short(path, container)  # a stream format cut short: no header to hold it against
         duration = None
         if stream.duration is not None and stream.time_base:
             duration = float(stream.duration * stream.time_base)
@@ -139,7 +141,10 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     at_30 = math.floor((n - 1) / fps * 30 + 1e-6) + 1  # frames after resampling to 30 Hz
     if at_30 < min_frames:
         raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")
-    return {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
+    info = {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
+    if cut:  # accepted, as the frames up to the cut are whole: the job says what was lost
+        info["warnings"] = [f"the upload: {cut}"]
+    return info
 
 
 def iter_frames(path: str | Path, size: tuple[int, int]):

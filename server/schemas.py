@@ -127,7 +127,8 @@ class JobPublic(BaseModel):
     finished: float | None = None
     error: str | None = Field(None, description="Why it failed.")
     filename: str | None = None
-    video: dict | None = Field(None, description="What decoding the upload found: fps, frames, width, height, duration_s.")
+    video: dict | None = Field(None, description="What decoding the upload found: fps, frames, width, height, duration_s, and "
+                               "warnings (a list of sentences) where it was accepted with a doubt, as an MPEG-TS stream cut short.")
     reflex: dict | None = None
     result: dict | None = Field(None, description="Summary once done: frames, fps, whether it was resampled to 30 Hz, events.")
     links: dict[str, str]

@@ -103,3 +103,21 @@ def start_writer(target: Path):
                             env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
     assert proc.stdout.readline() == b"writing\n"
     return proc
+
+
+def write_ts(path, frames: int = 60, options: dict | None = None, codec: str = "libx264"):
+    """A real MPEG-TS file (PyAV) of ``frames`` noisy 160 x 120 frames at 30 fps."""
+    import av
+
+    rng = np.random.default_rng(0)
+    with av.open(str(path), "w", format="mpegts", options=options or {}) as c:
+        s = c.add_stream(codec, rate=30)
+        s.width, s.height, s.pix_fmt = 160, 120, "yuv420p"
+        for i in range(frames):
+            img = rng.integers(0, 60, (120, 160, 3), dtype=np.uint8)
+            img[20:50, i : i + 30] = 255
+            for p in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    return path

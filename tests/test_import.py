@@ -598,3 +598,24 @@ def test_leftovers_of_killed_imports_are_removed_by_the_next_import(tmp_path, da
     out = import_recording(root, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy", hand=tiny)
     assert out["created"] and out["removed_leftovers"][0] == 1 and out["removed_leftovers"][1] > 0
     assert not building[0].exists() and all(d.is_dir() for d in others)
+
+
+def test_an_mpeg_ts_recording_cut_short_is_noted_or_named_in_the_refusal(tmp_path, tiny):
+    """A .ts recording cut off mid-stream decodes as a shorter video: with as
+    many tactile rows as it still has frames, the import notes the loss; with
+    the recording's full count, the refusal says why the frames are fewer."""
+    from helpers import write_ts
+
+    data = write_ts(tmp_path / "whole.ts", frames=30).read_bytes()
+    (tmp_path / "cut.ts").write_bytes(data[: int(len(data) * 0.7)])
+    with av.open(str(tmp_path / "cut.ts")) as c:
+        kept = sum(1 for _ in c.decode(video=0))
+    assert 0 < kept < 30
+    np.save(tmp_path / "kept.npy", make_forces(tiny, kept))
+    out = import_recording(tmp_path / "ds", video=tmp_path / "cut.ts", tactile=tmp_path / "kept.npy", hand=tiny)
+    assert any("cut.ts: it ends inside an MPEG-TS packet" in n and "lost" in n for n in out["notes"])
+    assert "cut short" in importer.format_result(out)
+    assert "cut short" in " ".join(fmt.read_episode(tmp_path / "ds" / out["file"]).meta["notes"])
+    np.save(tmp_path / "all.npy", make_forces(tiny, 30))
+    msg = rejected(tmp_path / "ds", "has 30 rows (frames) but", video=tmp_path / "cut.ts", tactile=tmp_path / "all.npy")
+    assert "ends inside an MPEG-TS packet" in msg

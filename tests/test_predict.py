@@ -396,7 +396,7 @@ def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
     video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))
     out = tmp_path / "pred.npz"
     summary = predict_video_file(predictor, video, out)
-    assert summary == {"frames": t, "predicted": t - K + 1, "source_frames": t, "resampled": None, "path": str(out)}
+    assert summary == {"frames": t, "predicted": t - K + 1, "source_frames": t, "resampled": None, "path": str(out), "warnings": []}
     n, s, nf = robot_hand.n_taxels, robot_hand.n_sensors, robot_hand.n_fingers
     with np.load(out, allow_pickle=False) as z:
         forces, prob, contact = z["forces"], z["contact_prob"], z["contact"]
@@ -439,6 +439,29 @@ def test_predict_video_file_writes_json(predictor, robot_hand, tmp_path):
     assert len(d["contact"]) == t and all(row is None for row in d["contact"][: K - 1])  # no window: no state, not "no contact"
     assert all(len(row) == robot_hand.n_sensors for row in d["contact"][K - 1 :])
     assert d["source_frame"] == list(range(t)) and d["timestamps"] == pytest.approx(np.arange(t) / 30.0, abs=1e-6)
+
+
+def test_predicting_an_mpeg_ts_stream_cut_short_warns_that_frames_were_lost(run_dir, tmp_path):
+    """`mtnet predict` of a .ts cut off mid-stream: the frames up to the cut are
+    predicted, and a warning (on stderr and in the output's meta) says the rest is lost."""
+    import os
+    import subprocess
+    import sys
+
+    from helpers import write_ts
+
+    data = write_ts(tmp_path / "whole.ts", frames=30).read_bytes()
+    cut = tmp_path / "cut.ts"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    out = tmp_path / "pred.json"
+    res = subprocess.run([sys.executable, "-m", "mtnet.cli", "predict", str(cut), "--checkpoint", str(run_dir), "--out", str(out)],
+                         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert f"warning: {cut}: it ends inside an MPEG-TS packet" in res.stderr and "lost" in res.stderr
+    meta = json.loads(out.read_text())["meta"]
+    assert 0 < meta["frames"] < 30 and "cut short" in meta["warnings"][0]
+    whole = tmp_path / "whole.json"
+    assert predict_video_file(Predictor(run_dir), tmp_path / "whole.ts", whole)["warnings"] == []
 
 
 @pytest.mark.parametrize("fps", [15, 60])

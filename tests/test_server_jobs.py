@@ -185,6 +185,23 @@ def test_other_frame_rates_are_resampled_and_said_so(client, tmp_path):
     assert len(d["times"]) == 43 and d["source_frame"][:6] == [0, 0, 1, 1, 1, 2]
 
 
+def test_an_mpeg_ts_upload_cut_short_is_predicted_with_a_warning(client, tmp_path):
+    """A .ts cut off mid-stream is accepted for the frames up to the cut (the
+    format declares no length), and the job says the rest was lost."""
+    from helpers import write_ts
+
+    data = write_ts(tmp_path / "whole.ts", frames=30).read_bytes()
+    cut = tmp_path / "cut.ts"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    job = _done(client, _upload(client, cut).json()["id"])
+    assert job["state"] == "done", job
+    (warning,) = job["video"]["warnings"]
+    assert warning.startswith("the upload: it ends inside an MPEG-TS packet") and "lost" in warning
+    assert 0 < job["video"]["frames"] < 30 and str(tmp_path) not in warning
+    whole = _done(client, _upload(client, tmp_path / "whole.ts").json()["id"])
+    assert whole["state"] == "done" and "warnings" not in whole["video"]
+
+
 def test_list_and_delete_jobs(client, tmp_path, server):
     video = write_mp4(tmp_path / "a.mp4", frames(8, seed=3))
     a = _done(client, _upload(client, video).json()["id"])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mtnet.video import VideoError, resample_indices
+from helpers import write_ts
 
 
 def test_thirty_hz_needs_no_resampling():
@@ -64,3 +65,34 @@ def test_predict_windows_equals_predict_window(robot_hand, tmp_path):
         assert np.allclose(batch.contact_prob[i], one.contact_prob[0], atol=1e-6)
     with pytest.raises(PredictionInputError, match="windows must be"):
         p.predict_windows(x[:, :2])
+
+
+@pytest.mark.parametrize("kind", ["ts", "m2ts", "mpeg2"])
+def test_an_mpeg_ts_stream_cut_short_decodes_with_a_warning(tmp_path, kind):
+    """MPEG-TS declares no length (FFmpeg estimates it from the file's own last
+    time stamps), so a cut file decoded silently as a shorter video; a file that
+    ends inside a transport packet now comes with a warning that frames were lost,
+    from the library's decoder and the server's probe alike."""
+    from server.media import VideoLimits, probe_video
+    from mtnet.video import decode_video
+
+    options = {"mpegts_m2ts_mode": "1"} if kind == "m2ts" else None
+    whole = write_ts(tmp_path / "whole.ts", options=options, codec="mpeg2video" if kind == "mpeg2" else "libx264")
+    data = whole.read_bytes()
+    full = decode_video(whole)
+    assert len(full["frames"]) == 60 and full["warnings"] == []
+    limits = VideoLimits(60.0, 4096, 4096)
+    assert "warnings" not in probe_video(whole, limits)
+    cut = tmp_path / "cut.ts"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    short = decode_video(cut)
+    assert 0 < len(short["frames"]) < 60
+    (warning,) = short["warnings"]
+    assert warning.startswith(f"{cut}: it ends inside an MPEG-TS packet") and "cut short" in warning and "lost" in warning
+    probed = probe_video(cut, limits)
+    assert probed["frames"] == len(short["frames"]) and "cut short" in probed["warnings"][0]
+    assert str(tmp_path) not in probed["warnings"][0]  # the server names no path of its own
+    # a stream captured from its middle (junk before the first whole packet) is whole all the same
+    led = tmp_path / "led.ts"
+    led.write_bytes(b"\x00" * 100 + data)
+    assert decode_video(led)["warnings"] == []

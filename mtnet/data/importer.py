@@ -248,6 +248,7 @@ def import_recording(
     else:
         clip = _read_frames_dir(Path(frames_dir), target_size)
     frames, source_label = clip["frames"], clip["label"]
+    notes.extend(clip.get("warnings", []))  # a video stream cut short, say
     if clip["native"] != clip["size"]:
         (nw, nh), (w, h) = clip["native"], clip["size"]
         why = "the dataset's size" if existing is not None else "the requested width/height"
@@ -276,6 +277,7 @@ def import_recording(
         raise RecordingError(
             f"{tactile_label} has {n_rows} rows (frames) but {source_label} has {frames.shape[0]} frames"
             f"{'' if video is None else f' at {src_fps:g} fps'}: they must match one to one{hint}"
+            + "".join(f" (and {w})" for w in clip.get("warnings", []))
         )
     if not resampled:
         if abs(tact_fps - DATASET_FPS) > PAIRED_RATE_TOLERANCE * DATASET_FPS:
