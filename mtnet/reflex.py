@@ -16,7 +16,8 @@ at that frame). It is ready again once its force has stayed at or below the
 threshold for the reset time (default 0.5 s), measured on the frames' time
 stamps. A frame without a value (NaN, e.g. the first K-1 frames of a video,
 which have no full window) changes nothing: it neither fires nor counts
-towards the reset.
+towards the reset. Finger forces are magnitudes: a negative one is refused
+(:class:`ReflexInputError`), as are two fingers of one name.
 
 An event's ``force`` is the finger's force at the frame it fired; its
 ``peak`` is the largest force until the finger first went back below the
@@ -122,6 +123,9 @@ class ReflexStream:
 
     def __init__(self, fingers: list[str] | int, config: ReflexConfig | None = None):
         self.fingers = [f"finger{i}" for i in range(fingers)] if isinstance(fingers, int) else list(fingers)
+        for i, name in enumerate(self.fingers):  # events of two fingers of one name could not be told apart
+            if name in self.fingers[:i]:
+                raise ReflexInputError(f"finger {i} is named {name!r}, as finger {self.fingers.index(name)} is: each finger needs its own name")
         self.config = config or ReflexConfig()
         self.events: list[FlickEvent] = []
         self.reset()
@@ -151,6 +155,9 @@ class ReflexStream:
             raise ReflexInputError(f"time went backwards ({t} s after {self._last_t} s)")
         if np.isinf(v).any():
             raise ReflexInputError("finger forces hold infinite values")
+        if (v < 0).any():  # a magnitude: a negative one is a sign error upstream, and would read as "no touch"
+            i = int(np.argmax(v < 0))
+            raise ReflexInputError(f"finger {i} ({self.fingers[i]!r}) has a force of {v[i]} N: finger forces are magnitudes, 0 or more")
         self._last_t = t
         self._frame = self._frame + 1 if frame is None else int(frame)
         thr, reset = self.config.threshold, self.config.reset_s
@@ -186,6 +193,9 @@ def simulate_reflex(finger_forces, times=None, fps: float | None = None, fingers
     a = np.asarray(finger_forces, dtype=np.float64)
     if a.ndim != 2:
         raise ReflexInputError(f"per-finger forces must be (T, F); got shape {a.shape}")
+    if (a < 0).any():  # said here with its frame; push would name the finger only
+        f, i = (int(x) for x in np.argwhere(a < 0)[0])
+        raise ReflexInputError(f"frame {f}, finger {i}: a force of {a[f, i]} N; finger forces are magnitudes, 0 or more")
     t = _times(a.shape[0], times, fps)
     stream = ReflexStream(fingers if fingers is not None else a.shape[1], config)
     if len(stream.fingers) != a.shape[1]:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 FINGERS_EXAMPLE = {"index": 0.03, "middle": 0.01, "ring": 0.0, "thumb": 0.27}
 
@@ -140,13 +140,20 @@ class JobList(BaseModel):
 
 
 # ----------------------------------------------------------------------------- reflex
+# A force magnitude: a negative one is a sign error upstream (signed components belong in `forces`),
+# and the reflex would read it as "no touch" without a word.
+Magnitude = Annotated[float, Field(ge=0)]
+
+
 class ReflexRequest(Strict):
-    finger_max: list[list[float]] | None = Field(None, description="(T, F) per-finger force, N.", examples=[[[0.0, 0.0], [0.3, 0.0], [0.0, 0.25]]])
-    magnitudes: list[list[float]] | None = Field(None, description="(T, N) per-taxel force magnitudes of the model's hand, N.")
-    forces: list[list[list[float]]] | None = Field(None, description="(T, N, 3) per-taxel force vectors of the model's hand, N.")
+    finger_max: list[list[Magnitude]] | None = Field(None, description="(T, F) per-finger force magnitude, N, each >= 0.",
+                                                     examples=[[[0.0, 0.0], [0.3, 0.0], [0.0, 0.25]]])
+    magnitudes: list[list[Magnitude]] | None = Field(None, description="(T, N) per-taxel force magnitudes of the model's hand, N, each >= 0.")
+    forces: list[list[list[float]]] | None = Field(None, description="(T, N, 3) per-taxel force vectors of the model's hand, N "
+                                                   "(signed components: normal, shear-u, shear-v).")
     fps: float | None = Field(None, gt=0, description="Frame rate [default 30]; give this or times, not both.")
     times: list[float] | None = Field(None, description="Time stamp of each frame, s.")
-    fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns [default: the model's hand, when F matches].")
+    fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns, each once [default: the model's hand, when F matches].")
     threshold: float | None = Field(None, ge=0, description="N [default: the server's, 0.2].")
     reset_s: float | None = Field(None, ge=0, description="s [default: the server's, 0.5].")
 
@@ -154,6 +161,17 @@ class ReflexRequest(Strict):
         allow_inf_nan=False, extra="forbid", strict=True,
         json_schema_extra={"examples": [{"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.1, 0.25], [0.0, 0.0]], "fps": 30, "fingers": ["index", "thumb"]}]},
     )  # fmt: skip
+
+    @field_validator("fingers")
+    @classmethod
+    def _distinct_fingers(cls, names):
+        # two columns of one name would give events that cannot be told apart
+        first: dict[str, int] = {}
+        for i, name in enumerate(names or ()):
+            if name in first:
+                raise ValueError(f"fingers[{i}] {name!r} repeats fingers[{first[name]}]: give each column its own name")
+            first[name] = i
+        return names
 
     @model_validator(mode="after")
     def _one_input(self):

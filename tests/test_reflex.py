@@ -107,6 +107,9 @@ def test_time_stamps_instead_of_a_frame_rate_and_several_fingers():
         ({"finger_forces": np.zeros((3, 2)), "fps": 0}, "positive"),
         ({"finger_forces": np.zeros((3, 2)), "fps": 30, "fingers": ["a"]}, "names"),
         ({"finger_forces": np.full((3, 2), np.inf), "fps": 30}, "infinite"),
+        # a magnitude below 0 read as "no touch", and two fingers of one name made events no one could tell apart
+        ({"finger_forces": np.array([[0.0, 0.0], [0.1, -0.3]]), "fps": 30}, r"frame 1, finger 1: a force of -0.3 N; finger forces are magnitudes"),
+        ({"finger_forces": np.zeros((3, 2)), "fps": 30, "fingers": ["index", "index"]}, "finger 1 is named 'index', as finger 0 is"),
     ],
 )
 def test_bad_input_says_what_is_wrong(kw, match):
@@ -126,6 +129,8 @@ def test_stream_reports_events_when_they_fire_and_grows_the_peak():
         s.push(0.1, [0, 0])
     with pytest.raises(ReflexInputError, match="finger values"):
         s.push(0.3, [0, 0, 0])
+    with pytest.raises(ReflexInputError, match=r"finger 1 \('thumb'\) has a force of -0.1 N"):
+        s.push(0.3, [0.0, -0.1])
     s.reset()
     assert s.events == [] and s.ready == [True, True]
 

@@ -187,7 +187,7 @@ def test_reflex_over_finger_curves(client):
 def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
     forces = np.zeros((3, robot_hand.n_taxels, 3))
     thumb = np.flatnonzero(robot_hand.taxel_finger == robot_hand.fingers.index("thumb"))[5]
-    forces[1, thumb] = (0.3, 0.4, 0.0)  # |f| = 0.5 N
+    forces[1, thumb] = (0.3, -0.4, 0.0)  # |f| = 0.5 N; a vector's components are signed: accepted
     d = client.post("/v1/reflex", json={"forces": forces.tolist(), "fps": 30}).json()
     assert [(e["finger_name"], e["frame"]) for e in d["events"]] == [("thumb", 1)]
     assert d["events"][0]["force"] == pytest.approx(0.5) and len(d["finger_max"]) == 3
@@ -217,6 +217,10 @@ def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
         (b'{"finger_max": [[0.1]]', "malformed JSON at character 22"),
         (b'{"finger_max": [[true, 0.1]]}', "valid number"),  # no coercion: a boolean or a string is not a force
         (b'{"finger_max": [["0.3"]]}', "valid number"),
+        # magnitudes are never negative (vectors' components may be), and each finger has its own name
+        (b'{"finger_max": [[0.1, 0.2], [0.3, -0.2]], "fps": 30}', "body.finger_max.1.1: Input should be greater than or equal to 0"),
+        (b'{"magnitudes": [[0.0, -1e-3]]}', "body.magnitudes.0.1: Input should be greater than or equal to 0"),
+        (b'{"finger_max": [[0.3, 0.0, 0.1]], "fingers": ["index", "thumb", "index"]}', "fingers[2] 'index' repeats fingers[0]"),
     ],
 )
 def test_reflex_bad_input(client, body, message):
