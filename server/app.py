@@ -13,7 +13,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.requests import ClientDisconnect
 
 from mtnet import __version__
 from server.batching import Batcher
@@ -118,6 +119,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             loc = ".".join(str(x) for x in e.get("loc", ()))
             parts.append(f"{loc}: {e.get('msg')}")
         return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": _jsonable(exc.errors()[:8])}, status_code=422)
+
+    @app.exception_handler(ClientDisconnect)
+    async def _client_gone(request: Request, exc: ClientDisconnect):
+        # A client that closed its connection while its body still arrived (a closed tab, a cancelled
+        # upload): one line, not Starlette's 60-line traceback. Nothing was kept: the route had not
+        # stored anything yet (the spooled part is closed by the multipart parser) and no job exists.
+        who = f"{request.client.host}:{request.client.port}" if request.client else "the client"
+        log.warning("%s %s: the client (%s) went away during the upload, before its body had all arrived; nothing of it "
+                    "was kept", request.method, request.url.path, who)
+        return Response(status_code=400)  # no one reads it
 
     # /docs works offline: Swagger UI's files come from the fastapi-offline package, not a CDN
     import fastapi_offline

@@ -5,9 +5,13 @@ that is corrupt or from a newer server."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import socket
 import sqlite3
 import threading
+from pathlib import Path
 
 import pytest
 from helpers import write_mp4
@@ -105,6 +109,49 @@ def test_a_job_whose_upload_was_removed_fails_saying_so(checkpoint, tmp_path):
             assert events[-1]["event"] == "failed"
             error = c.get(f"/v1/jobs/{b}").json()["error"]
             assert error.startswith("the uploaded video is gone from the server's data directory"), error
+    finally:
+        s.stop()
+
+
+# ----------------------------------------------------------------------------- a client that goes away
+def _spooled(pid: int) -> list[str]:
+    """The server's open files that are deleted temporary files: an upload's spooled part on disk."""
+    out = []
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.endswith("(deleted)") and "/jobs.sqlite3" not in target:
+                out.append(target)
+    return out
+
+
+def test_a_client_that_goes_away_mid_upload_is_one_log_line_and_leaves_nothing(checkpoint, tmp_path):
+    """Starlette's ClientDisconnect was logged as a 60-line 'Exception in ASGI application'."""
+    video = write_mp4(tmp_path / "clip.mp4", frames(300, 120, 160, seed=6))
+    data = video.read_bytes()
+    assert len(data) > 1 << 20  # over the 1 MiB the multipart parser holds in memory: spooled to a file
+    s = Server(tmp_path / "data", checkpoint).start()
+    try:
+        boundary = "b0undary"
+        head = f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="clip.mp4"\r\n\r\n'.encode()
+        length = len(head) + len(data) + len(f"\r\n--{boundary}--\r\n")
+        with socket.create_connection(("127.0.0.1", s.port), timeout=60) as sock:
+            sock.sendall(f"POST /v1/videos HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: {length}\r\n"
+                         f"Content-Type: multipart/form-data; boundary={boundary}\r\n\r\n".encode() + head)  # fmt: skip
+            sock.sendall(data[: len(data) - 1000])  # all but the end
+            wait_for(lambda: _spooled(s.proc.pid), "the upload spooled to a temporary file")
+        # the connection is closed: the client went away
+        line = "POST /v1/videos: the client (127.0.0.1:"
+        wait_for(lambda: line in s.log.read_text() or "Traceback" in s.log.read_text(), "the server's word on it", limit=60)
+        log = s.log.read_text()
+        assert "Traceback" not in log and "ClientDisconnect" not in log, log[-3000:]
+        (said,) = [x for x in log.splitlines() if line in x]
+        assert said.endswith("went away during the upload, before its body had all arrived; nothing of it was kept"), said
+        assert not (s.data_dir / "jobs").exists() or not list((s.data_dir / "jobs").iterdir())  # nothing half-stored
+        wait_for(lambda: not _spooled(s.proc.pid), "the spooled part closed")
+        with s.client() as c:
+            assert c.get("/v1/jobs").json()["counts"] == {"queued": 0, "running": 0, "done": 0, "failed": 0}  # no job
+            assert _upload(c, video).status_code == 202  # and the next upload is taken as ever
     finally:
         s.stop()
 
