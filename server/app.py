@@ -68,7 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         predictor = Predictor(ckpt, fast=settings.fast_inference, feature_cache=settings.feature_cache)
         data = settings.data_dir
         data.mkdir(parents=True, exist_ok=True)
-        lock = _lock_data_dir(data)  # one server per data directory: recovery assumes it
+        _lock_data_dir(data)  # one server per data directory: recovery assumes it (held since preflight)
         queue = SQLiteJobQueue(data / JOBS_DB)
         for job in queue.recover(settings.job_max_attempts):
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
@@ -91,7 +91,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             pool.stop()
             batcher.stop()
             queue.close()
-            lock.close()
+            _unlock_data_dir(data)
 
     app = FastAPI(
         title="Mirror Touch", version=__version__, description=DESCRIPTION, lifespan=lifespan,
@@ -196,7 +196,11 @@ def preflight(settings: Settings) -> None:
     ``mtnet serve`` and ``mtnet demo`` can say it in one line (inside uvicorn's
     start-up the same error comes as a long traceback): access without a
     token, a checkpoint that does not load, a data directory that cannot be
-    made or that another server holds, a job database that cannot be read."""
+    made or that another server holds, a job database that cannot be read.
+
+    The data directory's lock stays held from here on, for the lifespan to take over: let go in
+    between, a second server started at the same instant could pass this check too, and fail
+    inside uvicorn's start-up with a traceback instead of this line."""
     from mtnet.checkpoint import load_checkpoint
     from mtnet.predict import demo_checkpoint
 
@@ -206,24 +210,40 @@ def preflight(settings: Settings) -> None:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"cannot use {settings.data_dir} as the data directory ({exc.strerror}); give another --data-dir") from None
-    lock = _lock_data_dir(settings.data_dir)
+    _lock_data_dir(settings.data_dir)
     try:
         SQLiteJobQueue(settings.data_dir / JOBS_DB).close()  # a damaged job database, or a newer server's
-    finally:
-        lock.close()
+    except BaseException:
+        _unlock_data_dir(settings.data_dir)
+        raise
+
+
+_LOCKS: dict[Path, object] = {}  # data directory -> its lock file, held by this process
 
 
 def _lock_data_dir(data):
-    """An exclusive lock on DATA/server.lock for the life of the process (the OS drops it when the process dies)."""
+    """An exclusive lock on DATA/server.lock for the life of the process (the OS drops it when the process
+    dies). Taken again in the same process (preflight, then the lifespan), it is the lock already held:
+    flock locks belong to an open file, so a second open here would be refused as another server's."""
     import fcntl
 
-    fh = open(data / "server.lock", "a+")  # noqa: SIM115 - held open for the server's life
+    key = Path(data).resolve()
+    if key in _LOCKS:
+        return _LOCKS[key]
+    fh = open(key / "server.lock", "a+")  # noqa: SIM115 - held open for the server's life
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         fh.close()
         raise DataDirInUse(f"another server is using the data directory {data}; stop it, or give this one its own --data-dir") from None
+    _LOCKS[key] = fh
     return fh
+
+
+def _unlock_data_dir(data) -> None:
+    fh = _LOCKS.pop(Path(data).resolve(), None)
+    if fh is not None:
+        fh.close()
 
 
 def _video_handler(job, pool, predictor, queue, settings):

@@ -234,6 +234,60 @@ def test_a_job_database_of_a_server_before_schema_versions_is_kept(checkpoint, t
         s.stop()
 
 
+# ----------------------------------------------------------------------------- two servers, one data directory
+IN_USE = "another server is using the data directory"
+
+
+def _start_both(a: Server, b: Server, before_b=None) -> dict:
+    """Start ``a`` and ``b`` (``b`` once ``before_b()`` is true, else at once) -> which came up."""
+    up = {}
+
+    def start(s, name):
+        try:
+            s.start(wait=300)
+            up[name] = True
+        except RuntimeError:  # it exited
+            up[name] = False
+
+    first = threading.Thread(target=start, args=(a, "a"))
+    first.start()
+    if before_b is not None:
+        wait_for(before_b, "the first server past its start-up checks", limit=120)
+    start(b, "b")
+    first.join(330)
+    return up
+
+
+def test_two_servers_started_together_on_one_data_directory(checkpoint, tmp_path):
+    """The second refuses in one line, whichever loses. The lock was let go between the start-up
+    checks and the server's own start, so a second server could pass the checks in that gap and then
+    fail inside uvicorn's start-up: a 75-line traceback (seen 1 time in 3 starting two at once)."""
+    data = tmp_path / "data"
+    pairs = [
+        (Server(data, checkpoint), Server(data, checkpoint), None),  # at the same instant
+        # the gap made wide: the first compiles its encoder (fast_inference) after its checks, and the
+        # second starts once the first has passed them (it prints its address then)
+        (a := Server(tmp_path / "data2", checkpoint, fast_inference=True), Server(tmp_path / "data2", checkpoint),
+         lambda: a.log.exists() and "Mirror Touch server on" in a.log.read_text()),
+    ]  # fmt: skip
+    for a, b, before_b in pairs:
+        try:
+            up = _start_both(a, b, before_b)
+            assert sorted(up.values()) == [False, True], up
+            refused = b if up["a"] else a
+            out = refused.log.read_text()
+            assert IN_USE in out and "Traceback" not in out and len(out.strip().splitlines()) == 1, out[-3000:]
+            running = a if up["a"] else b
+            with running.client() as c:
+                assert c.get("/v1/ready").status_code == 200
+        finally:
+            a.stop()
+            b.stop()
+    # the lock goes with the server: a server started after them finds the directory free
+    s = Server(data, checkpoint).start()
+    s.stop()
+
+
 # ----------------------------------------------------------------------------- very many jobs
 def test_listing_jobs_newest_first_reads_an_index_not_every_job(tmp_path):
     """The jobs list (the demo page polls it while a job runs) sorted every job for each page: 0.3 s
