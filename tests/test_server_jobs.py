@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import signal
 import threading
 
 import httpx
@@ -482,6 +483,33 @@ def test_graceful_stop_requeues_and_delete_stops_a_running_job(slow_server, chec
         s2.stop()
 
 
+def test_a_stop_during_a_step_longer_than_it_waits_is_not_a_crash(checkpoint, tmp_path):
+    """SIGTERM (docker stop, systemd) while a job's step outlasts the 10 s the stop waits for its
+    worker: the job was left 'running' in the store, and the next start counted that as a crash
+    (with job_max_attempts 1 it failed the job)."""
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=11))
+    s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=30.0)  # each step 30 s
+    s.start()
+    try:
+        with s.client() as c:
+            a = _upload(c, video).json()["id"]
+            wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["stage"] == "predicting", "job A in its first long step")
+        s.proc.send_signal(signal.SIGTERM)
+        s.proc.wait(60)  # a graceful stop (uvicorn then exits by the signal it caught, -15), however long the step
+    finally:
+        s.kill()
+    assert "Traceback" not in s.log.read_text(), s.log.read_text()[-3000:]  # nor a worker's error at the stop
+    s2 = Server(s.data_dir, checkpoint, job_max_attempts=1).start()  # one crash would fail it
+    try:
+        with s2.client() as c:
+            job = _done(c, a)
+            assert job["state"] == "done" and job["attempts"] == 2, job
+            requeued = [e["data"] for e in sse_events(c, f"/v1/jobs/{a}/events") if e["event"] == "requeued"]
+            assert len(requeued) == 1 and requeued[0]["stopped"] is True and "server was stopped" in requeued[0]["reason"], requeued
+    finally:
+        s2.stop()
+
+
 # ----------------------------------------------------------------------------- the queue itself
 def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
     from server.jobs.queue import JobGone, QueueFull
@@ -527,6 +555,10 @@ def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
     q.claim()
     q.requeue(d.id, "stopping")
     assert q.get(d.id).state == "queued" and q.events(d.id)[-1].data["reason"] == "stopping"
+    with pytest.raises(JobGone):  # given back: no longer the worker's to report on
+        q.progress(d.id, 0.2, "predicting")
+    q.requeue(d.id, "stopping")  # not running: nothing
+    assert [e.type for e in q.events(d.id)].count("requeued") == 1
     # graceful stops are not the job's doing: two of them, then one crash, leave it one more start
     q.claim()
     q.requeue(d.id, "stopping")

@@ -22,7 +22,7 @@ class QueueFull(Exception):
 
 
 class JobGone(Exception):
-    """The job was deleted while it ran."""
+    """The job was deleted while it ran (or a stopping server gave it back to the queue)."""
 
 
 @dataclass
@@ -75,7 +75,7 @@ class JobQueue(abc.ABC):
 
     @abc.abstractmethod
     def progress(self, job_id: str, progress: float, stage: str, data: dict | None = None) -> None:
-        """Record progress (raises :class:`JobGone` when the job was deleted)."""
+        """Record progress (raises :class:`JobGone` when the job was deleted, or is no longer running)."""
 
     @abc.abstractmethod
     def complete(self, job_id: str, result: dict) -> None: ...
@@ -85,7 +85,8 @@ class JobQueue(abc.ABC):
 
     @abc.abstractmethod
     def requeue(self, job_id: str, reason: str) -> None:
-        """Put a running job back (a graceful shutdown interrupted it)."""
+        """Put a running job back (a graceful shutdown interrupted it); nothing when it is not running.
+        Marked as a stop's, so that ``recover`` does not count it as a crash."""
 
     @abc.abstractmethod
     def events(self, job_id: str, after: int = 0) -> list[Event]:

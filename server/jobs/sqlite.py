@@ -159,7 +159,8 @@ class SQLiteJobQueue(JobQueue):
 
     def progress(self, job_id, progress, stage, data=None):
         with self._tx() as db:
-            n = db.execute("UPDATE jobs SET progress = ?, stage = ? WHERE id = ?", (progress, stage, job_id)).rowcount
+            # only while it runs: a job that a stopping server gave back to the queue is no longer this worker's
+            n = db.execute("UPDATE jobs SET progress = ?, stage = ? WHERE id = ? AND state = 'running'", (progress, stage, job_id)).rowcount
             if n == 0:
                 raise JobGone(job_id)
             self._event(db, job_id, "progress", {"progress": progress, "stage": stage, **(data or {})})

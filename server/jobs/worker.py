@@ -2,9 +2,12 @@
 
 Threads, not processes: the model is loaded once and shared (inference does not
 change it), and PyTorch releases the GIL while it computes. A graceful stop sets
-``stopping``; a handler checks it between chunks and the job goes back to the
-queue. A hard kill leaves the job ``running`` in the store, and the next start's
-``recover`` deals with it.
+``stopping`` and puts the running jobs back in the queue at once, as a stop's (not
+a crash's); a handler checks ``stopping`` between chunks and ends there. Given back
+first, not when the handler's step ends: a step longer than the stop waits for it
+(a long chunk, the result's write) left the job ``running`` in the store, and the
+next start counted the stop as a crash. A hard kill leaves the job ``running``,
+and the next start's ``recover`` deals with it.
 
 The job store can fail under a worker (the disk full, the data directory turned
 read-only): a worker then logs it and tries again, and keeps trying to record how a
@@ -24,6 +27,7 @@ from server.memory import trim_heap
 
 log = logging.getLogger("server.jobs")
 STORE_RETRY_S = 1.0  # between tries of a job store that failed
+STOPPED = "the server was stopped while the job ran; it starts again from the beginning"
 
 
 class Stopping(Exception):
@@ -36,6 +40,9 @@ class WorkerPool:
         self.stopping = threading.Event()
         self._wake = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self._running: dict[str, str] = {}  # worker thread's name -> the id of the job it runs
+        self._given_back: set[str] = set()  # jobs the stop put back while their worker still ran them
 
     def start(self) -> None:
         for i in range(self.n):
@@ -49,6 +56,11 @@ class WorkerPool:
     def stop(self, timeout: float = 10.0) -> None:
         self.stopping.set()
         self._wake.set()
+        with self._lock:
+            held = list(self._running.values())
+            self._given_back.update(held)
+        for job_id in held:  # queued again now: a stop that outlasts the join below is still a stop
+            self._record(self.queue.requeue, job_id, STOPPED)
         for t in self._threads:
             t.join(timeout)
 
@@ -69,7 +81,14 @@ class WorkerPool:
                 self._wake.wait(0.5)
                 self._wake.clear()
                 continue
-            self._run(job)
+            name = threading.current_thread().name
+            with self._lock:
+                self._running[name] = job.id
+            try:
+                self._run(job)
+            finally:
+                with self._lock:
+                    self._running.pop(name, None)
 
     def _run(self, job: Job) -> None:
         handler = self.handlers.get(job.kind)
@@ -78,10 +97,14 @@ class WorkerPool:
                 raise ValueError(f"no handler for jobs of kind {job.kind!r}")
             result = handler(job, self)
         except Stopping:
-            self._record(self.queue.requeue, job.id, "the server was stopped while the job ran; it starts again from the beginning")
+            self._record(self.queue.requeue, job.id, STOPPED)  # nothing when the stop gave it back already
         except JobGone:
-            log.info("job %s was deleted while it ran", job.id)
+            if job.id not in self._given_back:
+                log.info("job %s was deleted while it ran", job.id)
         except Exception as exc:  # noqa: BLE001 - a job's failure must never take the worker down
+            if job.id in self._given_back:  # queued again by the stop; what failed since is the stop's (a closed store)
+                log.info("job %s, given back to the queue by the stop, ended with %s", job.id, type(exc).__name__)
+                return
             # a ValueError is the video's fault and says so; anything else is the server's, and its message
             # (file paths, internals) is for the server's log, not for whoever reads the job (a remote user too)
             full = no_room(exc)
