@@ -4,6 +4,7 @@ Playwright (software WebGL: slow, so few and focused tests). Screenshots go to t
 from __future__ import annotations
 
 import json
+import re
 
 import httpx
 import numpy as np
@@ -407,6 +408,39 @@ def test_live_page_start_after_a_lost_connection_keeps_one_camera(open_page, dem
     assert page.evaluate("() => window.__streams.length") == 1
     assert page.evaluate("() => window.__streams.flatMap((s) => s.getTracks()).every((t) => t.readyState === 'ended')")
     assert errors == []
+
+
+# every text the 3D view's banner shows, in turn (a reason and the countdown that follows it come a moment apart)
+RECORD_BANNER = """
+window.__banners = [];
+document.addEventListener('DOMContentLoaded', () => {
+  const b = document.getElementById('viewer-banner');
+  if (!b) return;  // the viser frame, where this script runs too
+  new MutationObserver(() => window.__banners.push(b.textContent)).observe(b, {childList: true, characterData: true, subtree: true});
+});
+"""
+
+
+def test_the_3d_views_banner_keeps_what_its_control_socket_was_told(open_page, tmp_path):
+    """A control socket that the server refuses is sent the reason, then closed; the reconnect
+    banner replaced the reason with "the connection was lost", so the page never said why."""
+    from server.viewer.bridge import MAX_SESSIONS
+
+    d = Demo(tmp_path / "data").start()  # its own: the sessions made here stay for a minute
+    try:
+        for i in range(MAX_SESSIONS):  # each control socket makes a session, kept after it closes
+            with ws_client.connect(d.base.replace("http", "ws") + f"/viewer/control/full{i:08d}", open_timeout=30):
+                pass
+        page, errors = open_page()
+        page.add_init_script(RECORD_BANNER)
+        page.goto(d.urls["Live"])
+        page.wait_for_function("() => window.__banners.some((t) => / in \\d+ s/.test(t))")  # the socket closed
+        countdown = next(t for t in page.evaluate("() => window.__banners") if re.search(r" in \d+ s", t))
+        assert countdown.startswith(f"3D view: the server already shows {MAX_SESSIONS} 3D views; close a tab and reload. "
+                                    "Trying again in 2 s"), countdown  # fmt: skip
+        assert errors == []
+    finally:
+        d.stop()
 
 
 def test_live_page_with_a_fake_camera(open_page, demo):

@@ -73,6 +73,7 @@ MT.Viewer = class {
     this.pending = [];
     this.retry = 0;
     this.closed = false;
+    this.lastError = null; // the control socket's last error, shown with its close
     // a view of the palm side, fingers up (scene units: decimetres, hand centred at the origin)
     frame.src = `/viewer/s/${session}/?hideViserLogo&initialCameraPosition=0.6,-0.4,2.6&initialCameraLookAt=0,0,0&initialCameraUp=0,1,0`;
     this.connect();
@@ -117,12 +118,22 @@ MT.Viewer = class {
       for (const m of this.pending.splice(0)) ws.send(m);
       if (this.lastJob) ws.send(JSON.stringify({ type: "job", job: this.lastJob }));
     };
-    ws.onmessage = (ev) => this.onMessage(JSON.parse(ev.data));
-    ws.onclose = () => {
+    ws.onmessage = (ev) => {
+      const m = JSON.parse(ev.data);
+      if (m.type === "error") this.lastError = m.detail;
+      this.onMessage(m);
+    };
+    ws.onclose = (ev) => {
       if (this.closed) return;
       this.retry += 1;
       const wait = Math.min(10, this.retry * 2);
-      MT.show(this.banner, `The connection to the 3D view was lost; reconnecting in ${wait} s… (or reload the page)`);
+      // The server says why before it closes the socket on purpose (1008: the token or the session id,
+      // 1013: too many 3D views); that reason stays in the banner, not replaced by "lost".
+      const said = (ev.code === 1008 || ev.code === 1013) && this.lastError;
+      this.lastError = null;
+      MT.show(this.banner, said
+        ? `3D view: ${said}. Trying again in ${wait} s… (or reload the page)`
+        : `The connection to the 3D view was lost; reconnecting in ${wait} s… (or reload the page)`);
       setTimeout(() => {
         this.reloadFrame();
         this.connect();
