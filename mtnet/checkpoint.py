@@ -74,8 +74,8 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
 
     With ``hand`` given, a checkpoint made for another hand is refused.
     ``map_location``: where the weights are read to (``cpu``, ``cuda`` or
-    ``cuda:N``); CUDA asked for where there is none is a ``ValueError`` saying
-    so, before any file is read.
+    ``cuda:N``), and the model is returned there; CUDA asked for where there
+    is none is a ``ValueError`` saying so, before any file is read.
     """
     from safetensors import SafetensorError, safe_open
 
@@ -127,7 +127,9 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
         raise CheckpointError(f"{weights}: {len(broken)} weight tensor(s) hold NaN or infinite values ({broken[0]}"
                               f"{', ...' if len(broken) > 1 else ''}): the run diverged or the file is damaged; use an earlier checkpoint")
     try:
-        model = MTNet(ckpt_hand, config)
+        # built where the weights were read to: load_state_dict copies into the model's own tensors,
+        # so a model built on the CPU would take CUDA weights back to the CPU
+        model = MTNet(ckpt_hand, config).to(torch.device(map_location))
     except (TypeError, ValueError, IndexError, RuntimeError) as exc:
         raise CheckpointError(f"{run / INFO}: its model settings do not make a model ({type(exc).__name__}: {exc})") from None
     try:
