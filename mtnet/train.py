@@ -361,10 +361,40 @@ class Distributed:
         if world <= 1:
             return cls()
         import torch.distributed as dist
+        import torch.distributed.nn  # noqa: F401  before the group exists: see close
 
         if not dist.is_initialized():
             dist.init_process_group(backend)
         return cls(dist.get_rank(), dist.get_world_size())
+
+    def close(self) -> None:
+        """Destroy the process group once every rank is done with it, and free
+        it here, its gloo worker threads joined, while Python is still whole.
+
+        Why: a gloo worker drops its hold on a finished collective (and so its
+        tensors, which takes the GIL) only after waking the caller. With the
+        group still alive at exit, a worker descheduled at that moment asks
+        for the GIL as the interpreter finalizes; Python ends such a thread
+        with ``pthread_exit``, whose unwinding through the work's destructor
+        is a C++ ``std::terminate`` ("terminate called without an active
+        exception": about one 2-process run in 30 on 2 busy cores).
+        ``destroy_process_group`` only forgets the group; it is freed when the
+        last reference goes: the DDP wrapper's reducer holds one (the caller
+        drops the wrapper; ``gc`` breaks its reference cycles), and
+        ``torch.distributed.nn``, which DDP imports, binds ``group.WORLD`` as
+        a default argument when first imported (so :meth:`from_env` imports it
+        before the group exists: it binds None). The collection runs before the
+        destroy so that the group's last reference is the Python one, whose
+        release lets go of the GIL while the workers are joined."""
+        if self.world <= 1:
+            return
+        import gc
+
+        import torch.distributed as dist
+
+        gc.collect()
+        dist.barrier()
+        dist.destroy_process_group()
 
 
 def training_device(name: str | None = None) -> torch.device:
@@ -671,7 +701,11 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
                 save_training_state(out, model, optimiser, sampler, step + 1, average, ranks=ranks)
     bar.close()
     if dist.world > 1:
-        _check_replicas(model, out, dist)
+        del step_pass  # DDP's reducer holds the process group, which dist.close frees
+        digests = _check_replicas(model, out, dist)
+        dist.close()
+        if len(set(digests)) != 1:
+            raise RuntimeError(f"distributed training ended with different weights on the {dist.world} processes: {digests}")
     if not dist.main:
         return out
     if writer is not None:
@@ -692,9 +726,10 @@ def parameter_digest(model: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
-def _check_replicas(model: MTNet, out: Path, dist: Distributed) -> None:
+def _check_replicas(model: MTNet, out: Path, dist: Distributed) -> list[str]:
     """After a distributed run every rank must hold the same weights; rank 0
-    records the digests in ``replicas.json`` and a mismatch is an error."""
+    records the digests in ``replicas.json``; returns them (on every rank),
+    for the caller to refuse a mismatch once the process group is closed."""
     import torch.distributed as tdist
 
     # DDP broadcasts rank 0's buffers (BatchNorm statistics) before each
@@ -705,10 +740,7 @@ def _check_replicas(model: MTNet, out: Path, dist: Distributed) -> None:
     tdist.all_gather_object(digests, parameter_digest(model))
     if dist.main:
         (out / "replicas.json").write_text(json.dumps({"processes": dist.world, "digests": digests}, indent=1))
-    tdist.barrier()
-    tdist.destroy_process_group()
-    if len(set(digests)) != 1:
-        raise RuntimeError(f"distributed training ended with different weights on the {dist.world} processes: {digests}")
+    return digests
 
 
 VAL_COLUMNS = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1", "t_iou_head", "w_f1_head")

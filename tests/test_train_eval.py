@@ -323,7 +323,12 @@ def predict_video(*a, **k):
     note()
     return real_predict(*a, **k)
 mt.optimiser_step, mp.Predictor.predict_video = step, predict_video
-main(sys.argv[2:])
+try:
+    main(sys.argv[2:])
+finally:  # the native threads left when mtnet train is done, just before Python exits
+    tasks = "/proc/self/task"
+    seen["threads"] = sorted(open(os.path.join(tasks, t, "comm")).read().strip() for t in os.listdir(tasks)) if os.path.isdir(tasks) else None
+    note()
 """
 
 
@@ -335,7 +340,8 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     whole validation) and rank 0 scores them: the figures one process scores
     from the same checkpoint. DDP looks for unused parameters only where there
     are some (else it warns): none in this config, the projection and
-    visual-posterior heads in the unaligned one."""
+    visual-posterior heads in the unaligned one. Each rank frees the process
+    group before Python exits: no gloo worker thread is left running."""
     import csv
     import shutil
 
@@ -372,6 +378,13 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert logged == pytest.approx([(a + b) / 2 for a, b in zip(*ranks)], rel=1e-6)
     ranks = [json.loads((tmp_path / f"rank{r}.json").read_text())["predicted"] for r in (0, 1)]
     assert ranks == [2, 1]  # each val episode predicted once, by one rank
+    # the process group is freed before Python exits, its gloo worker threads joined: one
+    # left running could still be releasing a collective's tensors (which takes the GIL) as
+    # the interpreter finalizes, and Python ends such a thread with a C++ std::terminate
+    # (Distributed.close); threads named where /proc tells them (Linux)
+    for r in (0, 1):
+        threads = json.loads((tmp_path / f"rank{r}.json").read_text())["threads"]
+        assert threads is None or not [t for t in threads if "gloo" in t], f"rank {r} ends with the process group's threads running: {threads}"
     torch.set_num_threads(1)  # as each rank predicted
     alone = evaluate(run, data, split="val", progress=False)
     alone = {**alone, **alone["contact_head"]}
