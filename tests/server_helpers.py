@@ -81,7 +81,10 @@ class Server:
             cmd += ["--token", self.token]
         self.data_dir.parent.mkdir(parents=True, exist_ok=True)
         self._logfh = open(self.log, "ab")  # noqa: SIM115 - open for the life of the process
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._logfh, stderr=subprocess.STDOUT, preexec_fn=self._limits)
+        # preexec_fn only where a limit needs it: it runs Python in the forked child before exec, which can
+        # deadlock there when another thread forks at the same time (two servers started together)
+        limits = self._limits if self.file_size_limit is not None else None
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._logfh, stderr=subprocess.STDOUT, preexec_fn=limits)
         deadline = time.monotonic() + wait  # a start-up limit, not a timed assertion
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:

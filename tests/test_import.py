@@ -596,7 +596,7 @@ def test_leftovers_of_killed_imports_are_removed_by_the_next_import(tmp_path, da
     for d in others:
         d.mkdir()
     out = import_recording(root, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy", hand=tiny)
-    assert out["created"] and out["removed_leftovers"][0] == 1 and out["removed_leftovers"][1] > 0
+    assert out["created"] and out["removed_leftovers"][0] == 1  # the folder; its size is what the kill left in it, maybe nothing
     assert not building[0].exists() and all(d.is_dir() for d in others)
 
 

@@ -249,7 +249,7 @@ def _start_both(a: Server, b: Server, before_b=None) -> dict:
         except RuntimeError:  # it exited
             up[name] = False
 
-    first = threading.Thread(target=start, args=(a, "a"))
+    first = threading.Thread(target=start, args=(a, "a"), daemon=True)  # a start that hangs must not hold pytest at its exit
     first.start()
     if before_b is not None:
         wait_for(before_b, "the first server past its start-up checks", limit=120)
