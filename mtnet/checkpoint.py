@@ -144,15 +144,9 @@ def _check_map_location(where) -> None:
     """Refuse a device the weights cannot be read to, naming it: safetensors
     would fail inside the read (a CPU build of torch has no pinned memory for
     ``cuda``), which the reader reports as a damaged weights file."""
-    try:
-        device = torch.device(where)
-    except (RuntimeError, TypeError):
-        device = None
-    if device is None or device.type not in ("cpu", "cuda"):
-        raise ValueError(f"map_location {where!r}: give cpu, cuda or cuda:N")
-    if device.type == "cuda" and not torch.cuda.is_available():
-        build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, but it finds no GPU"
-        raise ValueError(f"map_location {where!r}: CUDA is not available (torch {torch.__version__} is {build}); load with map_location='cpu'")
+    from mtnet.train import cpu_or_cuda
+
+    cpu_or_cuda(where, f"map_location {where!r}", "cpu, cuda or cuda:N", "load with map_location='cpu'")
 
 
 def checkpoint_identity(path: str | Path, info: dict) -> dict:

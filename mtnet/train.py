@@ -404,15 +404,22 @@ def training_device(name: str | None = None) -> torch.device:
     file is written (torch would fail at the first step, or never say)."""
     if name in (None, "auto"):
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return cpu_or_cuda(name, f"device {name!r}", "cpu, cuda, cuda:N or auto", "train with --device cpu")
+
+
+def cpu_or_cuda(name, what: str, choices: str, remedy: str) -> torch.device:
+    """``name`` as a CPU or CUDA device, or a :class:`ValueError` that begins
+    with ``what`` and names the ``choices`` (anything else), or says CUDA is
+    not available here and what to do instead (``remedy``)."""
     try:
         device = torch.device(name)
     except (RuntimeError, TypeError):
         device = None
     if device is None or device.type not in ("cpu", "cuda"):
-        raise ValueError(f"device {name!r}: give cpu, cuda, cuda:N or auto")
+        raise ValueError(f"{what}: give {choices}")
     if device.type == "cuda" and not torch.cuda.is_available():
         build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}, but it finds no GPU"
-        raise ValueError(f"device {name!r}: CUDA is not available (torch {torch.__version__} is {build}); train with --device cpu")
+        raise ValueError(f"{what}: CUDA is not available (torch {torch.__version__} is {build}); {remedy}")
     return device
 
 
