@@ -122,6 +122,18 @@ def in_use(path: Path) -> bool:
         os.close(fd)  # releases the lock, if this took it
 
 
+def disk_bytes(path: str | Path) -> int:
+    """The bytes ``path`` takes: a file's size, the sum of a folder's files
+    (links not followed), 0 for what is not there (or went while it was read)."""
+    path = Path(path)
+    try:
+        if not path.is_dir() or path.is_symlink():
+            return path.stat().st_size if path.is_file() else 0
+        return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+    except FileNotFoundError:
+        return 0
+
+
 def writable_path(path: str | Path) -> Path:
     """``path``, checked before any work is done for it: not a directory, and
     under no file posing as a directory. Raises ValueError naming it."""

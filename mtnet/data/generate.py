@@ -22,6 +22,7 @@ import numpy as np
 
 from mtnet.data import format as fmt
 from mtnet.hand.description import HandDescription
+from mtnet.io import disk_bytes
 from mtnet.sim.objects import SEEN_OBJECTS, UNSEEN_OBJECTS
 from mtnet.sim.render import MAX_ANTIALIAS  # a constant: importing the module touches no GL
 
@@ -109,7 +110,7 @@ def check_disk_space(root: str | Path, cfg: GenerateConfig, n_taxels: int, free:
     root = Path(root)
     if restart:
         left = cfg
-        freed = sum(_file_bytes(root / d) for d in (fmt.VT_DIR, fmt.HUMAN_DIR, "preview", fmt.MANIFEST, fmt.HAND_FILE))
+        freed = sum(disk_bytes(root / d) for d in (fmt.VT_DIR, fmt.HUMAN_DIR, "preview", fmt.MANIFEST, fmt.HAND_FILE))
     else:
         left = replace(cfg, episodes=_missing(root, fmt.episode_file, cfg.episodes), hand_sequences=_missing(root, fmt.sequence_file, cfg.hand_sequences))
         freed = 0
@@ -133,12 +134,6 @@ def _missing(root: Path, name, n: int) -> int:
     """How many of files ``name(0)`` .. ``name(n - 1)`` are not in ``root``."""
     folder = (root / name(0)).parent
     return sum(not (root / name(i)).is_file() for i in range(n)) if folder.is_dir() else n
-
-
-def _file_bytes(path: Path) -> int:
-    if path.is_file():
-        return path.stat().st_size
-    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink()) if path.is_dir() else 0
 
 
 def _size(n: float) -> str:

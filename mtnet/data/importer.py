@@ -403,7 +403,7 @@ def _remove_leftovers(root: Path) -> tuple[int, int]:
     mid-write left: the dataset's temporary files, and the folders beside it
     that an import creating it was building it in. Never anything being
     written (its writer holds a lock on it). -> (how many, bytes)."""
-    from mtnet.io import in_use
+    from mtnet.io import disk_bytes, in_use
 
     count, size = fmt.remove_leftover_temp_files(root) if (root / fmt.MANIFEST).is_file() else (0, 0)
     building = re.compile(rf"\.{re.escape(root.name)}\.[a-z0-9_]{{8}}{re.escape(IMPORT_TMP)}")  # mkdtemp's name, below
@@ -413,7 +413,7 @@ def _remove_leftovers(root: Path) -> tuple[int, int]:
         beside = []
     for d in beside:
         if building.fullmatch(d.name) and d.is_dir() and not d.is_symlink() and not in_use(d):
-            size += sum(f.stat().st_size for f in d.rglob("*") if f.is_file() and not f.is_symlink())
+            size += disk_bytes(d)
             shutil.rmtree(d, ignore_errors=True)
             count += 1
     return count, size

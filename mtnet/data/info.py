@@ -15,6 +15,7 @@ import numpy as np
 
 from mtnet.data import format as fmt
 from mtnet.data.generate import generator_settings, generator_version
+from mtnet.io import disk_bytes
 
 
 def dataset_info(root: str | Path) -> dict:
@@ -67,7 +68,7 @@ def dataset_info(root: str | Path) -> dict:
         "unfinished_hand_sequences": len(missing_sequences),
         "missing_files": absent,
         # temporary files of writes cut short (a kill -9): readers ignore them; the next generate or import removes them
-        "leftover_temp_files": {"count": len(leftovers), "bytes": int(sum(_size(p) for p in leftovers))},
+        "leftover_temp_files": {"count": len(leftovers), "bytes": sum(disk_bytes(p) for p in leftovers)},
     }
     for split in fmt.SPLITS:
         chosen = [e for e in episodes if e["split"] == split]
@@ -101,13 +102,6 @@ def dataset_info(root: str | Path) -> dict:
             for s in range(hand["sensors"])
         ]
     return info
-
-
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except FileNotFoundError:  # removed since it was listed
-        return 0
 
 
 def _imported(manifest: dict, entry: dict) -> bool:
