@@ -463,23 +463,35 @@ def test_job_video_and_standalone_replay(server, done_job):
 def test_a_job_deleted_while_its_replay_is_made_answers_404_and_leaves_nothing(server, client, tmp_path):
     """Exports run one at a time. A job deleted while its replay waited for its turn (or was being
     recorded) had the replay written into its removed directory, made again for it, and answered."""
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     busy, gone = _run_video(client, tmp_path / "busy.mp4", 150), _run_video(client, tmp_path / "gone.mp4", 20)
+    n_ahead = 24
+    clients = [server.client() for _ in range(n_ahead)]
+    for c in clients:  # connected beforehand: the requests ahead all arrive before the first export ends,
+        assert c.get("/v1/health").status_code == 200  # so each of them records its own (one after the other)
+    start = threading.Barrier(n_ahead)
 
-    def replay(job_id):
-        with server.client() as c:
-            return c.get(f"/v1/jobs/{job_id}/replay.html")
+    def replay(c, job_id):
+        start.wait()
+        return c.get(f"/v1/jobs/{job_id}/replay.html")
 
-    with ThreadPoolExecutor(25) as pool:
-        ahead = [pool.submit(replay, busy) for _ in range(24)]  # 24 exports of 150 frames, one after the other (seconds)
-        time.sleep(0.5)
-        behind = pool.submit(replay, gone)  # waits for its turn
-        time.sleep(0.5)
-        assert client.delete(f"/v1/jobs/{gone}").status_code == 204
-        assert not ahead[-1].done()  # (the others' exports still hold the turn: the deleted one waits, as meant)
-        r = behind.result()
-        assert all(f.result().status_code == 200 for f in ahead)
+    try:
+        with ThreadPoolExecutor(n_ahead + 1) as pool:
+            ahead = [pool.submit(replay, c, busy) for c in clients]  # seconds of exports, one at a time
+            time.sleep(0.5)
+            behind = pool.submit(lambda: client.get(f"/v1/jobs/{gone}/replay.html"))  # waits for its turn
+            time.sleep(0.5)
+            with server.client() as other:
+                assert other.delete(f"/v1/jobs/{gone}").status_code == 204
+            # the test's premise: the deleted job's replay was still waiting (or being recorded)
+            assert not behind.done(), f"the replay was made before the deletion: {behind.result().status_code}"
+            r = behind.result()
+            assert all(f.result().status_code == 200 for f in ahead)
+    finally:
+        for c in clients:
+            c.close()
     assert r.status_code == 404 and "deleted" in r.json()["detail"], r.text
     assert not (server.data_dir / "jobs" / gone).exists()
 
