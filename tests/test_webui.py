@@ -299,7 +299,12 @@ def test_the_server_runs_each_viewers_playback_clock(server, done_job):
         assert sb["frame"] == 15 and sb["playing"] is False  # B's own clock: paused
         a.send(type="pause", t=0.2)
         wait_for(lambda: a.state()["frame"] == 6, "A paused at 0.2 s")
-        time.sleep(0.3)  # the paused frame's own update on its way (viser sends in 1/60 s windows)
+        def quiet(seconds=0.3):  # the paused frame's own update may still be on its way (viser sends in 1/60 s windows)
+            before = a.received
+            time.sleep(seconds)
+            return a.received == before
+
+        wait_for(quiet, "the paused frame's own update has arrived", limit=30)
         updates, received = a.state()["updates"], a.received
         time.sleep(0.5)
         s = a.state()
