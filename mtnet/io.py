@@ -13,6 +13,7 @@ ignore; the writer holds a lock on it while it lives, so that
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -39,12 +40,15 @@ _TEMP_NAME = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}\.tmp")
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
+def atomic_path(path: str | Path, mode: int | None = None, exclusive: bool = False) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it into place.
 
     The file ends with ``mode`` if given (0o600 for a secret), else with the mode
     a plain ``open(path, "w")`` would give it: the old file's, or 0o666 less the
     umask, not the temporary file's private 0o600.
+
+    ``exclusive``: never replace a file, even one made by another process while this
+    one was writing: then FileExistsError, and the other file stays as it was.
     """
     path = writable_path(path)
     try:
@@ -68,7 +72,10 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
                 except FileNotFoundError:
                     mode = 0o666 & ~_UMASK
             os.chmod(tmp_path, mode)
-            os.replace(tmp_path, path)
+            if exclusive:
+                _publish_exclusive(tmp_path, path)
+            else:
+                os.replace(tmp_path, path)
         except OSError as exc:
             if exc.errno is None or exc.filename is not None:
                 raise
@@ -82,6 +89,21 @@ def atomic_path(path: str | Path, mode: int | None = None) -> Iterator[Path]:
                 tmp_path.unlink()
         finally:
             os.close(fd)
+
+
+def _publish_exclusive(tmp: Path, path: Path) -> None:
+    """Give ``tmp``'s file the name ``path`` unless that name exists (FileExistsError): a hard link is
+    atomic and refused where the name exists, which a rename is not. A file system without hard links
+    gets the name claimed by an exclusive create and then replaced, empty for that instant."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK):
+            raise
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        os.replace(tmp, path)
 
 
 def stale_temp_files(directory: str | Path, target: Callable[[str], bool] | None = None) -> list[Path]:

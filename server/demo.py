@@ -17,15 +17,30 @@ def demo_token(data_dir: Path) -> str:
     """The demo's token, made once (``secrets.token_urlsafe``) and kept in DATA/demo-token (mode 0600),
     so that a share link still works after the demo restarts. Delete the file for a new one."""
     path = Path(data_dir) / TOKEN_FILE
-    if path.exists():
-        token = path.read_text().strip()
-        if token:
-            return token
+    kept = _kept_token(path)
+    if kept:
+        return kept
     Path(data_dir).mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(24)
-    with atomic_path(path, mode=0o600) as tmp:  # a secret: its owner alone may read it
-        tmp.write_text(token + "\n")
+    try:
+        # a secret: its owner alone may read it. Exclusive where there was none: two demos started at one
+        # instant must not each print a token of their own while the file keeps only the last one written
+        with atomic_path(path, mode=0o600, exclusive=kept is None) as tmp:
+            tmp.write_text(token + "\n")
+    except FileExistsError:  # the other demo made it first: share its token
+        kept = _kept_token(path)
+        if not kept:
+            raise
+        return kept
     return token
+
+
+def _kept_token(path: Path) -> str | None:
+    """The token in the file; None where there is no file, "" where it is empty."""
+    try:
+        return path.read_text().strip()
+    except FileNotFoundError:
+        return None
 
 
 def _lan_address() -> str | None:

@@ -86,3 +86,28 @@ def test_a_write_that_fails_names_the_file(tmp_path):
     assert info.value.errno == errno.ENOSPC and info.value.filename == str(path)
     assert info.value.strerror == os.strerror(errno.ENOSPC)  # the reason alone, for who must not show the path
     assert not path.exists() and not list(path.parent.iterdir())
+
+
+def test_an_exclusive_write_never_replaces_a_file(tmp_path):
+    """``exclusive``: a name that exists when the file is published (made meanwhile by another
+    process, say) stays as it was; the new one is dropped, and no temporary file is left."""
+    import pytest
+
+    from mtnet.io import atomic_path
+
+    path = tmp_path / "token"
+    with atomic_path(path, mode=0o600, exclusive=True) as tmp:
+        tmp.write_text("first")
+    assert path.read_text() == "first" and path.stat().st_mode & 0o777 == 0o600
+    with pytest.raises(FileExistsError):
+        with atomic_path(path, exclusive=True) as tmp:
+            tmp.write_text("second")
+    with pytest.raises(FileExistsError):
+        with atomic_path(path, exclusive=True) as tmp:
+            path.unlink()
+            path.write_text("made meanwhile")  # by another process while this one wrote
+            tmp.write_text("third")
+    assert path.read_text() == "made meanwhile" and [p.name for p in tmp_path.iterdir()] == ["token"]
+    with atomic_path(path) as tmp:  # not exclusive: replaced, as before
+        tmp.write_text("fourth")
+    assert path.read_text() == "fourth"

@@ -523,6 +523,32 @@ def test_colours_scale_and_flicks(robot_hand):
     assert np.allclose(f, robot_hand.taxel_normal[:1])
 
 
+def _demo_token_at(data_dir, start, out):
+    from server.demo import demo_token
+
+    start.wait()
+    out.put(demo_token(data_dir))
+
+
+def test_demos_started_at_one_instant_share_one_token(tmp_path):
+    """Each demo made a token and wrote it over the other's: a demo printed a link whose token the file
+    (and so the demo after a restart) no longer had. Now the first one written is the one all of them use."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    data_dir = tmp_path / "data"
+    start, out = ctx.Barrier(6), ctx.Queue()
+    procs = [ctx.Process(target=_demo_token_at, args=(data_dir, start, out)) for _ in range(6)]
+    for p in procs:
+        p.start()
+    tokens = [out.get(timeout=120) for _ in procs]  # the old code: 6 tokens of 6
+    for p in procs:
+        p.join(60)
+    assert len(set(tokens)) == 1, tokens
+    assert (data_dir / "demo-token").read_text().strip() == tokens[0]
+    assert [p.name for p in data_dir.iterdir()] == ["demo-token"]  # no temporary file left
+
+
 def test_demo_token_is_kept_and_urls_carry_it(tmp_path):
     from server.demo import demo_token, demo_urls
 
