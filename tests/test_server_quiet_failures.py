@@ -76,3 +76,35 @@ def test_a_stopping_server_ends_an_open_progress_stream_quietly():
     assert sent[-1] == {"type": "http.response.body", "body": b"", "more_body": False}  # the response is complete
     # a request whose answer has not begun is still cancelled as it was (nothing to complete)
     assert asyncio.run(run(not_started_app)) == "cancelled"
+
+
+def test_a_stop_waits_its_time_for_all_the_workers_together(tmp_path):
+    """Workers busy in steps that outlast the stop: it waited its timeout for each of them in turn
+    (four workers, four times as long), past a container's 10 s before its kill."""
+    import threading
+    import time
+
+    queue = SQLiteJobQueue(tmp_path / "jobs.sqlite3")
+    release, busy = threading.Event(), threading.Semaphore(0)
+
+    def long_step(job, pool):
+        busy.release()
+        release.wait(60)  # a step that does not call pool.check()
+        return {}
+
+    pool = WorkerPool(queue, {"slow": long_step}, workers=4)
+    jobs = [queue.submit("slow", {}) for _ in range(4)]
+    pool.start()
+    try:
+        for _ in jobs:
+            assert busy.acquire(timeout=60)
+        began = time.monotonic()
+        pool.stop(timeout=1.0)
+        waited = time.monotonic() - began
+        assert waited < 3.0, waited  # 4.0 s when each worker was waited for in turn
+        assert [queue.get(j.id).state for j in jobs] == ["queued"] * 4  # given back at once
+    finally:
+        release.set()
+        for t in pool._threads:
+            t.join(60)
+        queue.close()

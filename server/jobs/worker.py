@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 import traceback
 from collections.abc import Callable
 
@@ -61,8 +62,9 @@ class WorkerPool:
             self._given_back.update(held)
         for job_id in held:  # queued again now: a stop that outlasts the join below is still a stop
             self._record(self.queue.requeue, job_id, STOPPED)
+        deadline = time.monotonic() + timeout  # for all the workers together, not each in turn
         for t in self._threads:
-            t.join(timeout)
+            t.join(max(0.0, deadline - time.monotonic()))
 
     def check(self) -> None:
         """Handlers call this between steps."""
