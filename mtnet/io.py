@@ -127,6 +127,20 @@ def stale_temp_files(directory: str | Path, target: Callable[[str], bool] | None
     return found
 
 
+def remove_files(paths) -> tuple[int, int]:
+    """Delete the files ``paths`` (leftovers, say); return how many and their bytes.
+    One already gone (another clean-up was first) is not counted."""
+    count = size = 0
+    for p in paths:
+        try:
+            n = p.stat().st_size
+            p.unlink()
+        except FileNotFoundError:
+            continue
+        count, size = count + 1, size + n
+    return count, size
+
+
 def in_use(path: Path) -> bool:
     """Whether a live process holds a lock on ``path`` (a file or a directory),
     as :func:`atomic_path` on its temporary file; when it cannot be told (it

@@ -375,3 +375,33 @@ def test_preview_reports_unreadable_episodes_and_shows_the_others(tmp_path, robo
     with pytest.raises(PreviewIncomplete, match="no preview was made"):
         write_preview(root, out_dir=tmp_path / "none", episodes=[2, 4], sequences=[], video_episode=2)
     assert not (tmp_path / "none").exists()
+
+
+def test_preview_removes_what_a_killed_preview_left_half_written(tmp_path, robot_hand):
+    """A preview killed while it encoded its video left the temporary file (as large as the video)
+    beside the others; the next preview removes it, and nothing else that is not its own."""
+    import signal
+
+    from helpers import start_writer
+
+    from mtnet.data.preview import write_preview
+
+    root = build_dataset(tmp_path / "ds", robot_hand, n_episodes=2, human=False, touch=False)
+    out = tmp_path / "preview"
+    out.mkdir()
+    for name in ("episode_00001.mp4", "contact_sheet.png"):
+        proc = start_writer(out / name)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    left = sorted(p.name for p in out.iterdir())
+    assert len(left) == 2 and all(n.endswith(".tmp") for n in left)
+    mine = out / ".notes.txt.abcdefgh.tmp"  # not a preview file's: kept
+    mine.write_text("the user's own")
+    alive = start_writer(out / "episode_00000.mp4")  # a preview being written meanwhile: kept
+    try:
+        writing = {p.name for p in out.iterdir()} - set(left) - {mine.name}
+        write_preview(root, out_dir=out, video_episode=1)
+        assert {p.name for p in out.iterdir()} == {"contact_sheet.png", "episode_00001.mp4", mine.name, *writing}
+    finally:
+        alive.kill()
+        alive.wait(30)

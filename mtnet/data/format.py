@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtnet.io import atomic_savez, atomic_write_text, read_json, stale_temp_files
+from mtnet.io import atomic_savez, atomic_write_text, read_json, remove_files, stale_temp_files
 
 FORMAT_NAME = "mtnet-dataset"
 FORMAT_VERSION = 1
@@ -356,15 +356,7 @@ def leftover_temp_files(root: str | Path) -> list[Path]:
 
 def remove_leftover_temp_files(root: str | Path) -> tuple[int, int]:
     """Delete :func:`leftover_temp_files`; return how many and their bytes."""
-    count = size = 0
-    for p in leftover_temp_files(root):
-        try:
-            n = p.stat().st_size
-            p.unlink()
-        except FileNotFoundError:  # another clean-up was first
-            continue
-        count, size = count + 1, size + n
-    return count, size
+    return remove_files(leftover_temp_files(root))
 
 
 def write_pairs(root: str | Path, rows: np.ndarray) -> None:

@@ -20,6 +20,7 @@ browsers play them. The tactile maps come from :mod:`mtnet.viz`.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ import numpy as np
 
 from mtnet.data import format as fmt
 from mtnet.hand.description import HandDescription
-from mtnet.io import atomic_path
+from mtnet.io import atomic_path, remove_files, stale_temp_files
 from mtnet.viz.tactile_map import (
     BACKGROUND,
     DEFAULT_MAX_FORCE,
@@ -55,6 +56,8 @@ FRAMES_PER_ROW = 6
 VIDEO_UPSCALE = 3
 SHEET_FRAME_HEIGHT = 240  # camera frames on the contact sheet, pixels (2x the default 120)
 CONTACT_SHEET = "contact_sheet.png"
+# the preview's own files, whose atomic writes a killed preview may leave half-written beside them
+_PREVIEW_FILES = re.compile(rf"{re.escape(CONTACT_SHEET)}|(episode|sequence)_\d+\.mp4")
 NICE_FORCES = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0, 100.0)
 
 
@@ -684,6 +687,7 @@ def write_preview(
         max_force = nice_max_force(robust_peak([r.robot for r in rows]))
 
     out.mkdir(parents=True, exist_ok=True)
+    remove_files(stale_temp_files(out, _PREVIEW_FILES.fullmatch))  # a killed preview's half-written video
     written: dict[str, Path] = {}
     sheet = out / CONTACT_SHEET
     _write_contact_sheet(sheet, rows, hand, manifest, max_force)
