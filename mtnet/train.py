@@ -267,6 +267,14 @@ class RunSampler:
             runs.append(augment_run(run, self.rng, self.augment, cell=getattr(self.ds, "touch_cell", 8)) if self.augment else run)
         return {k: torch.stack([r[k] for r in runs]) for k in runs[0]}
 
+    def peek(self, n_runs: int) -> dict[str, torch.Tensor]:
+        """The batch the next :meth:`draw` will give, without moving the sampler on."""
+        state = self.rng.bit_generator.state
+        try:
+            return self.draw(n_runs)
+        finally:
+            self.rng.bit_generator.state = state
+
 
 def run_windows(model: MTNet, frames: torch.Tensor, touch: bool = False):
     """(R, L + K - 1, 3, H, W) runs -> Z_v of every window (R * L, D), each
@@ -327,20 +335,33 @@ class LossPass(torch.nn.Module):
         output, forces, contact = forward_runs(self.model, batch, self.loss.ablate == "unaligned")
         return mtnet_losses(output, forces, contact, self.model.taxel_sensor, self.loss)
 
-    def unused_parameters(self) -> list[str]:
+    def unused_parameters(self, batch: dict | None = None) -> list[str]:
         """The model's parameters no pass of this loss configuration gives a
         gradient (the config decides it, not the batch): DDP must be told there
         are some (``find_unused_parameters``), or it fails at the second step,
         and only then, or it warns and walks the autograd graph every step.
         The projections feed the InfoNCE alone; the unaligned variant decodes
         the visual path from the prior, never from the visual posterior.
-        tests/test_train_eval.py checks this against a real pass per ablation."""
+        tests/test_train_eval.py checks this against a real pass per ablation.
+
+        With ``batch``, also those that a real pass over it leaves without a
+        gradient: weights the rule above does not know of (a contact BCE of
+        weight 0 leaves the contact head unused) are found too. The pass leaves
+        the run as it was: torch's random state is put back, the gradients dropped."""
         heads = set()
         if "infonce" not in self.loss.active():
             heads |= {"proj_visual", "proj_tactile"}
         if self.loss.ablate == "unaligned":
             heads.add("visual_posterior_head")
-        return [n for n, p in self.model.named_parameters() if p.requires_grad and n.split(".")[0] in heads]
+        trained = [(n, p) for n, p in self.model.named_parameters() if p.requires_grad]
+        unused = {n for n, _ in trained if n.split(".")[0] in heads}
+        if batch is not None:
+            with torch.random.fork_rng(devices=sorted({p.device.index for _, p in trained if p.is_cuda})):
+                self.model.zero_grad(set_to_none=True)
+                self(batch)["total"].backward()
+                unused |= {n for n, p in trained if p.grad is None}
+                self.model.zero_grad(set_to_none=True)
+        return [n for n, _ in trained if n in unused]
 
 
 @dataclass
@@ -438,6 +459,15 @@ def logged_terms(terms: dict[str, torch.Tensor], world: int = 1) -> dict[str, fl
         tdist.all_reduce(stacked)
         stacked = stacked / world
     return dict(zip(names, stacked.tolist()))
+
+
+def _any_rank(flag: bool, device: torch.device) -> bool:
+    """Whether ``flag`` holds on any rank: DDP's settings must be the same on all of them."""
+    import torch.distributed as tdist
+
+    t = torch.tensor([float(flag)], device=device)
+    tdist.all_reduce(t, op=tdist.ReduceOp.MAX)
+    return bool(t.item())
 
 
 def optimiser_step(step_pass, model: MTNet, optimiser, batch: dict, grad_clip: float, average: WeightAverage | None = None) -> dict[str, torch.Tensor]:
@@ -631,9 +661,12 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     if dist.world > 1:
         from torch.nn.parallel import DistributedDataParallel
 
-        # unaligned and no_representational leave some heads unused; the default and the others none
-        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=bool(loss_pass.unused_parameters()),
+        # unaligned and no_representational leave some heads unused, and so may loss weights of 0
+        # (a real pass over the first batch tells); the default and the other ablations none
+        first = {k: v.to(device) for k, v in sampler.peek(cfg.runs_per_batch).items()}
+        step_pass = DistributedDataParallel(loss_pass, find_unused_parameters=_any_rank(bool(loss_pass.unused_parameters(first)), device),
                                             device_ids=[device.index] if device.type == "cuda" else None)
+        del first
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
     log_path = out / "losses.csv"
     writer = None

@@ -339,8 +339,8 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     predict a share of the val episodes (neither waits at a collective for a
     whole validation) and rank 0 scores them: the figures one process scores
     from the same checkpoint. DDP looks for unused parameters only where there
-    are some (else it warns): none in this config, the projection and
-    visual-posterior heads in the unaligned one. Each rank frees the process
+    are some (else it warns): none in this config, the contact head in one
+    whose contact BCE has weight 0. Each rank frees the process
     group before Python exits: no gloo worker thread is left running."""
     import csv
     import shutil
@@ -393,15 +393,18 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     assert validated == [{"step": "3", **{k: "" if alone[k] is None else f"{alone[k]:.5f}" for k in ("nrmse", "s_cossim", "s_ccc",
                                                                                                      "t_iou", "w_f1", "t_iou_head", "w_f1_head")}}]
     assert validated[0]["nrmse"] and validated[0]["s_ccc"]  # scored: the touched episodes are in
-    # the variant that leaves the most parameters unused trains too (DDP told of them)
-    unaligned = tmp_path / "ddp_unaligned"
+    # a config that leaves parameters unused trains too (DDP told of them): a loss weight of 0, which only
+    # the pass over the first batch finds (the unaligned variant's, the rule knows: the test above)
+    no_bce = tmp_path / "no_bce.json"
+    no_bce.write_text(json.dumps({**TINY, "steps": 2, "checkpoint_every": 2, "val_every": 0, "loss": {"weights": {"bce_contact": 0.0}}}))
+    unused = tmp_path / "ddp_unused"
     res = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtnet", "train", "--data",
-         str(data), "--out", str(unaligned), "--config", str(config), "--ablate", "unaligned", "--steps", "2", "--quiet"],
+         str(data), "--out", str(unused), "--config", str(no_bce), "--quiet"],
         capture_output=True, text=True, env=env, timeout=300,
     )
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert len(set(json.loads((unaligned / "replicas.json").read_text())["digests"])) == 1
+    assert res.returncode == 0, res.stderr[-3000:]  # "Expected to have finished reduction in the prior iteration" at step 2
+    assert len(set(json.loads((unused / "replicas.json").read_text())["digests"])) == 1
 
 
 @pytest.mark.parametrize("ablate", ["none", "unaligned", "no_distribution", "no_representational", "no_relational"])
@@ -418,10 +421,37 @@ def test_the_parameters_a_loss_pass_leaves_unused_are_known(small_dataset, ablat
     torch.manual_seed(0)
     model = mt.MTNet(ds.hand, cfg.model)
     loss_pass = mt.LossPass(model, cfg.loss)
-    loss_pass(mt.RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, 0).draw(2))["total"].backward()
+    batch = mt.RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, 0).draw(2)
+    loss_pass(batch)["total"].backward()
     unused = {n for n, p in model.named_parameters() if p.requires_grad and p.grad is None}
     assert set(loss_pass.unused_parameters()) == unused
     assert bool(unused) == (ablate in ("unaligned", "no_representational"))
+    assert set(loss_pass.unused_parameters(batch)) == unused  # a real pass finds no more
+
+
+def test_a_real_pass_finds_what_a_loss_weight_of_0_leaves_unused_and_changes_nothing(small_dataset):
+    """A contact BCE of weight 0 leaves the contact head without a gradient, which the rule does not
+    know of: DDP, told of none, failed at the second step. A pass over the first batch finds it; the
+    pass leaves torch's random state, the gradients and the sampler as they were."""
+    import mtnet.train as mt
+    from mtnet.data.windows import WindowDataset
+
+    cfg = tiny_config()
+    cfg.loss.weights["bce_contact"] = 0.0
+    ds = WindowDataset(small_dataset, split="train", k=cfg.model.k, touch_maps=True, touch_cell=cfg.model.touch_map_stride)
+    torch.manual_seed(0)
+    model = mt.MTNet(ds.hand, cfg.model)
+    loss_pass = mt.LossPass(model, cfg.loss)
+    sampler = mt.RunSampler(ds, cfg.run_length, cfg.contact_run_fraction, 0)
+    assert loss_pass.unused_parameters() == []
+    rng, drawn = torch.get_rng_state(), sampler.rng.bit_generator.state
+    first = sampler.peek(2)
+    unused = loss_pass.unused_parameters(first)
+    assert unused and {n.split(".")[0] for n in unused} == {"contact_head"}
+    assert torch.equal(torch.get_rng_state(), rng) and sampler.rng.bit_generator.state == drawn
+    assert all(p.grad is None for p in model.parameters())
+    batch = sampler.draw(2)  # the peeked batch is the first one drawn
+    assert set(batch) == set(first) and all(torch.equal(batch[k], first[k]) for k in batch)
 
 
 def test_a_run_with_the_proximity_head_trains_and_diagnoses(small_dataset, tmp_path):
