@@ -95,6 +95,10 @@ class TrainConfig:
         unknown = set(self.loss.weights) - set(LOSS_NAMES) - set(AUX_LOSSES)
         if unknown:
             raise ConfigError(f"unknown loss weights: {', '.join(sorted(unknown))}")
+        if not self.loss.active():  # else the first step's backward fails on a loss of plain 0
+            off = f" or switched off by --ablate {self.loss.ablate}" if self.loss.ablate != "none" else ""
+            raise ConfigError(f"every loss has weight 0{off}: nothing to train; give at least one of loss.weights "
+                              f"({', '.join(LOSS_NAMES)}) a weight above 0")
         return self
 
 

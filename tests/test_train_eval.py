@@ -661,6 +661,8 @@ def test_resume_before_the_first_checkpoint_purges_tensorboard_from_step_1(small
     ({"seed": "abc"}, "seed must be an integer >= 0, not 'abc'"),
     ({"threads": -1}, "threads must be null or an integer >= 1, not -1"),
     ({"loss": {"hard_negative_weight": "x"}}, "loss.hard_negative_weight must be a number >= 0, not 'x'"),
+    ({"loss": {"weights": {"touch_map": 0.0}}}, "every loss has weight 0: nothing to train"),  # else a traceback at step 1
+    ({"loss": {"ablate": "unaligned", "weights": {"kl_visual": 1.0, "infonce": 1.0}}}, "every loss has weight 0 or switched off by --ablate unaligned"),
     ({"stepz": 10}, "unknown training setting 'stepz'"),
     ({"model": {"chanels": [4, 8]}}, "unknown training setting 'model.chanels'"),
 ])
