@@ -97,9 +97,7 @@ def _publish_exclusive(tmp: Path, path: Path) -> None:
     gets the name claimed by an exclusive create and then replaced, empty for that instant."""
     try:
         os.link(tmp, path)
-    except FileExistsError:
-        raise
-    except OSError as exc:
+    except OSError as exc:  # FileExistsError (EEXIST) among them: raised as it is
         if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK):
             raise
         os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))

@@ -3,6 +3,8 @@
 import os
 import stat
 
+import pytest
+
 from mtnet.io import _UMASK, atomic_write_text
 
 
@@ -88,13 +90,21 @@ def test_a_write_that_fails_names_the_file(tmp_path):
     assert not path.exists() and not list(path.parent.iterdir())
 
 
-def test_an_exclusive_write_never_replaces_a_file(tmp_path):
+@pytest.mark.parametrize("hard_links", [True, False])
+def test_an_exclusive_write_never_replaces_a_file(tmp_path, monkeypatch, hard_links):
     """``exclusive``: a name that exists when the file is published (made meanwhile by another
-    process, say) stays as it was; the new one is dropped, and no temporary file is left."""
-    import pytest
+    process, say) stays as it was; the new one is dropped, and no temporary file is left. Where a
+    hard link is refused (EPERM, as on some FUSE and FAT mounts), the name is claimed by an
+    exclusive create and the file renamed over it: still written once, still never over another."""
+    import errno
 
     from mtnet.io import atomic_path
 
+    def no_links(src, dst, **kw):
+        raise PermissionError(errno.EPERM, os.strerror(errno.EPERM), str(src))
+
+    if not hard_links:
+        monkeypatch.setattr(os, "link", no_links)
     path = tmp_path / "token"
     with atomic_path(path, mode=0o600, exclusive=True) as tmp:
         tmp.write_text("first")
@@ -102,6 +112,7 @@ def test_an_exclusive_write_never_replaces_a_file(tmp_path):
     with pytest.raises(FileExistsError):
         with atomic_path(path, exclusive=True) as tmp:
             tmp.write_text("second")
+    assert path.read_text() == "first" and [p.name for p in tmp_path.iterdir()] == ["token"]
     with pytest.raises(FileExistsError):
         with atomic_path(path, exclusive=True) as tmp:
             path.unlink()
@@ -111,26 +122,3 @@ def test_an_exclusive_write_never_replaces_a_file(tmp_path):
     with atomic_path(path) as tmp:  # not exclusive: replaced, as before
         tmp.write_text("fourth")
     assert path.read_text() == "fourth"
-
-
-def test_an_exclusive_write_on_a_file_system_without_hard_links(tmp_path, monkeypatch):
-    """Where a hard link is refused (EPERM, as on some FUSE and FAT mounts), the name is claimed by an
-    exclusive create and the file renamed over it: still written once, still never over another."""
-    import errno
-
-    import pytest
-
-    from mtnet.io import atomic_path
-
-    def no_links(src, dst, **kw):
-        raise PermissionError(errno.EPERM, os.strerror(errno.EPERM), str(src))
-
-    monkeypatch.setattr(os, "link", no_links)
-    path = tmp_path / "token"
-    with atomic_path(path, mode=0o600, exclusive=True) as tmp:
-        tmp.write_text("first")
-    assert path.read_text() == "first" and path.stat().st_mode & 0o777 == 0o600
-    with pytest.raises(FileExistsError):
-        with atomic_path(path, exclusive=True) as tmp:
-            tmp.write_text("second")
-    assert path.read_text() == "first" and [p.name for p in tmp_path.iterdir()] == ["token"]
