@@ -157,32 +157,42 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
     return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path), "warnings": warnings}
 
 
-def resample_indices(times, target_fps: float = 30.0, tolerance: float = 0.01) -> np.ndarray | None:
+END_SLACK = 0.25  # of a frame at the target rate: see frames_at_rate
+
+
+def frames_at_rate(last_time: float, fps: float = 30.0) -> int:
+    """How many frames at ``fps`` (at 0, 1/fps, ...) a video whose last frame starts at
+    ``last_time`` s (from its first) is resampled to: those up to its last time stamp, and
+    a quarter of a frame past it, since a container stores its time stamps rounded to its
+    time base (Matroska's is 1 ms: the 20th frame of a 30 Hz clip is stored at 0.633 s,
+    short of 19/30 s, and would otherwise be lost)."""
+    return int(math.floor(last_time * fps + END_SLACK)) + 1
+
+
+def resample_indices(times, target_fps: float = 30.0) -> np.ndarray | None:
     """Source frame for each frame of a ``target_fps`` sequence (nearest in time), or
-    None when the frames already are at that rate (within ``tolerance`` Hz, evenly spaced).
+    None when that would take every frame once, in order: each frame is already the
+    nearest to its place at that rate (a 29.97 Hz video for its first ~500 frames).
 
     ``times`` are the source frames' time stamps (s, increasing). The
-    resampled sequence covers the same duration: frames at 0, 1/fps, ... up to
-    the last source time stamp (a slower video repeats frames, a faster one
-    drops them).
+    resampled sequence covers the same duration: :func:`frames_at_rate` frames
+    (a slower video repeats frames, a faster one drops them).
     """
     t = np.asarray(times, dtype=np.float64).reshape(-1)
     if t.size == 0:
         raise VideoError("no frames to resample")
     t = t - t[0]
-    if t.size > 1:
-        step = np.diff(t)
-        if (step <= 0).any():
-            raise VideoError("frame time stamps must increase to resample the video")
-        mean_rate = (t.size - 1) / t[-1]
-        if abs(mean_rate - target_fps) <= tolerance and np.abs(step - 1.0 / target_fps).max() < 0.25 / target_fps:
-            return None
-    target = np.arange(int(np.floor(t[-1] * target_fps + 1e-6)) + 1) / target_fps
-    right = np.clip(np.searchsorted(t, target), 1, max(t.size - 1, 1)) if t.size > 1 else np.zeros(target.size, np.int64)
+    if t.size > 1 and (np.diff(t) <= 0).any():
+        raise VideoError("frame time stamps must increase to resample the video")
+    target = np.arange(frames_at_rate(t[-1], target_fps)) / target_fps
     if t.size == 1:
-        return right
+        return np.zeros(target.size, np.int64)
+    right = np.clip(np.searchsorted(t, target), 1, t.size - 1)
     left = right - 1
-    return np.where(np.abs(t[left] - target) <= np.abs(t[right] - target), left, right).astype(np.int64)
+    idx = np.where(np.abs(t[left] - target) <= np.abs(t[right] - target), left, right).astype(np.int64)
+    if idx.size == t.size and (idx == np.arange(t.size)).all():
+        return None
+    return idx
 
 
 def _av_reason(exc: Exception) -> str:

@@ -10,11 +10,14 @@ from urllib.parse import quote
 
 import torch
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import HTMLResponse, JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
+from starlette.routing import Match
 
 from mtnet import __version__
 from server.batching import Batcher
@@ -23,6 +26,7 @@ from server.jobs.cleanup import sweep
 from server.jobs.sqlite import SQLiteJobQueue
 from server.jobs.video import load_result, run_video_job
 from server.jobs.worker import WorkerPool
+from server.media import json_error
 from server.memory import limit_arenas
 from server.routes import health, jobs, models, pages, predict, reflex, stream, videos
 from server.security import RedactTokenFilter, TokenMiddleware
@@ -119,6 +123,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             loc = ".".join(str(x) for x in e.get("loc", ()))
             parts.append(f"{loc}: {e.get('msg')}")
         return JSONResponse({"detail": "invalid request: " + "; ".join(parts), "errors": _jsonable(exc.errors()[:8])}, status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 400 and exc.detail == FASTAPI_BODY_ERROR and exc.__cause__ is not None:
+            # FastAPI's answer to a JSON body that fails to parse other than by a syntax error (nested
+            # past the recursion limit, bytes that are not UTF-8): vague, and not the routes' 422
+            return JSONResponse({"detail": f"malformed JSON: {json_error(exc.__cause__)}"}, status_code=422)
+        if exc.status_code == 405:  # Starlette names the methods of the first route of the path alone
+            exc.headers = {**(exc.headers or {}), "Allow": ", ".join(allowed_methods(request.app, request.scope))}
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(ClientDisconnect)
     async def _client_gone(request: Request, exc: ClientDisconnect):
@@ -249,6 +263,18 @@ def _unlock_data_dir(data) -> None:
 def _video_handler(job, pool, predictor, queue, settings):
     return run_video_job(job, pool, predictor, queue, settings.data_dir, settings.job_chunk_frames, settings.job_throttle_s,
                          settings.job_threads)
+
+
+FASTAPI_BODY_ERROR = "There was an error parsing the body"  # fastapi.routing's detail for a body that failed to parse
+
+
+HTTP_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
+
+
+def allowed_methods(app, scope) -> list[str]:
+    """Every method some route answers at ``scope``'s path, for a 405's Allow header: each asked
+    of the routes in turn (FastAPI nests an included router's routes in one route of its own)."""
+    return [m for m in HTTP_METHODS if any(r.matches({**scope, "method": m})[0] == Match.FULL for r in app.router.routes)]
 
 
 def _jsonable(errors):

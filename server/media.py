@@ -5,12 +5,15 @@ from __future__ import annotations
 import base64
 import binascii
 import io
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from mtnet.video import frames_at_rate
 
 
 class MediaError(ValueError):
@@ -117,6 +120,9 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
                         raise MediaError(f"frame {n} is {frame.width}x{frame.height}, but the video started at {w}x{h}")
                 t = frame.time
                 if t is not None:
+                    if last_t is not None and t <= last_t:  # the job's 30 Hz resampling needs them in order
+                        raise MediaError(f"frame time stamps must increase (frame {n} at {t - first_t:.4f} s after "
+                                         f"{last_t - first_t:.4f} s); re-encode the video at a constant frame rate")
                     first_t = t if first_t is None else first_t
                     last_t = t
                     if last_t - first_t > limits.max_duration_s + 1e-6:
@@ -138,10 +144,11 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     short = truncation(n, declared, last_t - first_t if first_t is not None else None, fps, declared_duration_s)
     if short:
         raise MediaError(f"{short}; the video is truncated")
-    at_30 = math.floor((n - 1) / fps * 30 + 1e-6) + 1  # frames after resampling to 30 Hz
+    span = last_t - first_t if first_t is not None else (n - 1) / fps  # from the first frame's start to the last's
+    at_30 = frames_at_rate(span)  # frames after resampling to 30 Hz, as the job will count them
     if at_30 < min_frames:
         raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")
-    info = {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": n / fps}
+    info = {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": span + 1 / fps}
     if cut:  # accepted, as the frames up to the cut are whole: the job says what was lost
         info["warnings"] = [f"the upload: {cut}"]
     return info
@@ -202,7 +209,7 @@ class Resampler:
             return []
         pi, pt, pf = self.prev
         out = []
-        while self.j <= math.floor(pt * self.fps + 1e-6):
+        while self.j < frames_at_rate(pt, self.fps):
             out.append((pi, pf))
             self.j += 1
         return out
@@ -227,14 +234,34 @@ def image_size(data: bytes) -> tuple[int, int] | None:
         return None
 
 
-def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
+def json_error(exc: Exception) -> str:
+    """What is wrong with a JSON document that ``json.loads`` refused with ``exc``."""
+    if isinstance(exc, RecursionError):  # not a ValueError: arrays or objects nested past Python's recursion limit
+        return "nested too deeply (arrays or objects inside each other, past Python's recursion limit)"
+    return str(exc)
+
+
+def loads_json(data: str | bytes, what: str = "JSON") -> object:
+    """``json.loads``, with each way it fails (a syntax error, bytes that are not
+    UTF-8, nesting too deep) a :class:`MediaError` (422) that says what is wrong."""
+    try:
+        return json.loads(data)
+    except (ValueError, RecursionError) as exc:
+        raise MediaError(f"malformed {what}: {json_error(exc)}") from None
+
+
+def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None, max_bytes: int | None = None) -> np.ndarray:
     """PNG/JPEG/... bytes -> (H, W, 3) RGB uint8 (validated by decoding). With
     ``max_pixels``, the header's size is checked first (413 over it), so a small
-    file that expands into a huge image is refused before its pixels take memory."""
+    file that expands into a huge image is refused before its pixels take memory;
+    with ``max_bytes``, a file larger than that is refused (413) before it is read."""
     import cv2
 
     if not data:
         raise MediaError(f"{what} is empty")
+    if max_bytes is not None and len(data) > max_bytes:
+        raise MediaError(f"{what} is {len(data)} bytes; an image is at most {max_bytes} bytes "
+                         "(setting max_image_bytes, MTNET_MAX_IMAGE_BYTES)", 413)
     if max_pixels is not None:
         size = image_size(data)
         if size is None:
@@ -250,7 +277,8 @@ def decode_image(data: bytes, what: str = "image", max_pixels: int | None = None
     return np.ascontiguousarray(img[..., ::-1])
 
 
-def decode_base64_image(text: str, what: str = "image", max_pixels: int | None = None) -> np.ndarray:
+def decode_base64_image(text: str, what: str = "image", max_pixels: int | None = None, max_bytes: int | None = None) -> np.ndarray:
+    """A base64 string (or a ``data:`` URL) of an image's bytes -> as :func:`decode_image`."""
     if not isinstance(text, str):
         raise MediaError(f"{what} must be a base64 string")
     if text.startswith("data:"):
@@ -259,4 +287,4 @@ def decode_base64_image(text: str, what: str = "image", max_pixels: int | None =
         data = base64.b64decode(text, validate=True)
     except (binascii.Error, ValueError):
         raise MediaError(f"{what} is not valid base64") from None
-    return decode_image(data, what, max_pixels)
+    return decode_image(data, what, max_pixels, max_bytes)

@@ -45,7 +45,7 @@ class Settings(BaseSettings):
                                "with the cache each is encoded once. About 1.3 KB a frame for the demo model.")
     predict_queue: int = Field(64, ge=1, description="Predict requests waiting at most; more answer 429.")
     predict_throttle_s: float = Field(0.0, ge=0, description="Pause after each predict batch (tests and demos only).")
-    max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request.")
+    max_image_bytes: int = Field(8 * 1024 * 1024, ge=1, description="Largest body of a /v1/predict request, and largest frame of the live stream (binary or base64).")
     max_image_pixels: int = Field(4096 * 3072, ge=1, description="Most pixels of one frame sent to /v1/predict or the live stream "
                                   "(width x height, read from the image's header before it is decoded): a small file can "
                                   "hold a huge image. The default takes a 12-megapixel photo; the model sees 160 x 120.")

@@ -81,6 +81,25 @@ def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = F
     return Path(path)
 
 
+def write_mkv(path: Path, frames: np.ndarray, pts_ms=None) -> Path:
+    """(T, H, W, 3) uint8 RGB frames as MJPEG in Matroska, whose time base is 1 ms:
+    frame i at ``pts_ms[i]`` ms (by default i / 30 s rounded to the millisecond, as
+    a muxer stores a 30 Hz video)."""
+    from fractions import Fraction
+
+    import av
+
+    pts_ms = [round(i * 1000 / 30) for i in range(len(frames))] if pts_ms is None else pts_ms
+    with av.open(str(path), "w", format="matroska") as c:
+        s = c.add_stream("mjpeg", rate=30)
+        s.width, s.height, s.pix_fmt, s.time_base = frames.shape[2], frames.shape[1], "yuvj420p", Fraction(1, 1000)
+        for img, pts in zip(frames, pts_ms):
+            for pkt in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                pkt.pts, pkt.dts, pkt.time_base = pts, pts, s.time_base
+                c.mux(pkt)
+    return Path(path)
+
+
 # A writer of the project's own, to be killed mid-write: atomic_path's temporary file
 # is then left behind (readers ignore it). It waits on stdin until it is killed.
 WRITER = """

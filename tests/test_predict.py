@@ -487,6 +487,20 @@ def test_predict_video_file_resamples_to_30_hz(predictor, tmp_path, fps):
     assert np.allclose(forces[K - 1 :], predictor.predict_video(decoded[got]).forces, atol=1e-5)
 
 
+def test_predict_video_file_keeps_every_frame_of_a_30_hz_matroska_clip(predictor, tmp_path):
+    """Matroska's millisecond time stamps put a short 30 Hz clip's rate off 30 Hz by more
+    than 0.01 Hz, and the last frame short of its place: it was resampled "from 30 to 30
+    Hz", 20 frames to 19."""
+    from helpers import write_mkv
+
+    video = write_mkv(tmp_path / "clip.mkv", _video_frames(20, h=48, w=64))
+    summary = predict_video_file(predictor, video, tmp_path / "pred.npz")
+    with np.load(tmp_path / "pred.npz", allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"]))
+        assert z["source_frame"].tolist() == list(range(20)) and meta["resampled"] is None
+    assert summary["frames"] == 20
+
+
 def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
     from mtnet.video import VideoError
 

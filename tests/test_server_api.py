@@ -129,6 +129,7 @@ def test_predict_resizes_frames_of_another_size_and_takes_jpeg(client):
         ("json", {"frames": ["%%%"] * K5}, 422, "not valid base64"),
         ("json", {"frames": ["aGVsbG8="] * K5, "colour": 1}, 422, "colour"),
         ("raw", b'{"frames": [', 422, "malformed JSON"),
+        ("raw", b"[" * 5000 + b"]" * 5000, 422, "malformed JSON: nested too deeply"),  # a RecursionError, not a ValueError
         ("raw", b"[1, 2]", 422, "invalid request"),
         ("text", b"hello", 415, "application/json or multipart/form-data"),
     ],
@@ -215,6 +216,9 @@ def test_reflex_from_taxel_forces_of_the_models_hand(client, robot_hand):
         (b'{"magnitudes": [[0.1]], "fingers": []}', "1140 taxels"),
         (b'{"finger_max": [[0.1], [0.2]], "times": [0, 1], "fps": 10}', "times or fps, not both"),
         (b'{"finger_max": [[0.1]]', "malformed JSON at character 22"),
+        # FastAPI's own parse fails other than by syntax (its 400 "There was an error parsing the body")
+        (b'{"finger_max": ' + b"[" * 5000 + b"]" * 5000 + b"}", "malformed JSON: nested too deeply"),
+        (b'{"finger_max": [[0.1]], "fingers": ["\xff"]}', "malformed JSON: 'utf-8' codec can't decode byte 0xff"),
         (b'{"finger_max": [[true, 0.1]]}', "valid number"),  # no coercion: a boolean or a string is not a force
         (b'{"finger_max": [["0.3"]]}', "valid number"),
         # magnitudes are never negative (vectors' components may be), and each finger has its own name
@@ -344,6 +348,41 @@ def test_websocket_stream_equals_the_streaming_predictor(server, predictor, robo
         ws.send(png(imgs[0]))
         o = json.loads(ws.recv())
         assert o["frame"] == 0 and o["ready"] is False
+
+
+def test_websocket_messages_that_once_closed_the_stream_are_answered_as_errors(server):
+    """Each of these raised past the stream's error handling (a RecursionError, an OverflowError)
+    and dropped the connection; a base64 frame over max_image_bytes was decoded though a binary
+    one was refused. Each is now an error message, and the stream goes on."""
+    noise = np.random.default_rng(0).integers(0, 256, (300, 400, 3), dtype=np.uint8)
+    big = png(noise)  # incompressible: over this server's max_image_bytes (200 kB), far under its pixel limit
+    assert len(big) > 200_000
+    huge = "1" + "0" * 400  # a JSON integer no float holds
+    with _ws_connect(server) as ws:
+        json.loads(ws.recv())  # hello
+        for bad, words in [
+            ("[" * 5000 + "]" * 5000, "malformed JSON message: nested too deeply"),
+            ('{"type": "frame", "image": "%s", "t": %s}' % (_b64(frames(1))[0], huge), "'t' is an integer of 401 digits"),
+            ('{"type": "config", "threshold": %s}' % huge, "'threshold' is an integer of 401 digits"),
+            ('{"type": "config", "reset_s": -%s}' % huge, "'reset_s' is an integer of 401 digits"),
+            (json.dumps({"type": "frame", "image": base64.b64encode(big).decode()}), f"frame 0 is {len(big)} bytes; an image is at most 200000 bytes"),
+            (big, f"frame 0 is {len(big)} bytes; an image is at most 200000 bytes"),
+        ]:  # fmt: skip
+            ws.send(bad)
+            err = json.loads(ws.recv())
+            assert err["type"] == "error" and words in err["detail"], err
+        ws.send(png(frames(1)[0]))
+        o = json.loads(ws.recv())
+        assert o["type"] == "prediction" and o["frame"] == 0
+
+
+def test_a_method_a_path_does_not_answer_names_every_one_it_does(client):
+    """A job's path answers GET and DELETE, from two routes: Starlette's 405 named the first's alone."""
+    r = client.put("/v1/jobs/abc")
+    assert r.status_code == 405 and r.json()["detail"] == "Method Not Allowed"
+    assert r.headers["allow"] == "DELETE, GET"
+    r = client.delete("/v1/health")
+    assert r.status_code == 405 and r.headers["allow"] == "GET"
 
 
 # ----------------------------------------------------------------------------- access

@@ -13,7 +13,7 @@ import threading
 import httpx
 import numpy as np
 import pytest
-from helpers import write_mp4
+from helpers import write_mkv, write_mp4
 from server_helpers import (
     K5,
     Server,
@@ -186,6 +186,16 @@ def test_other_frame_rates_are_resampled_and_said_so(client, tmp_path):
     assert len(d["times"]) == 43 and d["source_frame"][:6] == [0, 0, 1, 1, 1, 2]
 
 
+def test_a_30_hz_video_with_millisecond_time_stamps_keeps_every_frame(client, tmp_path):
+    """Matroska stores 30 Hz time stamps rounded to the millisecond, the 20th frame at
+    0.633 s, short of 19/30 s: it was dropped, and the job said it had resampled 30 Hz to 30 Hz."""
+    video = write_mkv(tmp_path / "clip.mkv", frames(20, seed=3))
+    job = _done(client, _upload(client, video).json()["id"])
+    assert job["state"] == "done" and job["result"]["resampled"] is False, job
+    d = client.get(f"/v1/jobs/{job['id']}/result").json()
+    assert d["meta"]["resampled"] is None and d["meta"]["frames"] == 20 and d["source_frame"] == list(range(20))
+
+
 def test_an_mpeg_ts_upload_cut_short_is_predicted_with_a_warning(client, tmp_path):
     """A .ts cut off mid-stream is accepted for the frames up to the cut (the
     format declares no length), and the job says the rest was lost."""
@@ -255,6 +265,12 @@ def _zero_frame_video(tmp_path) -> bytes:
     return p.read_bytes()
 
 
+def _repeated_time_stamps_video(tmp_path) -> bytes:
+    """Twelve frames whose 4th and 5th repeat the 3rd's time stamp (a muxer's or an
+    editor's fault): the job's 30 Hz resampling cannot order them."""
+    return write_mkv(tmp_path / "repeated.mkv", frames(12), [0, 33, 66, 66, 66, 100, 133, 166, 200, 233, 266, 300]).read_bytes()
+
+
 @pytest.fixture(scope="module")
 def earlier_job(client, tmp_path_factory):
     """A finished job made before the bad inputs: it and its result must survive them."""
@@ -275,8 +291,10 @@ def earlier_job(client, tmp_path_factory):
         (lambda tp: write_mp4(tp / "long.mp4", frames(50, h=16, w=16), fps=2).read_bytes(), 413, "lasts"),
         (lambda tp: write_mp4(tp / "short.mp4", frames(K5 - 1)).read_bytes(), 422, f"needs at least {K5}"),
         (lambda tp: png(frames(1)[0]), 422, "an image (png_pipe), not a video"),
+        (_repeated_time_stamps_video, 422, "frame time stamps must increase (frame 3 at 0.0660 s after 0.0660 s)"),
     ],
-    ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window", "png"],
+    ids=["text", "noise", "empty", "truncated", "zero-frame", "4k", "over-duration", "shorter-than-a-window", "png",
+         "repeated-time-stamps"],
 )
 def test_bad_videos_are_refused_with_a_reason(client, tmp_path, server, earlier_job, make, status, message):
     before = client.get("/v1/jobs").json()["counts"]
@@ -575,12 +593,12 @@ def test_sqlite_queue_survives_reopening_and_recovers_running_jobs(tmp_path):
     q.close()
 
 
-@pytest.mark.parametrize("rate", [30.0, 10.0, 60.0, 30000 / 1001, 24.0, 7.3])
+@pytest.mark.parametrize("rate", [30.0, 10.0, 60.0, 30000 / 1001, 24.0, 7.3, "30, in ms"])
 def test_streaming_resampler_picks_what_resample_indices_picks(rate):
     from mtnet.video import resample_indices
     from server.media import Resampler
 
-    times = np.arange(97) / rate
+    times = np.round(np.arange(97) / 30, 3) if rate == "30, in ms" else np.arange(97) / rate
     r = Resampler(30.0)
     got = []
     for i, t in enumerate(times):

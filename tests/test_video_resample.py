@@ -15,6 +15,14 @@ def test_thirty_hz_needs_no_resampling():
     assert resample_indices(np.arange(90) / 30.005) is None  # within the tolerance
 
 
+def test_time_stamps_rounded_to_a_time_base_lose_no_frame():
+    """Matroska's 1 ms time base stores frame i of a 30 Hz video at round(i / 30, 3) s: a
+    third of the lengths ended short of (n - 1) / 30 and lost their last frame, and a short
+    clip's rate, measured from its time stamps, was off 30 Hz by more than 0.01 Hz."""
+    for n in range(2, 120):
+        assert resample_indices(np.round(np.arange(n) / 30, 3)) is None, n
+
+
 def test_slower_video_repeats_frames():
     idx = resample_indices(np.arange(11) / 10.0)  # 10 Hz, 1 s
     assert idx.shape == (31,)  # 0, 1/30, ..., 1.0
@@ -28,10 +36,14 @@ def test_faster_video_drops_frames():
 
 
 def test_29_97_hz_is_resampled():
-    t = np.arange(300) / (30000 / 1001)
+    """29.97 Hz falls behind 30 Hz by a frame in 1,000: once it is half a frame behind
+    (at frame 500) a frame is repeated; before, every frame is the nearest to its place."""
+    t = np.arange(1200) / (30000 / 1001)
     idx = resample_indices(t)
-    assert idx is not None and idx.size == int(np.floor(t[-1] * 30 + 1e-6)) + 1
+    assert idx is not None and idx.size == int(np.floor(t[-1] * 30 + 0.25)) + 1 == 1201
     assert np.abs(t[idx] - np.arange(idx.size) / 30.0).max() <= 0.5 / 29.97
+    assert (idx[:501] == np.arange(501)).all() and np.flatnonzero(np.diff(idx) == 0).tolist() == [500]  # once, none dropped
+    assert (np.diff(idx) <= 1).all() and resample_indices(t[:300]) is None
 
 
 def test_single_frame_and_bad_time_stamps():

@@ -25,7 +25,6 @@ result equals a single-threaded pass.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -39,6 +38,7 @@ from mtnet.metrics import DEFAULT_THRESHOLD as CONTACT_THRESHOLD
 from mtnet.metrics import sensor_max
 from mtnet.predict import PredictionInputError, Predictor, preprocess
 from mtnet.reflex import MotionStream, ReflexConfig, finger_max, simulate_reflex
+from mtnet.video import frames_at_rate
 from server.jobs.queue import Job, JobGone
 from server.media import Resampler, iter_frames
 
@@ -61,7 +61,7 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     video = d / job.params["file"]
     probed = job.params.get("video") or {}
     fps = float(probed.get("fps") or TARGET_FPS)
-    expected = max(1, math.floor((max(int(probed.get("frames") or 1), 1) - 1) / fps * TARGET_FPS + 1e-6) + 1)
+    expected = frames_at_rate((max(int(probed.get("frames") or 1), 1) - 1) / fps, TARGET_FPS)  # for the progress
     k = predictor.k
     queue.progress(job.id, 0.0, "decoding")  # first: a job deleted meanwhile is JobGone, not a missing file
     if not video.is_file():
@@ -129,7 +129,7 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
     source_arr = np.asarray(source, np.int64)
     n_in = resampler.n_in
     resampled = None
-    if t != n_in or not np.array_equal(source_arr, np.arange(n_in)) or abs(fps - TARGET_FPS) > 0.01:
+    if t != n_in or not np.array_equal(source_arr, np.arange(n_in)):  # as mtnet predict: the frames are not taken one to one
         resampled = {"from_fps": fps, "to_fps": TARGET_FPS, "source_frames": n_in, "frames": t}
     times = np.arange(t) / TARGET_FPS
     motion_arr = np.asarray(motion_values)

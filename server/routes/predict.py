@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 
 import numpy as np
 import torch
@@ -17,7 +16,7 @@ from mtnet.metrics import DEFAULT_THRESHOLD as CONTACT_THRESHOLD
 from mtnet.predict import PredictionInputError, preprocess
 from server.batching import Busy
 from server.deps import Ctx, retry_headers
-from server.media import MediaError, decode_base64_image, decode_image
+from server.media import MediaError, decode_base64_image, decode_image, loads_json
 from server.schemas import BatchInfo, PredictRequest, PredictResponse
 from server.uploads import read_limited_body
 
@@ -69,11 +68,9 @@ async def predict(request: Request, ctx: Ctx):
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if ctype == "application/json":
         try:
-            data = json.loads(body)
-        except ValueError as exc:  # JSONDecodeError, or bytes that are not UTF-8
-            raise HTTPException(422, f"malformed JSON: {exc}") from None
-        try:
-            req = PredictRequest.model_validate(data)
+            req = PredictRequest.model_validate(loads_json(body))
+        except MediaError as exc:
+            raise HTTPException(exc.status, str(exc)) from None
         except ValidationError as exc:
             raise HTTPException(422, _validation_message(exc)) from None
         raw, include = req.frames, req.include_forces

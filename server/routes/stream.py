@@ -17,7 +17,6 @@ Each connection has its own :class:`StreamingPredictor`, so a frame costs one fr
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -33,7 +32,7 @@ from mtnet.reflex import (
     finger_max,
 )
 from server.deps import Ctx
-from server.media import MediaError, decode_base64_image, decode_image
+from server.media import MediaError, decode_base64_image, decode_image, loads_json
 
 router = APIRouter(tags=["stream"])
 FPS = 30.0
@@ -59,8 +58,9 @@ class Session:
         self.frame, self.last_t = -1, -math.inf
 
     def push(self, img: np.ndarray, t: float | None) -> dict:
+        """``t``: the frame's time, s (None: frame index / 30)."""
         frame = self.frame + 1
-        t = frame / FPS if t is None else float(t)
+        t = frame / FPS if t is None else t
         if not math.isfinite(t) or t < self.last_t:
             raise ReflexInputError(f"frame time {t} must be finite and not before the last one ({self.last_t})")
         pred = self.stream.push(img)
@@ -108,25 +108,17 @@ async def stream(ws: WebSocket, ctx: Ctx):
 
 
 async def _handle(s: Session, msg: dict, ctx) -> dict:
+    limits = ctx.settings.max_image_pixels, ctx.settings.max_image_bytes  # a binary frame's and a base64 one's alike
     if msg.get("bytes") is not None:
-        data = msg["bytes"]
-        if len(data) > ctx.settings.max_image_bytes:
-            raise MediaError(f"a frame is at most {ctx.settings.max_image_bytes} bytes (setting max_image_bytes, MTNET_MAX_IMAGE_BYTES)")
-        img = await run_in_threadpool(decode_image, data, f"frame {s.frame + 1}", ctx.settings.max_image_pixels)
+        img = await run_in_threadpool(decode_image, msg["bytes"], f"frame {s.frame + 1}", *limits)
         return await run_in_threadpool(s.push, img, None)
-    text = msg.get("text") or ""
-    try:
-        m = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MediaError(f"malformed JSON message: {exc}") from None
+    m = loads_json(msg.get("text") or "", "JSON message")
     if not isinstance(m, dict) or "type" not in m:
         raise MediaError("a text message is a JSON object with a 'type': frame, config or reset")
     kind = m["type"]
     if kind == "frame":
-        t = m.get("t")
-        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))):
-            raise MediaError("'t' must be a number of seconds")
-        img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}", ctx.settings.max_image_pixels)
+        t = None if m.get("t") is None else _number(m["t"], "t", "a number of seconds")
+        img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}", *limits)
         return await run_in_threadpool(s.push, img, t)
     if kind == "reset":
         s.reset()
@@ -137,12 +129,9 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
             hint = " (the stream's names are threshold and reset_s)" if any(k.startswith("reflex_") for k in unknown) else ""
             raise MediaError(f"unknown config key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{hint}: "
                              f"a config message may set {', '.join(sorted(CONFIG_KEYS - {'type'}))}")
-        th = m.get("threshold", s.cfg.threshold)
-        rs = m.get("reset_s", s.cfg.reset_s)
-        for name, v in (("threshold", th), ("reset_s", rs)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise MediaError(f"'{name}' must be a number")
-        s.cfg = ReflexConfig(float(th), float(rs))
+        th = _number(m.get("threshold", s.cfg.threshold), "threshold")
+        rs = _number(m.get("reset_s", s.cfg.reset_s), "reset_s")
+        s.cfg = ReflexConfig(th, rs)
         s.reflex.config = s.cfg
         if "forces" in m:
             if not isinstance(m["forces"], bool):
@@ -150,3 +139,14 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
             s.forces = m["forces"]
         return {"type": "config", "threshold": s.cfg.threshold, "reset_s": s.cfg.reset_s, "forces": s.forces}
     raise MediaError(f"unknown message type {kind!r}: frame, config or reset")
+
+
+def _number(value, name: str, kind: str = "a number") -> float:
+    """A JSON number as a float; a MediaError for anything else, an integer too large
+    for a float among them (JSON's integers have no bound, a float's do)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MediaError(f"'{name}' must be {kind}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise MediaError(f"'{name}' is an integer of {len(str(abs(value)))} digits, too large for {kind}") from None
