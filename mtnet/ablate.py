@@ -126,10 +126,33 @@ def check_reused_run(run: Path, cfg, dataset: dict) -> None:
     saved = saved_train_config(run) if run.is_dir() else None
     differ = _differences(flat_config(saved), flat_config(cfg.to_dict())) if saved is not None else []
     if (run / "eval_test.json").exists():
-        differ += dataset_differences(run_dataset(json.loads((run / "eval_test.json").read_text())), dataset)
+        differ += dataset_differences(run_dataset(read_evaluation(run / "eval_test.json")), dataset)
     if differ:
         raise ValueError(f"{run} holds a run made otherwise than asked ({'; '.join(differ)}); `mtnet ablate` keeps a run only when "
                          "its --preset, --config, --steps and --data are those asked for: use another --out, or delete that run to train it again")
+
+
+def read_evaluation(path: Path) -> dict:
+    """A run's ``eval_test.json``, as ``mtnet eval`` wrote it; a ValueError naming the file
+    when it is not JSON, or not an evaluation (a damaged or hand-edited file)."""
+    from mtnet.io import read_json
+
+    remedy = "delete it, and `mtnet ablate` scores that run again"
+    try:
+        evaluated = read_json(path)
+    except ValueError as exc:
+        raise ValueError(f"{exc}; {remedy}") from None
+    bad = "not an object" if not isinstance(evaluated, dict) else next(
+        (f"{m!r} is not a number" for m in METRICS if m in evaluated and not _is_metric(evaluated[m])), None)
+    if bad is None and not any(m in evaluated for m in METRICS):
+        bad = f"none of {', '.join(METRICS)}"
+    if bad:
+        raise ValueError(f"{path}: not an evaluation written by `mtnet eval` ({bad}); {remedy}")
+    return evaluated
+
+
+def _is_metric(v) -> bool:
+    return v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
 
 
 def finished_runs(out) -> dict[str, dict[int, dict]]:
@@ -140,7 +163,7 @@ def finished_runs(out) -> dict[str, dict[int, dict]]:
         for done in (out / variant).glob("seed_*/eval_test.json"):
             seed = done.parent.name.removeprefix("seed_")
             if seed.isdigit():
-                results.setdefault(variant, {})[int(seed)] = json.loads(done.read_text())
+                results.setdefault(variant, {})[int(seed)] = read_evaluation(done)
     if not results:
         raise FileNotFoundError(f"{out}: no finished ablation run (OUT/<variant>/seed_<s>/eval_test.json); train some with `mtnet ablate` first")
     return {v: dict(sorted(runs.items())) for v, runs in results.items()}

@@ -255,6 +255,8 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, n_figures, f
 
     if figures is None and (figure_ids or n_figures is not None):
         raise click.UsageError("--figure-episodes and --figure-episode choose the figures of --figures: give --figures DIR too")
+    if figure_ids and n_figures is not None:  # the ids were drawn and the count ignored, without a word
+        raise click.UsageError("give --figure-episodes N (the first N episodes with a touch) or --figure-episode ID (those named), not both")
     for path in (json_file, markdown):  # before the evaluation, not after it
         if path is not None:
             writable_path(path)
@@ -264,7 +266,9 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, n_figures, f
                       progress=not quiet, json_path=json_file, markdown_path=markdown)
     _warn_skipped(result)
     if figures is not None and not result.get("figures"):
-        click.echo(f"no figure drawn: no episode of split {split!r} has a touch in its scored frames", err=True)
+        why = (f"the episodes named are shorter than the {result.get('window_frames')} frames of one window, so have no prediction"
+               if figure_ids else f"no episode of split {split!r} has a touch in its scored frames")
+        click.echo(f"no figure drawn: {why}", err=True)
     click.echo(markdown_table(result))
 
 

@@ -49,8 +49,20 @@ def atomic_path(path: str | Path, mode: int | None = None, exclusive: bool = Fal
 
     ``exclusive``: never replace a file, even one made by another process while this
     one was writing: then FileExistsError, and the other file stays as it was.
+
+    A symbolic link is written through, as ``open`` writes through it: the file it
+    names is replaced, the link stays. A path that is no regular file (a device such as
+    ``/dev/stdout``, a named pipe) is yielded as it is and written to directly: a rename
+    would put a regular file in its place (``--json /dev/full`` once replaced that device).
     """
     path = writable_path(path)
+    if not (path.is_file() or not path.exists()):  # exists() and is_file() follow a link
+        if exclusive:
+            raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(path))
+        yield path
+        return
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)

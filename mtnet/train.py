@@ -255,7 +255,10 @@ class RunSampler:
                 splits = "/".join(sorted(getattr(dataset, "splits", None) or ["chosen"]))
                 raise ValueError(f"{getattr(dataset, 'root', 'the dataset')}: its {splits} split has no windows (no episodes "
                                  "there, or none of K frames); training needs episodes in the train split")
-            raise ValueError(f"no episode in the split is long enough for a run of {run_length} windows")
+            k = getattr(dataset, "k", None)
+            need = f" (an episode of {run_length + k - 1} frames or more at K = {k})" if k else ""
+            raise ValueError(f"no episode in the split is long enough for a run of {run_length} windows{need}; "
+                             "lower run_length (or the model's k) in the config")
         has = dataset.window_has_contact()
         # a run is "around a contact" when any of its windows targets a contact frame
         window_contact = np.array([has[s : s + run_length].any() for s in self.starts])
@@ -574,6 +577,13 @@ def check_resume(out: Path, cfg: TrainConfig, hand) -> None:
 
     if (out / INFO).exists():
         info = read_info(out)
+        step = info.get("step")
+        if isinstance(step, int) and step > 0 and not (out / "state.pt").exists():
+            # without it the resume would start over from step 0 and write over these weights
+            raise ValueError(f"{out} holds a checkpoint at step {step:,} but not its training state, state.pt (the optimiser's "
+                             "moments, the sampler's place and the random states a resume goes on from: a copy of a run may "
+                             "have left it out, or the run stopped before writing its first); copy state.pt back to resume, "
+                             "or train it anew from step 0 with --force (or another --out)")
         if "hand_identity" in info and info["hand_identity"] != hand.identity():
             saved_name = (info.get("hand") or {}).get("name", "?")
             raise ValueError(f"{out}: this run was trained for hand {saved_name!r} (identity {info['hand_identity']}), but the dataset "
@@ -641,6 +651,8 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     hand = train_set.hand
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
+    # before the run directory is made: a split too short for the runs is refused with nothing written
+    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
     if resume:  # a resumed run keeps its settings and its hand: refused here, before a file is touched
         check_resume(out, cfg, hand)
     if not force:  # with force every rank skips the check: rank 0 may be deleting the old run
@@ -652,7 +664,6 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     seed_everything(cfg.seed)  # the same initial weights on every rank
     model = MTNet(hand, cfg.model).to(device)  # initialised on the CPU: the same weights on any device
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
     # rank 0 alone writes checkpoints, so it alone keeps the average
     average = WeightAverage(model, cfg.weight_average) if cfg.weight_average and dist.main else None
     start = 0

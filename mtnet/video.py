@@ -15,6 +15,20 @@ class VideoError(ValueError):
     """A file that does not decode as a usable video; the message says why."""
 
 
+END_SLACK = 0.25  # of a frame at the target rate: see frames_at_rate
+VARIABLE_RATE_TOLERANCE = 0.01  # time stamps' mean rate against the header's: beyond it, the time stamps' is the video's
+
+
+def upright_rgb(frame) -> np.ndarray:
+    """A decoded PyAV frame -> (H, W, 3) RGB uint8, turned as a player shows it: a phone
+    stores a portrait video as landscape frames and a display matrix saying to turn them
+    (``frame.rotation``, degrees counter-clockwise, as FFmpeg's ``av_display_rotation_get``).
+    Mirroring, which no camera writes, is not applied."""
+    img = frame.to_ndarray(format="rgb24")
+    quarter_turns = round((frame.rotation or 0) / 90) % 4
+    return np.ascontiguousarray(np.rot90(img, quarter_turns)) if quarter_turns else img
+
+
 def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Resize an image to ``size`` (w, h): area interpolation to shrink, linear to grow."""
     w, h = size
@@ -120,7 +134,7 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
         cut = ts_cut_short(path, container)
         try:
             for frame in container.decode(stream):
-                img = frame.to_ndarray(format="rgb24")
+                img = upright_rgb(frame)
                 if native is None:
                     native = (img.shape[1], img.shape[0])
                     size = target_size(*native)
@@ -148,16 +162,20 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
     short = truncation(len(frames), declared, known[-1] - known[0] if known else None, fps, duration)
     if short:
         raise VideoError(f"{path}: {short}; the video is truncated")
+    warnings = [f"{path}: {cut}"] if cut else []
     if any(t is None for t in times):
         t = np.arange(len(frames)) / fps
     else:
         t = np.asarray(times, dtype=np.float64)
         t = t - t[0]
-    warnings = [f"{path}: {cut}"] if cut else []
+        steps = np.diff(t)
+        # judged by the typical step, which a frame lost here and there (a stream cut short) leaves as it is
+        if t.size > 2 and (steps > 0).all() and abs(1 / np.median(steps) - fps) > VARIABLE_RATE_TOLERANCE * fps:
+            measured = (t.size - 1) / t[-1]  # a variable-rate video, or a header that is wrong
+            warnings.append(f"{path}: its frames' time stamps run at {measured:.4g} fps on average, not the {fps:.4g} fps its "
+                            f"header declares (a variable frame rate?): taken at {measured:.4g} fps")
+            fps = measured
     return {"frames": np.stack(frames), "times": t, "fps": fps, "native": native, "size": size, "label": str(path), "warnings": warnings}
-
-
-END_SLACK = 0.25  # of a frame at the target rate: see frames_at_rate
 
 
 def frames_at_rate(last_time: float, fps: float = 30.0) -> int:

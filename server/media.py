@@ -109,7 +109,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
             raise MediaError(f"the video lasts {duration:.1f} s; the longest this server accepts is {limits.max_duration_s:g} s", 413)
         if fps and declared and declared / fps > limits.max_duration_s + 1.0 / fps:
             raise MediaError(f"the video lasts {declared / fps:.1f} s; the longest this server accepts is {limits.max_duration_s:g} s", 413)
-        n, first_t, last_t = 0, None, None
+        n, first_t, last_t, turned = 0, None, None, False
         try:
             for frame in container.decode(stream):
                 if (frame.width, frame.height) != (w, h):
@@ -118,6 +118,8 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
                         limits.check_size(w, h)
                     else:
                         raise MediaError(f"frame {n} is {frame.width}x{frame.height}, but the video started at {w}x{h}")
+                if n == 0:  # a portrait video stored as landscape frames and a display matrix (mtnet.video.upright_rgb)
+                    turned = round((frame.rotation or 0) / 90) % 2 == 1
                 t = frame.time
                 if t is not None:
                     if last_t is not None and t <= last_t:  # the job's 30 Hz resampling needs them in order
@@ -148,6 +150,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     at_30 = frames_at_rate(span)  # frames after resampling to 30 Hz, as the job will count them
     if at_30 < min_frames:
         raise MediaError(f"the video has {n} frame(s) ({at_30} at 30 Hz); a prediction needs at least {min_frames}")
+    w, h = (h, w) if turned else (w, h)  # the size a player shows, and the job's frames have
     info = {"fps": fps, "frames": n, "width": w, "height": h, "duration_s": span + 1 / fps}
     if cut:  # accepted, as the frames up to the cut are whole: the job says what was lost
         info["warnings"] = [f"the upload: {cut}"]
@@ -160,7 +163,7 @@ def iter_frames(path: str | Path, size: tuple[int, int]):
     For an upload :func:`probe_video` already accepted; memory stays one frame."""
     import av
 
-    from mtnet.video import VideoError, resize_frame
+    from mtnet.video import VideoError, resize_frame, upright_rgb
 
     first = None
     with av.open(str(path)) as container:
@@ -172,7 +175,7 @@ def iter_frames(path: str | Path, size: tuple[int, int]):
             for i, frame in enumerate(container.decode(stream)):
                 t = frame.time if frame.time is not None else i / fps
                 first = t if first is None else first
-                yield t - first, resize_frame(frame.to_ndarray(format="rgb24"), size)
+                yield t - first, resize_frame(upright_rgb(frame), size)
         except (av.error.FFmpegError, OSError, ValueError) as exc:
             raise VideoError(f"decoding failed while predicting ({type(exc).__name__}); the video is truncated or corrupt") from None
 

@@ -64,14 +64,18 @@ def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8)
     return HandDescription.from_dict(d, source="two-sensor test hand")
 
 
-def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = False, lossless: bool = False) -> Path:
-    """Encode (T, H, W, 3) uint8 RGB frames as an H.264 MP4 with PyAV."""
+def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = False, lossless: bool = False,
+              rotation: int = 0) -> Path:
+    """Encode (T, H, W, 3) uint8 RGB frames as an H.264 MP4 with PyAV; ``rotation``: a display
+    matrix saying to turn them that many degrees counter-clockwise, as a phone writes one."""
     import av
 
     options = {"movflags": "faststart"} if faststart else {}
     with av.open(str(path), "w", options=options) as container:
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], "yuv420p"
+        if rotation:
+            stream.set_display_rotation(rotation)
         stream.options = {"preset": "ultrafast", **({"crf": "0"} if lossless else {})}
         for img in frames:
             for packet in stream.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):

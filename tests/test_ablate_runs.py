@@ -101,6 +101,24 @@ def test_each_call_tabulates_every_finished_run_and_records_the_settings(small_d
     assert res.exit_code == 0 and set(differ) == {"steps", "train_config"} and differ["train_config"] == {"no_relational/seed_0": "(not recorded)"}
 
 
+@pytest.mark.parametrize("damage, words", [
+    ("{", "not valid JSON"),
+    ("[]", "not an object"),
+    ("{}", "none of nrmse"),
+    ('{"t_iou": "high"}', "'t_iou' is not a number"),
+])  # fmt: skip
+def test_a_damaged_evaluation_is_named_not_a_traceback_or_a_row_of_nothing(ablation, tmp_path, damage, words):
+    """A run's eval_test.json that is not JSON was an error naming no file, a JSON list an
+    AttributeError's traceback, and an empty object a row of n/a in the table."""
+    out = tmp_path / "abl"
+    shutil.copytree(ablation, out)
+    done = out / "none" / "seed_0" / "eval_test.json"
+    done.write_text(damage)
+    res = CliRunner().invoke(main, ["ablate", "--out", str(out), "--report"])
+    assert res.exit_code == 1 and isinstance(res.exception, SystemExit), res.output
+    assert f"{done}: " in res.stderr and words in res.stderr and "delete it" in res.stderr and "Traceback" not in res.output
+
+
 def empty_test_split(m):
     for e in m["episodes"]:
         if e["split"] == "test":

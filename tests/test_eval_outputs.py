@@ -62,7 +62,10 @@ def test_a_recording_touched_only_before_the_first_window_is_scored_and_not_draw
     res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(recordings), "--figures", str(tmp_path / "f2"), "--quiet"])
     assert res.exit_code == 0, res.output
     assert "warning: 1 episode(s) shorter than the 5 frames of one window were skipped" in res.stderr
-    assert "no figure drawn" in res.stderr
+    assert "no figure drawn: no episode of split 'test' has a touch in its scored frames" in res.stderr
+    res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(recordings), "--figures", str(tmp_path / "f3"),
+                                    "--figure-episode", str(ids["short"]), "--quiet"])  # named, but shorter than a window
+    assert res.exit_code == 0 and "no figure drawn: the episodes named are shorter than the 5 frames of one window" in res.stderr
     res = CliRunner().invoke(main, ["diagnose", "--checkpoint", str(run), "--data", str(recordings), "--split", "test", "--quiet"])
     assert res.exit_code == 0 and "warning: 1 episode(s) shorter than the 5 frames" in res.stderr and "(1 episodes scored, 1 shorter" in res.stdout
 
@@ -105,6 +108,9 @@ def test_metrics_carry_their_normalisers_and_the_figures_their_choice(run, small
     assert res.exit_code == 1 and "split 'train' has no episode 4" in res.output
     res = CliRunner().invoke(main, ["eval", "--data", str(small_dataset), "--figure-episodes", "2"])
     assert res.exit_code == 2 and "give --figures DIR too" in res.output
+    res = CliRunner().invoke(main, ["eval", "--data", str(small_dataset), "--figures", str(tmp_path / "y"),
+                                    "--figure-episodes", "2", "--figure-episode", "0"])
+    assert res.exit_code == 2 and "not both" in res.output and not (tmp_path / "y").exists()  # the count was ignored
 
 
 def test_figure_frames_show_onset_peak_release_and_the_first_false_alarm():

@@ -97,6 +97,18 @@ def test_duplicate_taxels_rejected(robot_hand, tmp_path):
         HandDescription.load(path)
 
 
+@pytest.mark.parametrize("scale, words", [
+    (1e300, r"lies \d(\.\d+)?e\+29\d m from the hand frame's origin"),  # once scipy's own "floating point overflow", naming no file
+    (1000.0, r"lies \d+(\.\d+)? m from the hand frame's origin, past the 2 m any hand reaches: .*millimetres"),
+])
+def test_taxels_far_past_any_hand_are_rejected(robot_hand, tmp_path, scale, words):
+    def far(d):
+        d["taxels"]["pos"] = (np.asarray(d["taxels"]["pos"]) * scale).tolist()
+
+    with pytest.raises(HandFormatError, match=r"broken.json: taxels.pos\[\d+\] " + words):
+        HandDescription.load(_broken(robot_hand, tmp_path, far))
+
+
 def test_nan_taxels_rejected(robot_hand, tmp_path):
     def nan(d):
         d["taxels"]["pos"][7][1] = float("nan")

@@ -212,6 +212,10 @@ def test_csv_tactile_taxel_major_and_contact_file(tmp_path, tiny):
     assert ep.forces[0, 1, 2] == forces.reshape(t, -1)[0, 3 * 1 + 2]  # column 3k+c is taxel k, component c
     np.testing.assert_array_equal(ep.contact, contact.astype(bool))
     assert ep.meta["contact_source"] == "file"
+    # a spreadsheet's "CSV UTF-8" begins with a byte-order mark: its first line of numbers is a frame, not a header
+    (tmp_path / "bom.csv").write_text("\n".join(rows) + "\n", encoding="utf-8-sig")
+    out = import_recording(tmp_path / "ds", frames_dir=folder, tactile=tmp_path / "bom.csv", hand=tiny)
+    np.testing.assert_array_equal(check_episode(tmp_path / "ds", tiny, out).forces, forces)
 
 
 def test_normal_only_tactile_gets_zero_shear(tmp_path, tiny):
@@ -262,6 +266,26 @@ def test_width_height_for_a_new_dataset(tmp_path, tiny):
     out = import_recording(tmp_path / "ds", frames_dir=write_pngs(tmp_path / "fr", make_frames(t)), tactile=tmp_path / "f.npy", hand=tiny, width=32)
     assert fmt.read_manifest(tmp_path / "ds")["image"] == {"width": 32, "height": 24}
     assert check_episode(tmp_path / "ds", tiny, out).frames.shape == (t, 24, 32, 3)
+
+
+def test_a_variable_rate_video_is_taken_at_its_time_stamps_rate(tmp_path, tiny):
+    """A Matroska header declaring 30 fps over frames stamped 15 a second: it was paired one to one
+    with 30 Hz rows (half the time, unsaid), and --fps 30 could not resample it."""
+    from helpers import write_mkv
+
+    frames = np.ascontiguousarray(np.broadcast_to((np.arange(20, dtype=np.uint8) * 10)[:, None, None, None], (20, H, W, 3)))
+    video = write_mkv(tmp_path / "vfr.mkv", frames, [round(i * 1000 / 15) for i in range(20)])
+    np.save(tmp_path / "f20.npy", make_forces(tiny, 20))
+    np.save(tmp_path / "f39.npy", make_forces(tiny, 39))  # its 1.27 s at 30 Hz
+    root = tmp_path / "ds"
+    with pytest.raises(RecordingError, match=r"vfr\.mkv and .*f20\.npy run at 14\.99\d* Hz, but dataset episodes are 30 Hz"):
+        import_recording(root, video=video, tactile=tmp_path / "f20.npy", hand=tiny)
+    out = import_recording(root, video=video, tactile=tmp_path / "f39.npy", hand=tiny, fps=30)
+    ep = check_episode(root, tiny, out)
+    assert ep.frames.shape[0] == 39 and ep.meta["recording"]["resampled"] is True
+    assert ep.meta["recording"]["source_fps"] == pytest.approx(15, rel=1e-3)
+    assert any("time stamps run at 15 fps on average, not the 30 fps its header declares" in n for n in out["notes"]), out["notes"]
+    np.testing.assert_allclose(ep.frames.mean(axis=(1, 2, 3))[::2], 10 * np.arange(20), atol=3)  # each frame twice
 
 
 def test_video_at_25_fps_resampled_to_30_hz_only_when_told(tmp_path, tiny):
@@ -366,12 +390,24 @@ def test_reject_wrong_dtype_shape_and_csv_columns(tmp_path, dataset, tiny):
     rejected(dataset, "noforces.npz: no array named 'forces' (arrays found: f)", video=video, tactile=tmp_path / "noforces.npz")
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}] * 6, dtype=object))
     rejected(dataset, "obj.npy: holds Python objects", video=video, tactile=tmp_path / "obj.npy")
+    (tmp_path / "text.npy").write_text("hello world")  # numpy took anything not .npy for a pickle
+    rejected(dataset, "text.npy: not an .npy array (it does not begin as NumPy writes one", video=video, tactile=tmp_path / "text.npy")
+    np.save(tmp_path / "huge.npy", np.full((6, 5, 3), 1e30))  # a float32, but its magnitude is not
+    rejected(dataset, "huge.npy: force at frame 0, taxel 0 is too large (1e+30): its magnitude overflows float32 newtons",
+             video=video, tactile=tmp_path / "huge.npy")
     (tmp_path / "cols.csv").write_text("\n".join(",".join(["0.1"] * 14) for _ in range(6)) + "\n")
     rejected(dataset, "cols.csv: 14 columns per row", video=video, tactile=tmp_path / "cols.csv")
     (tmp_path / "ragged.csv").write_text("\n".join(",".join(["0.1"] * (15 if i != 3 else 12)) for i in range(6)) + "\n")
     rejected(dataset, "ragged.csv line 4: 12 values", video=video, tactile=tmp_path / "ragged.csv")
     (tmp_path / "word.csv").write_text("\n".join(",".join(["0.1"] * 14 + (["x"] if i == 2 else ["0"])) for i in range(6)) + "\n")
     rejected(dataset, "word.csv line 3: 'x' is not a number", video=video, tactile=tmp_path / "word.csv")
+    # a first data line with a typo was taken for a header, and a frame lost without a word
+    (tmp_path / "typo.csv").write_text("\n".join(",".join(["0.1"] * 14 + (["O.2"] if i == 0 else ["0"])) for i in range(6)) + "\n")
+    rejected(dataset, "typo.csv line 1: 'O.2' is not a number", video=video, tactile=tmp_path / "typo.csv")
+    (tmp_path / "semi.csv").write_text("\n".join(";".join(["0.125"] * 15) for _ in range(6)) + "\n")
+    msg = rejected(dataset, "semi.csv line 1: '0.125;0.125;0.125;0.125;0.125;0.125;0...' is not a number (values separated by ';': "
+                            "separate them by commas)", video=video, tactile=tmp_path / "semi.csv")
+    assert len(msg) < 300  # the line is shortened, not dumped whole
     (tmp_path / "tactile.txt").write_text("1,2,3\n")
     rejected(dataset, "tactile.txt: unsupported file type", video=video, tactile=tmp_path / "tactile.txt")
     rejected(dataset, "missing.npy: file not found", video=video, tactile=tmp_path / "missing.npy")

@@ -122,3 +122,38 @@ def test_an_exclusive_write_never_replaces_a_file(tmp_path, monkeypatch, hard_li
     with atomic_path(path) as tmp:  # not exclusive: replaced, as before
         tmp.write_text("fourth")
     assert path.read_text() == "fourth"
+
+
+def test_a_link_is_written_through_and_a_named_pipe_is_not_replaced(tmp_path):
+    """A rename over the path put a regular file in place of a symbolic link, a named pipe,
+    or a device (``mtnet eval --markdown /dev/full`` replaced that device, as root): a link
+    now has the file it names replaced, and a pipe or a device is written to directly."""
+    import threading
+
+    from mtnet.io import atomic_path, atomic_write_text
+
+    target = tmp_path / "results" / "eval.json"
+    target.parent.mkdir()
+    target.write_text("old")
+    link = tmp_path / "latest.json"
+    link.symlink_to(target)
+    atomic_write_text(link, "new")
+    assert link.is_symlink() and target.read_text() == "new"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["eval.json"]  # no temporary file left
+    dangling = tmp_path / "next.json"
+    dangling.symlink_to(tmp_path / "results" / "next_eval.json")
+    atomic_write_text(dangling, "made")
+    assert dangling.is_symlink() and (tmp_path / "results" / "next_eval.json").read_text() == "made"
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    atomic_write_text(fifo, "streamed")
+    reader.join(10)
+    assert got == ["streamed"] and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    with pytest.raises(FileExistsError):
+        with atomic_path(fifo, exclusive=True):
+            pass
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest.json", "next.json", "pipe", "results"]

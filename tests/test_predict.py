@@ -501,6 +501,23 @@ def test_predict_video_file_keeps_every_frame_of_a_30_hz_matroska_clip(predictor
     assert summary["frames"] == 20
 
 
+@pytest.mark.parametrize("rotation, quarter_turns", [(90, 1), (-90, 3), (180, 2)])
+def test_a_video_with_a_display_matrix_is_decoded_as_a_player_shows_it(tmp_path, rotation, quarter_turns):
+    """A phone stores a portrait video as landscape frames and a matrix saying to turn them:
+    the frames were taken as stored, so the model saw the hand on its side."""
+    from helpers import write_mp4
+
+    from mtnet.video import decode_video
+
+    stored = np.zeros((6, 48, 64, 3), np.uint8)
+    stored[:, :12, :12] = 255  # a mark in the stored top-left corner
+    decoded = decode_video(write_mp4(tmp_path / "phone.mp4", stored, lossless=True, rotation=rotation))
+    frames = decoded["frames"]
+    want = np.rot90(stored, quarter_turns, axes=(1, 2))  # counter-clockwise, as the matrix says
+    assert frames.shape == want.shape and decoded["native"] == (want.shape[2], want.shape[1])
+    assert np.abs(frames.astype(int) - want).max() <= 2  # lossless H.264: the mark's edge rounds a little
+
+
 def test_corrupt_video_file_raises_a_clear_error(predictor, tmp_path):
     from mtnet.video import VideoError
 

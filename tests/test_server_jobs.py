@@ -186,6 +186,20 @@ def test_other_frame_rates_are_resampled_and_said_so(client, tmp_path):
     assert len(d["times"]) == 43 and d["source_frame"][:6] == [0, 0, 1, 1, 1, 2]
 
 
+def test_a_portrait_phone_video_is_predicted_upright(client, tmp_path, predictor):
+    """Landscape frames and a display matrix turning them a quarter: the job reports the size a
+    player shows and predicts the turned frames, as mtnet predict does."""
+    from mtnet.video import decode_video
+
+    video = write_mp4(tmp_path / "phone.mp4", frames(8, h=48, w=64, seed=5), rotation=90)
+    job = _done(client, _upload(client, video).json()["id"])
+    assert (job["video"]["width"], job["video"]["height"]) == (48, 64)
+    got = np.load(io.BytesIO(client.get(f"/v1/jobs/{job['id']}/result", params={"format": "npz"}).content))["forces"]
+    decoded = decode_video(video, target_size=lambda w, h: (predictor.width, predictor.height))
+    assert decoded["native"] == (48, 64)  # turned before the resize to the model's size
+    assert np.allclose(got[K5 - 1 :], predictor.predict_video(decoded["frames"]).forces, atol=1e-4)
+
+
 def test_a_30_hz_video_with_millisecond_time_stamps_keeps_every_frame(client, tmp_path):
     """Matroska stores 30 Hz time stamps rounded to the millisecond, the 20th frame at
     0.633 s, short of 19/30 s: it was dropped, and the job said it had resampled 30 Hz to 30 Hz."""

@@ -584,6 +584,20 @@ def test_resume_with_other_settings_is_refused_naming_the_keys(small_dataset, tm
     assert read_info(run)["step"] == 3
 
 
+def test_resume_of_a_checkpoint_without_its_training_state_is_refused(small_dataset, tmp_path):
+    """A run copied without state.pt (the largest file): --resume started it over from step 0,
+    without a word, and wrote over the finished weights and their log."""
+    run = tmp_path / "copied"
+    train(small_dataset, run, tiny_config(steps=3), progress=False)
+    (run / "state.pt").unlink()
+    kept = {n: (run / n).read_bytes() for n in ("model.safetensors", "checkpoint.json", "losses.csv")}
+    with pytest.raises(ValueError, match=r"holds a checkpoint at step 3 but not its training state, state.pt .*copy state.pt back.*--force"):
+        train(small_dataset, run, tiny_config(steps=3), resume=True, progress=False)
+    assert kept == {n: (run / n).read_bytes() for n in kept}
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(run), "--resume", "--steps", "3", "--quiet")
+    assert res.returncode != 0 and "not its training state" in res.stderr and "Traceback" not in res.stderr
+
+
 def test_resume_on_a_dataset_of_another_hand_is_refused(small_dataset, tmp_path):
     run = tmp_path / "other_hand"
     train(small_dataset, run, tiny_config(steps=3), progress=False)
@@ -686,6 +700,15 @@ def test_wrong_settings_are_refused_before_the_run_directory_is_made(small_datas
         with pytest.raises(ConfigError, match=re.escape(message)):
             train(small_dataset, run, cfg, progress=False)
         assert not run.exists()
+
+
+def test_runs_longer_than_the_episodes_are_refused_before_the_run_directory_is_made(small_dataset, tmp_path):
+    """The sampler refused them only after the run directory had been made: an empty one was left."""
+    run = tmp_path / "long_runs"
+    with pytest.raises(ValueError, match=r"no episode in the split is long enough for a run of 500 windows \(an episode of "
+                                         r"\d+ frames or more at K = \d+\); lower run_length"):
+        train(small_dataset, run, tiny_config(run_length=500), progress=False)
+    assert not run.exists()
 
 
 def test_every_setting_has_a_rule():

@@ -621,6 +621,11 @@ def _load_array(src, key: str) -> tuple[np.ndarray, bool]:
         return _read_csv(path), True
     try:
         with open(path, "rb") as fh:
+            magic = fh.read(6)
+            fh.seek(0)
+            if magic != b"\x93NUMPY" and not magic.startswith(b"PK"):  # numpy takes anything else for a pickle
+                kind = "an .npy array" if suffix == ".npy" else "an .npz archive"
+                raise RecordingError(f"{path}: not {kind} (it does not begin as NumPy writes one: a file of another kind, renamed?)")
             loaded = np.load(fh, allow_pickle=False)
             if isinstance(loaded, np.ndarray):
                 if suffix == ".npz":
@@ -644,22 +649,27 @@ def _load_array(src, key: str) -> tuple[np.ndarray, bool]:
 
 
 def _read_csv(path: Path) -> np.ndarray:
-    """A CSV of numbers -> (rows, columns) float64; an optional header line is skipped."""
+    """A CSV of numbers -> (rows, columns) float64. A header line first is skipped: one of
+    names, no cell a number (a first data line with a typo is an error, not a header). A
+    UTF-8 byte-order mark (spreadsheets' "CSV UTF-8") is dropped."""
     rows: list[np.ndarray] = []
     width = None
     try:
-        with open(path, newline="") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             for lineno, row in enumerate(csv.reader(fh), start=1):
                 if not row or all(not c.strip() for c in row):
                     continue
                 try:
                     values = np.asarray(row, dtype=np.float64)
                 except ValueError:
-                    if not rows and width is None:  # a header line
+                    if not rows and width is None and not any(_is_number(c) or _separator(c) for c in row):  # a header
                         width = -1
                         continue
-                    bad = next(c for c in row if not _is_number(c))
-                    raise RecordingError(f"{path} line {lineno}: {bad.strip()!r} is not a number") from None
+                    bad = next(c for c in row if not _is_number(c)).strip()
+                    sep = _separator(bad)
+                    hint = f" (values separated by {sep!r}: separate them by commas)" if sep else ""
+                    shown = bad if len(bad) <= 40 else bad[:37] + "..."
+                    raise RecordingError(f"{path} line {lineno}: {shown!r} is not a number{hint}") from None
                 if width in (None, -1):
                     width = len(values)
                 elif len(values) != width:
@@ -672,6 +682,12 @@ def _read_csv(path: Path) -> np.ndarray:
     if not rows:
         raise RecordingError(f"{path}: no data lines")
     return np.stack(rows)
+
+
+def _separator(cell: str) -> str | None:
+    """The separator of a cell that holds numbers separated by other than commas (a
+    spreadsheet's ';' in a decimal-comma locale, a tab, a space), else None."""
+    return next((d for d in (";", "\t", " ") if d in cell.strip() and all(_is_number(v) for v in cell.strip().split(d) if v)), None)
 
 
 def _is_number(text: str) -> bool:
@@ -722,10 +738,18 @@ def _load_forces(src, hand) -> np.ndarray:
     if a.dtype.kind == "f" and not np.isfinite(a).all():
         t, k = _first_bad(a)[:2]
         raise RecordingError(f"{label}: NaN or infinite force at frame {t}, taxel {k}")
-    forces = a.astype(np.float32)
-    if not np.isfinite(forces).all():
-        t, k = _first_bad(forces)[:2]
-        raise RecordingError(f"{label}: force at frame {t}, taxel {k} is too large for float32 newtons")
+    with np.errstate(over="ignore"):
+        forces = a.astype(np.float32)
+        if not np.isfinite(forces).all():
+            t, k = _first_bad(forces)[:2]
+            raise RecordingError(f"{label}: force at frame {t}, taxel {k} is too large for float32 newtons")
+        # the magnitude, |f| in float32 as everything downstream computes it, overflows far sooner (from ~1.8e19 N):
+        # it would be stored as infinite, and dataset.json's statistics with it (not valid JSON)
+        magnitude = np.linalg.norm(forces if forces.ndim == 3 else forces[..., None], axis=-1)
+    if not np.isfinite(magnitude).all():
+        t, k = _first_bad(magnitude)[:2]
+        raise RecordingError(f"{label}: force at frame {t}, taxel {k} is too large ({float(np.abs(a[t, k]).max()):.3g}): its magnitude "
+                             "overflows float32 newtons; convert the forces to newtons and import again")
     if forces.ndim == 2:
         forces = np.concatenate([forces[..., None], np.zeros(forces.shape + (2,), np.float32)], axis=-1)
     pulled = forces[..., 0] < -NEGATIVE_NORMAL_TOLERANCE
@@ -872,7 +896,7 @@ def _same_rate(a: float, b: float) -> bool:
 
 def _resample(frames: np.ndarray, times: np.ndarray, src_fps: float, n_rows: int, video_label: str, tactile_label: str) -> np.ndarray:
     """Pick, for each 30 Hz tactile row, the video frame nearest in time (the earlier on a tie)."""
-    video_s = frames.shape[0] / src_fps
+    video_s = float(times[-1]) + 1 / src_fps  # its last frame's start, and that frame (a variable rate's own span)
     tactile_s = n_rows / DATASET_FPS
     if abs(video_s - tactile_s) > max(1 / src_fps, 1 / DATASET_FPS) + 1e-9:
         raise RecordingError(

@@ -41,6 +41,7 @@ def _floats(values) -> list[float]:
 
 #: How far from 1 the norm of a unit vector or quaternion may be.
 UNIT_TOLERANCE = 1e-4
+MAX_TAXEL_REACH = 2.0  # m from the hand frame's origin: ten times any hand; positions in millimetres lie far past it
 
 GEOM_SIZES = {"box": 3, "capsule": 2, "cylinder": 2, "sphere": 1}  # values in ``size`` per kind
 GEOM_SIZE_MEANING = {"box": "half extents", "capsule": "radius, half length", "cylinder": "radius, half length", "sphere": "radius"}
@@ -358,6 +359,11 @@ class HandDescription:
             b = int(np.argmax(dots))
             if dots[b] > UNIT_TOLERANCE:
                 fail(f"taxels.shear_u[{b}] is not perpendicular to taxels.normal[{b}] (dot product {dots[b]:.4g})")
+            reach = np.abs(self.taxel_pos).max(axis=1)  # along an axis: a norm of 1e300 m would overflow
+            b = int(np.argmax(reach))
+            if reach[b] > MAX_TAXEL_REACH:
+                fail(f"taxels.pos[{b}] lies {reach[b]:.4g} m from the hand frame's origin, past the {MAX_TAXEL_REACH:g} m "
+                     "any hand reaches: positions are in metres (millimetres, divided by 1000?)")
             from scipy.spatial import cKDTree
 
             tree = cKDTree(self.taxel_pos)
