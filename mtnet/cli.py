@@ -58,7 +58,7 @@ def data() -> None:
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Dataset directory to create (or resume).")
 @click.option("--episodes", default=2000, show_default=True, help="VT episodes (robot hand).")  # = generate.DEFAULT_EPISODES
 @click.option("--hand-sequences", default=None, type=int, help="Hand-dataset sequences (a human reproducing a VT episode) [default: 100, or every episode when there are fewer].")
-@click.option("--seed", default=0, show_default=True, help="Dataset seed: same seed, same arrays.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0), help="Dataset seed: same seed, same arrays.")
 @click.option("--width", default=160, show_default=True)
 @click.option("--height", default=120, show_default=True)
 @click.option("--shadows/--no-shadows", default=False, show_default=True, help="The key light casts shadows (off by default: docs/model.md, run 35).")
@@ -467,13 +467,13 @@ def serve_cmd(host, port, token, data_dir, checkpoint, workers, config_file, log
         import uvicorn  # noqa: F401 - a missing dependency is told here; _run_server runs it
 
         from server.app import create_app, preflight
-        from server.settings import load_settings
+        from server.settings import load_settings, url_host
     except ImportError as exc:
         raise click.ClickException(f"the server needs its dependencies ({exc.name} is missing): pip install -e .") from None
     settings = load_settings(config_file, host=host, port=port, token=token, data_dir=data_dir, checkpoint=checkpoint, workers=workers)
     _preflight(preflight, settings)
     app = create_app(settings)
-    click.echo(f"Mirror Touch server on http://{settings.host}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
+    click.echo(f"Mirror Touch server on http://{url_host(settings.host)}:{settings.port} (docs at /docs, data in {settings.data_dir})", err=True)
     _run_server(app, settings, log_level)
 
 

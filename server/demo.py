@@ -8,7 +8,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from mtnet.io import atomic_path
-from server.settings import is_loopback
+from server.settings import is_loopback, url_host
 
 TOKEN_FILE = "demo-token"
 
@@ -58,12 +58,13 @@ def demo_urls(host: str, port: int, token: str | None, public_url: str | None = 
     on ``public_url`` when it is set (a reverse proxy's or a container's published address),
     else on this machine's address."""
     q = f"?token={quote(token)}" if token else ""
-    local = "127.0.0.1" if host in ("0.0.0.0", "::", "") or is_loopback(host) else host
+    # a wildcard answers on 127.0.0.1; another loopback address (127.0.0.2, ::1) only on itself
+    local = "127.0.0.1" if host in ("0.0.0.0", "::", "", "localhost") else url_host(host)
     urls = [("Predict", f"http://{local}:{port}/{q}"), ("Live", f"http://{local}:{port}/live{q}")]
     if public_url:
         urls.append(("Share (carries the token)" if token else "Public", f"{public_url.rstrip('/')}/{q}"))
     elif not is_loopback(host):
         shared = _lan_address() if host in ("0.0.0.0", "::", "") else host
         if shared:
-            urls.append(("Share (carries the token)", f"http://{shared}:{port}/{q}"))
+            urls.append(("Share (carries the token)", f"http://{url_host(shared)}:{port}/{q}"))
     return urls

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from urllib.parse import urlsplit
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 LOOPBACK_NAMES = {"localhost", "ip6-localhost", "ip6-loopback"}
@@ -25,7 +25,7 @@ class Settings(BaseSettings):
 
     # where and who
     host: str = Field("127.0.0.1", description="Interface to bind. Anything but loopback requires a token.")
-    port: int = Field(8000, ge=0, le=65535, description="TCP port.")
+    port: int = Field(8000, ge=1, le=65535, description="TCP port.")  # not 0: the URLs printed would name it, not the one bound
     token: str | None = Field(None, description="Bearer token; when set, every route requires it.")
     public_url: str | None = Field(None, description="The address users reach this server at, when that is not the one it binds "
                                    "(behind a reverse proxy, or in a container), e.g. https://demo.example.org: "
@@ -114,6 +114,14 @@ def weak_token_warning(settings: Settings) -> str | None:
     )
 
 
+def url_host(host: str) -> str:
+    """``host`` as the host part of a URL: an IPv6 address in brackets (``http://[::1]:8000``)."""
+    try:
+        return f"[{host.strip('[]')}]" if ipaddress.ip_address(host.strip("[]")).version == 6 else host
+    except ValueError:
+        return host
+
+
 def is_loopback(host: str) -> bool:
     if host.lower() in LOOPBACK_NAMES:
         return True
@@ -129,4 +137,17 @@ def load_settings(config: str | Path | None = None, **overrides) -> Settings:
     if config is not None and not Path(config).is_file():
         raise ValueError(f"{config}: settings file not found")
     kw = {k: v for k, v in overrides.items() if v is not None}
-    return Settings(_env_file=config, **kw) if config else Settings(**kw)
+    try:
+        return Settings(_env_file=config, **kw) if config else Settings(**kw)
+    except ValidationError as exc:  # pydantic's text names neither the variable nor the file it came from
+        raise ValueError("; ".join(_setting_error(e, kw, config) for e in exc.errors())) from None
+
+
+def _setting_error(e: dict, overrides: dict, config) -> str:
+    name = str(e["loc"][0]) if e.get("loc") else "?"
+    env = f"MTNET_{name.upper()}"
+    where = ("the command line" if name in overrides else f"{env} in the environment" if env in os.environ
+             else f"{env} in {config}" if config else "its default")
+    value = e.get("input")
+    shown = f" {value!r}" if isinstance(value, (str, int, float)) and len(str(value)) <= 60 else ""
+    return f"setting {name}{shown} ({where}): {e['msg']}"

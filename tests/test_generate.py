@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -95,11 +96,37 @@ def test_resume_rewrites_only_what_is_missing_or_broken(tmp_path):
     assert dataset_info(root)["complete"]
 
 
+def test_a_resume_without_the_manifest_keeps_only_the_files_it_would_write(tmp_path):
+    """With dataset.json lost (left out of a copy, say) the settings went unchecked, and every
+    episode file that parsed was kept: a resume with another seed, size or hand made a
+    dataset whose manifest and files disagree, marked complete. Each file now records what
+    made it, and only those this run would write are kept."""
+    cfg = GenerateConfig(episodes=4, hand_sequences=1, seed=2, width=64, height=48)
+    root = tmp_path / "d"
+    generate(root, cfg, workers=2, progress=False)
+    mtimes = {p.name: p.stat().st_mtime_ns for p in (root / "vt").iterdir()}
+    (root / fmt.MANIFEST).unlink()
+    generate(root, cfg, workers=2, progress=False)  # the same settings: every file kept
+    assert {p.name: p.stat().st_mtime_ns for p in (root / "vt").iterdir()} == mtimes
+    (root / fmt.MANIFEST).unlink()
+    other = replace(cfg, seed=3)
+    manifest = generate(root, other, workers=2, progress=False)
+    ref = generate(tmp_path / "ref", other, workers=2, progress=False)
+    assert [(e["split"], e["object"]) for e in manifest["episodes"]] == [(e["split"], e["object"]) for e in ref["episodes"]]
+    got, want = all_arrays(root), all_arrays(tmp_path / "ref")
+    assert set(got) == set(want) and [k for k in want if not np.array_equal(got[k], want[k], equal_nan=True)] == []  # the seed-3 dataset
+    for e in manifest["episodes"]:
+        meta = fmt.read_episode(root / e["file"], frames=False).meta
+        assert (meta["split"], meta["object"]) == (e["split"], e["object"])
+
+
 def test_other_settings_in_the_same_directory_are_refused(tmp_path):
     root = tmp_path / "e"
     generate(root, GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48), workers=1, progress=False)
-    with pytest.raises(FileExistsError, match="other settings"):
+    with pytest.raises(FileExistsError, match=r"other settings \(episodes: 1 there, 2 asked\)"):  # the setting that differs, named
         generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False)
+    with pytest.raises(FileExistsError, match=r"other settings \(episodes: 1 there, 2 asked; shadows: False there, True asked\)"):
+        generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48, shadows=True), workers=1, progress=False)
     (root / "notes.txt").write_text("the user's own")  # --out may hold other things too
     (root / "runs" / "r1").mkdir(parents=True)
     generate(root, GenerateConfig(episodes=2, hand_sequences=0, width=64, height=48), workers=1, progress=False, force=True)
@@ -111,6 +138,22 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path):
 def test_bad_config_rejected():
     with pytest.raises(ValueError, match="hand-sequences"):
         GenerateConfig(episodes=2, hand_sequences=5).validate()
+    with pytest.raises(ValueError, match=r"--seed must be an integer >= 0, not -1"):  # once numpy's words, after files were written
+        GenerateConfig(seed=-1).validate()
+    with pytest.raises(ValueError, match=r"at most 4096 pixels a side .*not 16385 x 24"):  # once a GL error blaming the libraries
+        GenerateConfig(width=16385, height=24).validate()
+
+
+def test_a_hand_without_sensors_is_refused_before_anything_is_written(robot_hand, tmp_path):
+    from mtnet.hand.description import HandDescription
+    from mtnet.hand.human import human_hand
+
+    bare = robot_hand.to_dict()
+    bare["sensors"], bare["taxels"] = [], {k: [] for k in bare["taxels"]}  # passes `mtnet hand info`: a hand, no skin
+    for hand, words in ((human_hand(np.random.default_rng(0)), "is a human hand"), (HandDescription.from_dict(bare), "is a hand without sensors")):
+        with pytest.raises(ValueError, match=f"hand '.*' {words}: a VT dataset needs a robot hand with tactile sensors"):
+            generate(tmp_path / "h", GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48), hand=hand, progress=False)
+        assert not (tmp_path / "h").exists()  # once numpy's "high <= 0", after the manifest was written
 
 
 def run_cli(*args):
@@ -467,9 +510,9 @@ def test_a_dataset_that_clearly_does_not_fit_is_refused_before_anything_is_writt
     # shadows and anti-aliasing compress worse: the estimate grows
     assert estimate_size(GenerateConfig(shadows=True, antialias=4), 1140) > 1.5 * estimate_size(GenerateConfig(), 1140)
 
-    # the real disk: a million 8192 x 8192 episodes (over a petabyte) fit on none
+    # the real disk: a million 4096 x 4096 episodes (some 300 TB) fit on none
     out = tmp_path / "huge"
-    res = run_cli("data", "generate", "--out", str(out), "--episodes", "1000000", "--width", "8192", "--height", "8192")
+    res = run_cli("data", "generate", "--out", str(out), "--episodes", "1000000", "--width", "4096", "--height", "4096")
     assert res.returncode == 1 and "not enough free space" in res.stderr and "PB" not in res.stderr and "TB" in res.stderr
     assert "Traceback" not in res.stderr and not out.exists()  # nothing written
     # --ignore-disk-space skips the check (here on a dataset that fits)
@@ -477,3 +520,16 @@ def test_a_dataset_that_clearly_does_not_fit_is_refused_before_anything_is_writt
     res = run_cli("data", "generate", "--out", str(root), "--episodes", "4", "--hand-sequences", "1", "--seed", "4",
                   "--width", "64", "--height", "48", "--ignore-disk-space", "--quiet")
     assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.parametrize("damage", ["{not json", "[]", "{}"])
+def test_force_starts_over_from_a_damaged_manifest(tmp_path, damage):
+    """--force could not clear a manifest that is not one: it failed as the resume did."""
+    cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48)
+    root = tmp_path / "m"
+    generate(root, cfg, workers=1, progress=False)
+    (root / fmt.MANIFEST).write_text(damage)
+    with pytest.raises(fmt.DatasetFormatError, match="pass --force to delete the dataset and start over"):
+        generate(root, cfg, workers=1, progress=False)
+    generate(root, cfg, workers=1, progress=False, force=True)
+    assert dataset_info(root)["complete"]

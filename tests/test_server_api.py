@@ -522,6 +522,16 @@ def test_settings_file_environment_and_options(tmp_path, monkeypatch):
     s = load_settings(f, port=9002)
     assert (s.port, s.max_batch, s.workers) == (9002, 3, 4)  # option > environment > file > default
     assert s.reflex_threshold == 0.2 and s.reflex_reset_s == 0.5
+    # a wrong value names the setting and where it came from (pydantic's text named neither)
+    monkeypatch.setenv("MTNET_WORKERS", "many")
+    with pytest.raises(ValueError, match=r"setting workers 'many' \(MTNET_WORKERS in the environment\): Input should be a valid integer"):
+        load_settings(f)
+    monkeypatch.delenv("MTNET_WORKERS")
+    f.write_text("MTNET_MAX_BATCH=0\n")
+    with pytest.raises(ValueError, match=rf"setting max_batch '0' \(MTNET_MAX_BATCH in {re.escape(str(f))}\): Input should be greater"):
+        load_settings(f)
+    with pytest.raises(ValueError, match=r"setting port 70000 \(the command line\): Input should be less than or equal to 65535"):
+        load_settings(None, port=70000)
 
 
 # ----------------------------------------------------------------------------- OpenAPI, docs

@@ -174,12 +174,16 @@ def _rewrite_advice(path: Path, missing: bool = False) -> str:
     return f"{delete}run `mtnet data generate` again with the same settings to rewrite it"
 
 
-def fill_from_file(root: str | Path, item: dict, kind: str) -> bool:
+def fill_from_file(root: str | Path, item: dict, kind: str, made_by: str | None = None, unsigned: bool = True) -> bool:
     """Whether the file(s) of manifest entry ``item`` (a VT episode, ``kind``
     "vt", or a human sequence, "human") exist whole; if so, fills in the summary
     (``frames``, and ``stats`` or ``pairs``) that a manifest saved before the file
     was written lacks. `mtnet data generate` resumes by it, `mtnet data info`
-    counts by it."""
+    counts by it.
+
+    ``made_by``: the digest of what would make this file now (the generator's
+    ``made_by``); a file whose meta records another is not it. One that records
+    none (written before files did) counts only if ``unsigned``."""
     root = Path(root)
     if kind == "human" and not (root / item["truth"]).exists():
         return False
@@ -187,6 +191,10 @@ def fill_from_file(root: str | Path, item: dict, kind: str) -> bool:
         ep = read_episode(root / item["file"], frames=False)
     except DatasetFormatError:
         return False
+    if made_by is not None:
+        found = ep.meta.get("made_by")
+        if found != made_by and (found is not None or not unsigned):
+            return False
     item["frames"] = ep.n_frames
     if kind == "vt":
         item["stats"] = ep.meta["stats"]

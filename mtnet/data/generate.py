@@ -9,6 +9,7 @@ written atomically (a file exists whole or not at all).
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ from mtnet.sim.render import MAX_ANTIALIAS  # a constant: importing the module t
 # found 72 % of the touches of data it never saw (a new seed), against 45 % (docs/model.md, run 10)
 # and 4,000 gave no more within the demo preset's 4,000 steps (run 18), for twice the time and memory
 # (at 8,000 steps, beyond the preset's hour, they raised S-CCC and not T-IoU: run 19)
+MAX_IMAGE_SIDE = 4096  # a frame of 4096 x 4096 is 50 MB, an episode of them 2.7 GB in a worker's memory
 DEFAULT_EPISODES = 2000
 DEFAULT_HAND_SEQUENCES = 100
 
@@ -59,8 +61,12 @@ class GenerateConfig:
             raise ValueError("--episodes must be at least 1")
         if not 0 <= self.hand_sequences <= self.episodes:
             raise ValueError(f"--hand-sequences must lie in [0, episodes={self.episodes}] (each reproduces a distinct VT episode)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"--seed must be an integer >= 0, not {self.seed!r}")
         if self.width < 32 or self.height < 24:
             raise ValueError("images must be at least 32 x 24 pixels")
+        if max(self.width, self.height) > MAX_IMAGE_SIDE:  # past it the offscreen GL framebuffer fails, in words that blame the libraries
+            raise ValueError(f"images are at most {MAX_IMAGE_SIDE} pixels a side (the renderer's limit), not {self.width} x {self.height}")
         if not 0 <= self.antialias <= MAX_ANTIALIAS:
             raise ValueError(f"--antialias must be 0 (off) to {MAX_ANTIALIAS} samples per pixel, not {self.antialias}")
 
@@ -171,6 +177,31 @@ def generator_settings(manifest: dict) -> dict:
     """The generator settings a dataset's manifest records, with the settings
     added since it was made filled in with the values that made it."""
     return {**SETTINGS_BEFORE_THEY_EXISTED, **(manifest.get("generator") or {})}
+
+
+# the keys of a manifest entry that the plan sets (the rest, frames and stats, come from the file)
+PLAN_KEYS = {"vt": ("id", "file", "split", "object", "unseen_object"), "human": ("id", "file", "truth", "episode", "split")}
+
+
+def made_by(cfg_dict: dict, hand_identity: str, kind: str, item: dict) -> str:
+    """A digest of all that makes the file of ``item``: the generator's version and
+    settings, the hand, and the entry as planned. Each file records it, so a resume
+    keeps a file only if this run would write the same one, even when the manifest
+    that names the settings was lost (a file of another seed, size or hand is made anew)."""
+    doc = {"version": GENERATOR_VERSION, "generator": cfg_dict, "hand": hand_identity, "kind": kind,
+           "item": {k: item[k] for k in PLAN_KEYS[kind]}}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def setting_differences(manifest: dict, settings: dict) -> list[str]:
+    """``key: X there, Y asked`` for each generator setting (and the hand) in which the
+    dataset of ``manifest`` differs from ``settings`` (generate's own)."""
+    there = generator_settings(manifest)
+    out = [f"{k}: {there.get(k)!r} there, {v!r} asked" for k, v in settings["generator"].items() if there.get(k) != v]
+    identity = (manifest.get("hand") or {}).get("identity")
+    if identity != settings["hand_identity"]:
+        out.append(f"the hand: identity {identity} there, {settings['hand_identity']} asked")
+    return out
 
 
 def make_plan(cfg: GenerateConfig) -> dict:
@@ -298,6 +329,7 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
         "camera": extra["camera"],
         "stats": stats,
         "source": "synthetic",
+        "made_by": made_by(cfg_dict, hand.identity(), "vt", item),
     }
     arrays = {
         "frames": frames,
@@ -352,6 +384,7 @@ def generate_human_sequence(root: str, hand_dict: dict, cfg_dict: dict, item: di
         "look": look.to_dict(),
         "camera": extra["camera"],
         "source": "synthetic",
+        "made_by": made_by(cfg_dict, robot.identity(), "human", item),
     }
     arrays = {
         "frames": frames,
@@ -404,12 +437,22 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
     gl_backend()  # fail early, with the fix, when no GL library loads
     root = Path(root)
     hand = hand or default_robot_hand()
+    if hand.domain != "robot" or hand.n_sensors == 0:  # else numpy's "high <= 0" as the first episode draws a sensor
+        kind = "a human hand" if hand.domain != "robot" else "a hand without sensors"
+        raise ValueError(f"hand {hand.name!r} is {kind}: a VT dataset needs a robot hand with tactile sensors "
+                         "(`mtnet hand export FILE` writes the built-in one to edit)")
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
     restart = False  # --force over another dataset: delete it first
-    if (root / fmt.MANIFEST).exists():
+    had_manifest = (root / fmt.MANIFEST).exists()  # whose settings were checked: only then are unsigned files kept
+    if had_manifest:
         # the episode lists unchecked: a damaged one is what resuming (with the same
         # settings) repairs, as it rewrites the manifest from the plan
-        old = fmt.read_manifest(root, structure=False)
+        try:
+            old = fmt.read_manifest(root, structure=False)
+        except fmt.DatasetFormatError as exc:  # not JSON, or not a manifest: its settings cannot be known
+            if not force:
+                raise fmt.DatasetFormatError(f"{exc}; pass --force to delete the dataset and start over") from None
+            old = {"generator": {}, "damaged": True}  # differs from any settings: forced, so started over
         entries = old.get("episodes") if isinstance(old.get("episodes"), list) else []
         imported = any(isinstance(e, dict) and e.get("source") == "imported" for e in entries) or old.get("source") == "imported"
         if imported and not force:
@@ -421,7 +464,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
             if other_version:
                 why = f"made by version {generator_version(old)} of the generator, whose episodes differ from this version's ({GENERATOR_VERSION})"
             else:
-                why = f"made with other settings (seed {(old.get('generator') or {}).get('seed')}, {len(entries)} episodes)"
+                why = f"made with other settings ({'; '.join(setting_differences(old, settings))})"
             raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
         restart = other_version or other_settings or imported
     if check_space:  # before anything is deleted or written
@@ -453,8 +496,9 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
 
     hand_dict = hand.to_dict()
     cfg_dict = asdict(cfg)
-    jobs = [("vt", e) for e in manifest["episodes"] if not fmt.fill_from_file(root, e, "vt")]
-    jobs += [("human", s) for s in manifest["hand_sequences"] if not fmt.fill_from_file(root, s, "human")]
+    identity = hand.identity()
+    jobs = [(kind, item) for kind, items in (("vt", manifest["episodes"]), ("human", manifest["hand_sequences"])) for item in items
+            if not fmt.fill_from_file(root, item, kind, made_by(cfg_dict, identity, kind, item), unsigned=had_manifest)]
     skipped = len(manifest["episodes"]) + len(manifest["hand_sequences"]) - len(jobs)
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     if skipped and progress:
