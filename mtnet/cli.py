@@ -23,6 +23,9 @@ def friendly_errors(func):
 
         try:
             return func(*args, **kwargs)
+        except KeyboardInterrupt:  # click's own answer is "Aborted!" and exit 1; a shell's is 128 + SIGINT
+            click.echo("interrupted (Ctrl+C); what was finished is kept: the same command again resumes where it can", err=True)
+            sys.exit(130)
         except (DatasetFormatError, HandFormatError, ValueError) as exc:
             # CheckpointError and PredictionInputError are ValueErrors too
             raise click.ClickException(str(exc)) from None

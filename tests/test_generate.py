@@ -335,7 +335,8 @@ def test_ctrl_c_stops_the_generation_soon(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     proc.wait(120)
     made = list((out / "vt").glob("ep_*.npz"))
-    assert proc.returncode != 0 and 4 <= at_interrupt <= len(made) <= at_interrupt + 6 < 40, (at_interrupt, len(made))
+    assert 4 <= at_interrupt <= len(made) <= at_interrupt + 6 < 40, (at_interrupt, len(made))
+    assert proc.returncode == 130 and "interrupted (Ctrl+C)" in proc.stderr.read().decode()  # a shell's 128 + SIGINT, not click's 1
     for path in made:
         fmt.read_episode(path)
 
