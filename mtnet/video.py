@@ -25,7 +25,7 @@ def upright_rgb(frame) -> np.ndarray:
     (``frame.rotation``, degrees counter-clockwise, as FFmpeg's ``av_display_rotation_get``).
     Mirroring, which no camera writes, is not applied."""
     img = frame.to_ndarray(format="rgb24")
-    quarter_turns = round((frame.rotation or 0) / 90) % 4
+    quarter_turns = round((getattr(frame, "rotation", 0) or 0) / 90) % 4  # an older PyAV has no frame.rotation
     return np.ascontiguousarray(np.rot90(img, quarter_turns)) if quarter_turns else img
 
 

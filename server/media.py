@@ -119,7 +119,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
                     else:
                         raise MediaError(f"frame {n} is {frame.width}x{frame.height}, but the video started at {w}x{h}")
                 if n == 0:  # a portrait video stored as landscape frames and a display matrix (mtnet.video.upright_rgb)
-                    turned = round((frame.rotation or 0) / 90) % 2 == 1
+                    turned = round((getattr(frame, "rotation", 0) or 0) / 90) % 2 == 1
                 t = frame.time
                 if t is not None:
                     if last_t is not None and t <= last_t:  # the job's 30 Hz resampling needs them in order
