@@ -108,6 +108,13 @@ TAXEL_COLOURS = """() => {
 def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
     page, errors = open_page()
     page.goto(demo.urls["Predict"])
+    # a threshold it cannot take (here "-0.2"; an unreadable one, such as "0.2-", reads as "" and was sent as the
+    # server's default, without a word) is refused before the upload
+    page.locator("#threshold").press_sequentially("-")
+    page.set_input_files("#file", str(sample_video))
+    page.wait_for_selector("#error:not(.hidden)")
+    assert "The reflex threshold is a force in newtons, 0 or more" in page.inner_text("#error")
+    assert page.locator("#upload-box").is_hidden()
     page.fill("#threshold", str(THRESHOLD))
     page.set_input_files("#file", str(sample_video))
     page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
@@ -317,7 +324,7 @@ def test_predict_page_follows_a_job_across_reloads_tabs_and_history(open_page, d
     tab.go_forward()
     tab.wait_for_function("() => document.getElementById('result-title').textContent.includes('robot-touch-a.mp4')", timeout=120_000)
     # a job can be deleted from its row (after a confirmation); the page says who sees the uploads
-    assert "everyone holding its link" in tab.inner_text("#jobs + p + p")
+    assert "everyone holding its link" in tab.inner_text("#jobs-note")
     tab.locator(f'#jobs tr[data-job="{other}"] button').click()
     tab.wait_for_function(f"() => !document.querySelector('#jobs tr[data-job=\"{other}\"]')")
     assert c.get(f"/v1/jobs/{other}").status_code == 404
@@ -400,6 +407,8 @@ def test_live_page_start_after_a_lost_connection_keeps_one_camera(open_page, dem
     page.evaluate("() => window.mtnet.ws.close()")  # the connection lost, as when the server restarts
     page.wait_for_selector("#error:not(.hidden)")
     assert "connection to the server was lost" in page.inner_text("#error")
+    # the camera still runs, for Start to reuse: Stop can still turn it off, and the last figures go
+    assert page.is_enabled("#stop") and page.inner_text("#latency") == "–" and page.inner_text("#rate") == "–"
     n = page.evaluate("() => window.mtnet.predictions")
     page.click("#start")
     page.wait_for_function(f"() => window.mtnet.predictions >= {n + 3}", timeout=180_000)
@@ -584,8 +593,10 @@ def _check_phone_layout(page, boxes: dict[str, tuple[int, int]], controls: list[
 def test_predict_page_on_a_phone(open_page, demo, sample_video):
     # a finished result, opened by its link, on a phone-sized touch screen
     c = httpx.Client(base_url=demo.base, timeout=120)
+    # a name without spaces, as cameras and scripts write them: it widened the page past the screen
+    name = "robot_touch_recording_2026_12_24_session_03_take_07_left_hand_final_v3.mp4"
     with open(sample_video, "rb") as fh:
-        r = c.post("/v1/videos", files={"file": ("generated.mp4", fh, "video/mp4")}, data={"reflex_threshold": str(THRESHOLD)})
+        r = c.post("/v1/videos", files={"file": (name, fh, "video/mp4")}, data={"reflex_threshold": str(THRESHOLD)})
     assert r.status_code == 202, r.text
     job = r.json()["id"]
     page, errors = open_page(**PHONE)
@@ -593,14 +604,23 @@ def test_predict_page_on_a_phone(open_page, demo, sample_video):
     page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
     page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
     page.wait_for_function("() => window.mtnet.plot !== null")
+    assert name in page.inner_text("#result-title")
+    # a failed job's reason in Recent jobs (its row drawn as listJobs draws one): it stretched the table to 543 px
+    page.evaluate("""(job) => { const cell = [...document.querySelectorAll('#jobs tr')].find((tr) => tr.dataset.job === job)
+        .querySelector('td.state'); cell.textContent = 'failed: the server stopped while the job ran, 2 time(s) '
+        + '(job_max_attempts); its video may be what stops it: try a shorter clip'; }""", job)  # fmt: skip
     _check_phone_layout(page, {"#video": (300, 120), ".viewer": (300, 280), "#plot canvas": (300, 150), "#events": (300, 40),
-                               "#seek": (120, 10), "#jobs": (300, 40)},
+                               "#seek": (120, 10), "#jobs": (300, 40), "#result-title": (300, 10)},
                         ["#play", "#seek", "#arrows", "#dl-json", "#dl-html", "#permalink", "#drop", "#threshold"])  # fmt: skip
     assert page.locator("#events tbody tr").count() > 0
     page.locator("#results").scroll_into_view_if_needed()
     page.wait_for_timeout(1500)
     dismiss_webgl_notice(page)
     shot(page, "phone-predict")
+    # deleted elsewhere (another tab, the API): the page says so, and no longer shows the dead result
+    assert c.delete(f"/v1/jobs/{job}").status_code == 204
+    page.wait_for_function("() => document.getElementById('error').textContent.includes('was deleted')", timeout=30_000)
+    assert page.locator("#results").is_hidden() and name in page.inner_text("#error")
     assert errors == []
 
 

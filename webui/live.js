@@ -94,8 +94,11 @@ function connect() {
       fail("The server cannot be reached for the live stream. Is `mtnet demo` still running? Press Start to try again.");
     }
     $("start").disabled = false;
-    $("stop").disabled = true;
+    // the camera (or the clip) still runs, kept for Start to reuse: Stop must still turn it off
+    $("stop").disabled = !(state.stream || state.clip);
     $("status").textContent = "disconnected";
+    $("latency").textContent = "–"; // the last stream's figures are not this moment's
+    $("rate").textContent = "–";
   };
 }
 

@@ -19,6 +19,7 @@ function clearError() {
 }
 const enc = encodeURIComponent; // a job id goes into URLs as it is only if it is one (?job= comes from anywhere)
 const JOBS_REFRESH_MS = 2500; // Recent jobs is drawn again this often while one of its jobs is queued or running
+const GONE_CHECK_MS = 5000; // how often a shown result asks whether its job still exists (another tab may delete it)
 
 // The address bar names the job this page shows or follows (?job=ID), so that a reload, a second tab or
 // a copied link finds it. Opening another job is a new history entry: Back goes to the one before.
@@ -91,6 +92,12 @@ function mib(n) {
 function choose(file, name) {
   clearError();
   if (state.uploading) return;
+  const th = $("threshold");
+  if (th.validity.badInput || (th.value !== "" && !(Number(th.value) >= 0))) {
+    // an unreadable number field reads as "", which would send the server's default without a word
+    $("upload-box").classList.add("hidden");
+    return fail("The reflex threshold is a force in newtons, 0 or more (for example 0.1); correct it and choose the video again.");
+  }
   const looksLikeVideo = (file.type && file.type.startsWith("video/")) || VIDEO_EXT.test(name || "");
   if (!looksLikeVideo) {
     $("upload-box").classList.add("hidden"); // not the previous file's "Uploaded" above this file's refusal
@@ -247,6 +254,7 @@ async function openJob(jobId, fromHistory = false) {
     return fail(`The result cannot be read: ${e.message}`);
   }
   state.job = job;
+  state.shownName = job.filename || jobId;
   state.result = result;
   state.duration = result.meta.duration_s;
   $("results").classList.remove("hidden");
@@ -274,7 +282,33 @@ async function openJob(jobId, fromHistory = false) {
   $("permalink").href = `/?job=${enc(jobId)}`;
   $("seek").max = state.duration;
   listJobs();
+  watchForDeletion(jobId);
   $("results").scrollIntoView({ behavior: "smooth" });
+}
+
+// A result on screen whose job is deleted elsewhere (another tab, the API) would go on playing in the
+// player's buffer while its 3D view, downloads and links are gone: ask now and then, and say so.
+function watchForDeletion(jobId) {
+  clearTimeout(state.goneTimer);
+  state.goneTimer = setTimeout(async () => {
+    if (!state.job || state.job.id !== jobId) return; // another result, or none, is shown now
+    let resp = null;
+    if (!document.hidden) {
+      try {
+        resp = await fetch(`/v1/jobs/${enc(jobId)}`, { credentials: "same-origin" });
+      } catch (e) {
+        resp = null; // the server unreachable: not a deletion; asked again later
+      }
+    }
+    if (resp && resp.status === 404 && state.job && state.job.id === jobId) {
+      closeResult();
+      if (new URLSearchParams(location.search).get("job") === jobId) history.replaceState(null, "", "/");
+      fail(`“${state.shownName || jobId}” was deleted (in another tab, or through the API): its result, video and downloads are gone.`);
+      listJobs();
+      return;
+    }
+    watchForDeletion(jobId);
+  }, GONE_CHECK_MS);
 }
 
 function setupVideo(jobId) {
