@@ -56,7 +56,7 @@ def atomic_path(path: str | Path, mode: int | None = None, exclusive: bool = Fal
     would put a regular file in its place (``--json /dev/full`` once replaced that device).
     """
     path = writable_path(path)
-    if not (path.is_file() or not path.exists()):  # exists() and is_file() follow a link
+    if path.exists() and not path.is_file():  # both follow a link: a device or a pipe, linked to or not
         if exclusive:
             raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(path))
         yield path

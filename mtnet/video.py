@@ -16,17 +16,22 @@ class VideoError(ValueError):
 
 
 END_SLACK = 0.25  # of a frame at the target rate: see frames_at_rate
-VARIABLE_RATE_TOLERANCE = 0.01  # time stamps' mean rate against the header's: beyond it, the time stamps' is the video's
+VARIABLE_RATE_TOLERANCE = 0.01  # the time stamps' typical step against the header's rate: beyond it, theirs is the video's
+
+
+def quarter_turns(frame) -> int:
+    """How many quarter turns counter-clockwise a player gives a decoded PyAV frame: a phone
+    stores a portrait video as landscape frames and a display matrix saying to turn them
+    (``frame.rotation``, degrees counter-clockwise, as FFmpeg's ``av_display_rotation_get``)."""
+    return round((getattr(frame, "rotation", 0) or 0) / 90) % 4  # an older PyAV has no frame.rotation
 
 
 def upright_rgb(frame) -> np.ndarray:
-    """A decoded PyAV frame -> (H, W, 3) RGB uint8, turned as a player shows it: a phone
-    stores a portrait video as landscape frames and a display matrix saying to turn them
-    (``frame.rotation``, degrees counter-clockwise, as FFmpeg's ``av_display_rotation_get``).
-    Mirroring, which no camera writes, is not applied."""
+    """A decoded PyAV frame -> (H, W, 3) RGB uint8, turned as a player shows it
+    (:func:`quarter_turns`). Mirroring, which no camera writes, is not applied."""
     img = frame.to_ndarray(format="rgb24")
-    quarter_turns = round((getattr(frame, "rotation", 0) or 0) / 90) % 4  # an older PyAV has no frame.rotation
-    return np.ascontiguousarray(np.rot90(img, quarter_turns)) if quarter_turns else img
+    turns = quarter_turns(frame)
+    return np.ascontiguousarray(np.rot90(img, turns)) if turns else img
 
 
 def resize_frame(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:

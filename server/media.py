@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from mtnet.video import frames_at_rate
+from mtnet.video import frames_at_rate, quarter_turns
 
 
 class MediaError(ValueError):
@@ -120,7 +120,7 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
                     else:
                         raise MediaError(f"frame {n} is {frame.width}x{frame.height}, but the video started at {w}x{h}")
                 if n == 0:  # a portrait video stored as landscape frames and a display matrix (mtnet.video.upright_rgb)
-                    turned = round((getattr(frame, "rotation", 0) or 0) / 90) % 2 == 1
+                    turned = quarter_turns(frame) % 2 == 1
                 t = frame.time
                 if t is not None:
                     if last_t is not None and t <= last_t:  # the job's 30 Hz resampling needs them in order

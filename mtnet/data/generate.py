@@ -452,7 +452,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         except fmt.DatasetFormatError as exc:  # not JSON, or not a manifest: its settings cannot be known
             if not force:
                 raise fmt.DatasetFormatError(f"{exc}; pass --force to delete the dataset and start over") from None
-            old = {"generator": {}, "damaged": True}  # differs from any settings: forced, so started over
+            old = {"generator": {}}  # differs from any settings: forced, so started over
         entries = old.get("episodes") if isinstance(old.get("episodes"), list) else []
         imported = any(isinstance(e, dict) and e.get("source") == "imported" for e in entries) or old.get("source") == "imported"
         if imported and not force:
@@ -496,7 +496,7 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
 
     hand_dict = hand.to_dict()
     cfg_dict = asdict(cfg)
-    identity = hand.identity()
+    identity = settings["hand_identity"]
     jobs = [(kind, item) for kind, items in (("vt", manifest["episodes"]), ("human", manifest["hand_sequences"])) for item in items
             if not fmt.fill_from_file(root, item, kind, made_by(cfg_dict, identity, kind, item), unsigned=had_manifest)]
     skipped = len(manifest["episodes"]) + len(manifest["hand_sequences"]) - len(jobs)

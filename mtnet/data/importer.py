@@ -687,7 +687,8 @@ def _read_csv(path: Path) -> np.ndarray:
 def _separator(cell: str) -> str | None:
     """The separator of a cell that holds numbers separated by other than commas (a
     spreadsheet's ';' in a decimal-comma locale, a tab, a space), else None."""
-    return next((d for d in (";", "\t", " ") if d in cell.strip() and all(_is_number(v) for v in cell.strip().split(d) if v)), None)
+    cell = cell.strip()
+    return next((d for d in (";", "\t", " ") if d in cell and all(_is_number(v) for v in cell.split(d) if v)), None)
 
 
 def _is_number(text: str) -> bool:
