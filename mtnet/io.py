@@ -216,11 +216,6 @@ def atomic_write_text(path: str | Path, text: str, mode: int | None = None) -> N
         tmp.write_text(text)
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-
-
 def atomic_savez(path: str | Path, compress: bool = True, **arrays: np.ndarray) -> None:
     """``np.savez[_compressed]`` to ``path`` atomically (no pickled objects)."""
     save = np.savez_compressed if compress else np.savez

@@ -71,7 +71,6 @@ Oversampling contact
 from __future__ import annotations
 
 import os
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -151,7 +150,6 @@ class WindowDataset(Dataset):
         proximity: bool = False,
         touch_cell: int = 8,
     ):
-        t0 = time.perf_counter()
         self.root = Path(root)
         self.k = int(k)
         if self.k < 1 or self.k != k:
@@ -203,7 +201,6 @@ class WindowDataset(Dataset):
             self._load_cached()
         else:
             self._load_index()
-        self.load_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------ building
     def _read(self, src: _Source, frames: bool) -> fmt.Episode:

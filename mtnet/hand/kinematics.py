@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from mtnet.geometry import apply, axis_angle, quat_to_matrix, transform
+from mtnet.geometry import axis_angle, quat_to_matrix, transform
 from mtnet.hand.description import HandDescription
 
 
@@ -98,9 +98,3 @@ def geom_mesh(g) -> trimesh.Trimesh:
     mesh.apply_transform(transform(quat_to_matrix(g.quat), g.pos))
     mesh.visual.face_colors = (np.asarray(g.rgba) * 255).astype(np.uint8)
     return mesh
-
-
-def posed_points(kin: Kinematics, link: str, local: np.ndarray, q: np.ndarray, base=None) -> np.ndarray:
-    """Points given in a link's frame -> world frame at pose ``q``."""
-    t = kin.link_transforms(q, base)[kin.hand.link_index(link)]
-    return apply(t, local)

@@ -89,10 +89,6 @@ class ObjectSpec:
             return m
         raise ValueError(f"unknown object kind {self.kind!r}")
 
-    def support(self, direction: np.ndarray) -> float:
-        """max over the surface of dot(point, direction), object frame."""
-        return float((self.mesh().vertices @ np.asarray(direction)).max())
-
 
 def _lying(yaw: float) -> np.ndarray:
     """Rotation that lays the object's z axis in the pad plane at ``yaw``."""
