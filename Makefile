@@ -1,5 +1,5 @@
 # Mirror Touch — main entry points.  `make demo`, `make run` and `make test` work on a fresh
-# Debian 12 machine: both start with scripts/bootstrap.sh (idempotent, fast when
+# Debian 12 machine: each starts with scripts/bootstrap.sh (idempotent, fast when
 # nothing changed).
 
 SHELL       := /bin/bash

@@ -72,7 +72,8 @@ def read_info(path: str | Path) -> dict:
 def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     """Load a run directory (or its ``model.safetensors``) -> (model in eval mode, info).
 
-    With ``hand`` given, a checkpoint made for another hand is refused.
+    With ``hand`` given (a :class:`~mtnet.hand.description.HandDescription`, or
+    the path of a hand file), a checkpoint made for another hand is refused.
     ``map_location``: where the weights are read to (``cpu``, ``cuda`` or
     ``cuda:N``), and the model is returned there; CUDA asked for where there
     is none is a ``ValueError`` saying so, before any file is read.
@@ -84,6 +85,11 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
     from mtnet.train import ConfigError, model_config_from_dict
 
     _check_map_location(map_location)
+    if isinstance(hand, (str, Path)):
+        hand = HandDescription.load(hand)
+    elif hand is not None and not isinstance(hand, HandDescription):
+        raise TypeError(f"hand must be a HandDescription or the path of a hand file, not {type(hand).__name__}"
+                        + (" (HandDescription.from_dict makes one of a dict)" if isinstance(hand, dict) else ""))
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"{path}: not found; a checkpoint is a run directory with {WEIGHTS} and {INFO}")
@@ -104,7 +110,8 @@ def load_checkpoint(path: str | Path, hand=None, map_location: str = "cpu"):
         raise CheckpointError(f"{run / INFO}: its hand description has identity {ckpt_hand.identity()}, but the checkpoint says it was "
                               f"trained for {stored}: the file was edited; restore it from the run that trained the weights")
     if hand is not None and hand.identity() != stored:
-        same_name = " (another hand of the same name: its taxels, sensors or geometry differ)" if hand.name == ckpt_hand.name else ""
+        differ = ", ".join(hand.differences(ckpt_hand))
+        same_name = f" (another hand of the same name: its {differ} differ)" if hand.name == ckpt_hand.name else ""
         raise CheckpointError(
             f"{run}: this checkpoint was trained for hand {ckpt_hand.name!r} "
             f"({ckpt_hand.n_taxels} taxels, identity {stored}), not for hand {hand.name!r} "

@@ -26,6 +26,9 @@ def friendly_errors(func):
         except KeyboardInterrupt:  # click's own answer is "Aborted!" and exit 1; a shell's is 128 + SIGINT
             click.echo("interrupted (Ctrl+C); what was finished is kept: the same command again resumes where it can", err=True)
             sys.exit(130)
+        except BrokenPipeError:  # the reader left (`| head`): stop quietly, as a shell's tools do (128 + SIGPIPE)
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor fail flushing what is left, at exit
+            sys.exit(141)
         except (DatasetFormatError, HandFormatError, ValueError) as exc:
             # CheckpointError and PredictionInputError are ValueErrors too
             raise click.ClickException(str(exc)) from None

@@ -128,6 +128,16 @@ DEFAULT_THRESHOLD = 0.05  # N, contact threshold (configuration)
 DEFAULT_WINDOW = 5  # frames, centred moving average before S-CCC
 DEFAULT_TOLERANCE = 3  # frames, W-F1 onset matching window (+-)
 PROB_THRESHOLD = 0.5  # predicted contact probabilities: contact when p > 0.5
+
+
+def check_threshold(threshold) -> float:
+    """The contact threshold as a float, refused unless a finite number >= 0 N
+    (a negative one calls every frame touched, NaN none: every metric would
+    score that without a word)."""
+    t = float(threshold)
+    if not math.isfinite(t) or t < 0:
+        raise ValueError(f"the contact threshold must be a finite force >= 0 N; got {threshold!r}")
+    return t
 METRIC_NAMES = ("nrmse", "s_cossim", "s_ccc", "t_iou", "w_f1")
 
 
@@ -194,7 +204,7 @@ def sensor_signals(magnitudes: np.ndarray, taxel_sensor, num_sensors: int | None
 
 def sensor_contact(forces: np.ndarray, taxel_sensor, threshold: float = DEFAULT_THRESHOLD, num_sensors: int | None = None) -> np.ndarray:
     """``(T, N, 3)`` forces -> ``(T, S)`` bool: largest taxel magnitude on the sensor ``> threshold`` (strict)."""
-    return sensor_max(force_magnitudes(forces), taxel_sensor, num_sensors) > threshold
+    return sensor_max(force_magnitudes(forces), taxel_sensor, num_sensors) > check_threshold(threshold)
 
 
 def as_contact_states(pred_contact, shape: tuple[int, int]) -> np.ndarray:
@@ -604,7 +614,7 @@ def contact_map_shape(pred_forces: np.ndarray, true_forces: np.ndarray, taxel_se
     pm, gm = force_magnitudes(p), force_magnitudes(g)
     p_max, g_max = sensor_max(pm, taxel_sensor, num_sensors), sensor_max(gm, taxel_sensor, num_sensors)
     p_sum, g_sum = sensor_signals(pm, taxel_sensor, num_sensors), sensor_signals(gm, taxel_sensor, num_sensors)
-    on = g_max > threshold
+    on = g_max > check_threshold(threshold)
     return np.stack([p_max[on], g_max[on], p_sum[on], g_sum[on]], axis=1)
 
 
@@ -669,7 +679,7 @@ class MetricAccumulator:
                  tolerance: int = DEFAULT_TOLERANCE, num_sensors: int | None = None, count_initial_onset: bool = True):
         self.taxel_sensor, self.n_sensors = _check_taxel_sensor(taxel_sensor, None, num_sensors)
         self.n_taxels = int(self.taxel_sensor.shape[0])
-        self.threshold = float(threshold)
+        self.threshold = check_threshold(threshold)
         moving_average(np.zeros(1), window)  # validates window
         self.window = int(window)
         if tolerance < 0:

@@ -1,7 +1,8 @@
 """Prediction: from frames to per-taxel forces, for scripts and the server.
 
 * :func:`preprocess` turns frames of any size, RGB or BGR, uint8 or float,
-  into the model's input: RGB uint8, resized (area interpolation) to the
+  into the model's input: RGB uint8, resized (area interpolation to shrink,
+  linear to grow, as a decoded video) to the
   size the model was trained on, channels first.
 * :class:`Predictor` loads a checkpoint and predicts one window, or a whole
   video in batches, encoding every frame once.
@@ -50,14 +51,18 @@ PREPROCESS_CHUNK_BYTES = 16 * 2**20
 def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tensor:
     """(T, H, W, 3) or (H, W, 3) frames -> uint8 tensor (T, 3, height, width), RGB.
 
-    Accepts uint8 in [0, 255] or float in [0, 1]; any size (resized with
-    area interpolation, aspect ratio not kept: the camera must frame the
+    Accepts uint8 in [0, 255] or float in [0, 1]; any size (resized as a
+    decoded video is, :func:`mtnet.video.resize_frame`: area interpolation to
+    shrink, linear to grow; aspect ratio not kept: the camera must frame the
     hand as in training); ``bgr=True`` for OpenCV's channel order.
     """
-    import cv2
+    from mtnet.video import resize_frame
 
     if isinstance(frames, torch.Tensor):
         frames = frames.detach().cpu().numpy()
+    if isinstance(frames, (list, tuple)) and len({np.asarray(f).dtype for f in frames}) > 1:  # numpy would promote them all
+        raise PredictionInputError(f"the frames differ in type ({', '.join(sorted({str(np.asarray(f).dtype) for f in frames}))}); "
+                                   "give every frame as uint8 in [0, 255], or every one as float in [0, 1]")
     try:
         a = np.asarray(frames)
     except ValueError:  # a list of frames of different sizes
@@ -68,7 +73,8 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
     if a.ndim == 3:
         a = a[None]
     if a.ndim != 4 or a.shape[-1] != 3:
-        raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3), colour last; got {given}")
+        hint = "; channels first, as preprocess returns them? Those go to Predictor.predict_windows, a window axis in front" if a.ndim == 4 and a.shape[1] == 3 else ""
+        raise PredictionInputError(f"frames must have shape (T, H, W, 3) or (H, W, 3), colour last; got {given}{hint}")
     if a.shape[0] == 0:
         raise PredictionInputError("no frames given")
     if a.shape[1] == 0 or a.shape[2] == 0:
@@ -97,7 +103,7 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
                 part = part[..., ::-1]
             if resize:
                 for j, f in enumerate(part, start=c.start):
-                    out[j] = cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA)
+                    out[j] = resize_frame(f, (width, height))
             else:
                 out[c] = part
     return torch.from_numpy(np.ascontiguousarray(out.transpose(0, 3, 1, 2)))
@@ -193,7 +199,7 @@ class FrameFeatureCache:
 class Predictor:
     """A loaded MTNet checkpoint ready to predict (``checkpoint=None``: the shipped demo model).
 
-    ``hand``: the hand the caller means to drive; a checkpoint trained for
+    ``hand``: the hand the caller means to drive (or its file); a checkpoint trained for
     another one is refused (:func:`mtnet.checkpoint.load_checkpoint`).
     ``threads``: PyTorch's intra-op thread count, set for the whole process
     (``torch.set_num_threads``; it stays so for every later predictor), or
@@ -208,6 +214,8 @@ class Predictor:
         if threads is not None:
             if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
                 raise ValueError(f"threads must be a whole number >= 1 (or None to leave PyTorch's setting), not {threads!r}")
+        if not isinstance(feature_cache, int) or isinstance(feature_cache, bool) or feature_cache < 0:
+            raise ValueError(f"feature_cache must be a whole number of frames >= 0 (0: no cache), not {feature_cache!r}")
         if checkpoint is None:
             checkpoint = demo_checkpoint()
         if threads is not None:
@@ -270,11 +278,18 @@ class Predictor:
         """B independent windows (B, K, 3, H, W) uint8, already preprocessed ->
         one prediction per window (T = B). The server batches requests with it;
         in eval mode a window's prediction does not depend on its batch."""
+        if isinstance(windows, np.ndarray):
+            windows = torch.from_numpy(np.ascontiguousarray(windows))
+        if not isinstance(windows, torch.Tensor):
+            raise PredictionInputError(f"windows must be a tensor or array (B, {self.k}, 3, {self.height}, {self.width}), "
+                                       f"as preprocess makes them; got {type(windows).__name__}")
         if windows.ndim != 5 or windows.shape[1] != self.k or tuple(windows.shape[2:]) != (3, self.height, self.width):
             raise PredictionInputError(f"windows must be (B, {self.k}, 3, {self.height}, {self.width}); got {tuple(windows.shape)}")
         if windows.dtype != torch.uint8:  # what preprocess makes; a float window of 0-255 would saturate silently
             raise PredictionInputError(f"windows must be uint8, as preprocess makes them; got {windows.dtype}")
         b = windows.shape[0]
+        if b == 0:
+            raise PredictionInputError("no windows given")
         # a lone window (b = 1) is K frames, and a window after its predecessor
         # one new frame: live_features compiles those; other counts run eagerly
         feats = self.window_features(windows.reshape(b * self.k, 3, self.height, self.width)).view(b, self.k, -1)

@@ -16,7 +16,7 @@ class VideoError(ValueError):
 
 
 END_SLACK = 0.25  # of a frame at the target rate: see frames_at_rate
-VARIABLE_RATE_TOLERANCE = 0.01  # the time stamps' typical step against the header's rate: beyond it, theirs is the video's
+VARIABLE_RATE_TOLERANCE = 0.01  # of a frame step: the time stamps' typical step against the header's; beyond it (and a time-base tick), theirs is the rate
 
 
 def quarter_turns(frame) -> int:
@@ -136,6 +136,7 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
         declared = int(stream.frames or 0)
         duration = declared_duration(container, stream)
         rate = stream.average_rate or stream.guessed_rate
+        tick = float(stream.time_base) if stream.time_base else 0.0
         cut = ts_cut_short(path, container)
         try:
             for frame in container.decode(stream):
@@ -174,8 +175,10 @@ def decode_video(path: str | Path, target_size: Callable[[int, int], tuple[int, 
         t = np.asarray(times, dtype=np.float64)
         t = t - t[0]
         steps = np.diff(t)
-        # judged by the typical step, which a frame lost here and there (a stream cut short) leaves as it is
-        if t.size > 2 and (steps > 0).all() and abs(1 / np.median(steps) - fps) > VARIABLE_RATE_TOLERANCE * fps:
+        # judged by the typical step, which a frame lost here and there (a stream cut short) leaves as it is,
+        # give or take one tick of the time base the stamps are rounded to (Matroska's 1 ms: 33/33/34 ms at 30 Hz)
+        slack = max(VARIABLE_RATE_TOLERANCE / fps, tick)
+        if t.size > 2 and (steps > 0).all() and abs(np.median(steps) - 1 / fps) > slack:
             measured = (t.size - 1) / t[-1]  # a variable-rate video, or a header that is wrong
             warnings.append(f"{path}: its frames' time stamps run at {measured:.4g} fps on average, not the {fps:.4g} fps its "
                             f"header declares (a variable frame rate?): taken at {measured:.4g} fps")

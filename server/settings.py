@@ -34,8 +34,8 @@ class Settings(BaseSettings):
     checkpoint: Path | None = Field(None, description="MTNet run directory [default: the shipped demo model].")
     torch_threads: int = Field(1, ge=1, description="Threads PyTorch uses for each prediction.")
     fast_inference: bool = Field(False, description="Compile the frame encoder at start-up (torch.compile; bfloat16 where the CPU "
-                                 "has it) for a lone window and a streamed frame: each about 1.3-1.8x faster, start-up "
-                                 "about a minute slower; needs a C++ compiler. Batches and video jobs run as before.")
+                                 "has it) for a lone window and a streamed frame: a window 1.3x faster in float32 on an AVX2 "
+                                 "CPU, 1.8-2.2x in bfloat16 on one with AMX, start-up 15-65 s slower; needs a C++ compiler. Batches and video jobs run as before.")
 
     # predictions
     max_batch: int = Field(8, ge=1, description="Largest batch of /v1/predict requests run together (1: no batching).")

@@ -351,5 +351,17 @@ def test_another_hand_of_the_same_name_says_so(saved, robot_hand):
     d["taxels"]["pos"] = [[x, y, z + 0.001] for x, y, z in d["taxels"]["pos"]]
     moved = HandDescription.from_dict(d)
     assert moved.name == robot_hand.name and moved.identity() != robot_hand.identity()
-    with pytest.raises(CheckpointError, match="another hand of the same name"):
+    with pytest.raises(CheckpointError, match=r"another hand of the same name: its taxels differ\)"):
         load_checkpoint(run, hand=moved)
+
+
+def test_a_note_in_the_hands_meta_is_named_as_what_differs(saved, robot_hand):
+    """A free-form note in ``meta`` makes another hand (the identity covers meta): the
+    refusal said its taxels, sensors or geometry differed, when none did."""
+    _, run = saved
+    d = robot_hand.to_dict()
+    d["meta"]["note"] = "my robot"
+    noted = HandDescription.from_dict(d)
+    assert noted.differences(robot_hand) == ["meta.note"]
+    with pytest.raises(CheckpointError, match=r"another hand of the same name: its meta\.note differ\)"):
+        load_checkpoint(run, hand=noted)

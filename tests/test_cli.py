@@ -45,6 +45,15 @@ def test_hand_export_and_info(tmp_path):
     assert res.returncode == 0 and "1140 taxels, 11 sensors, 4 fingers" in res.stdout
 
 
+def test_a_reader_that_leaves_early_is_no_error():
+    """`mtnet hand info | head -1` printed "Error: Broken pipe" and exited 1."""
+    p = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "hand", "info"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         env={**os.environ, "PYTHONPATH": os.getcwd()})
+    p.stdout.close()  # before the command writes a line (it starts in about a second)
+    err = p.stderr.read().decode()
+    assert p.wait() == 141 and err == ""  # 128 + SIGPIPE, as a shell's own tools end
+
+
 def test_train_config_file_changes_only_the_loss_weights_it_names(tmp_path):
     import json
 

@@ -65,6 +65,16 @@ def test_shapes_that_disagree_with_the_hand(tmp_path, robot_hand):
     fmt.write_episode(path, {}, arrays(S=10))
     with pytest.raises(fmt.DatasetFormatError, match=r"'contact'.*should be 11 sensors"):
         fmt.read_episode(path, fmt.hand_sizes(robot_hand))
+    # the hand itself serves for its sizes (it was "'HandDescription' object is not iterable")
+    with pytest.raises(fmt.DatasetFormatError, match=r"'contact'.*should be 11 sensors"):
+        fmt.read_episode(path, robot_hand)
+
+
+@pytest.mark.parametrize("sizes, message", [([1140], "must be a hand or its sizes"), ({"taxels": 1140}, r"has keys \['taxels'\]")])
+def test_hand_sizes_of_another_kind_are_refused(tmp_path, sizes, message):
+    fmt.write_episode(path := tmp_path / "ep.npz", {}, arrays())
+    with pytest.raises(TypeError, match=message):
+        fmt.read_episode(path, sizes)
 
 
 def test_inconsistent_frame_counts_rejected(tmp_path):

@@ -122,6 +122,8 @@ def test_nan_taxels_rejected(robot_hand, tmp_path):
     "mutate, message",
     [
         (lambda d: d.update(version=99), "version 99 is not supported"),
+        (lambda d: d.update(version=True), "version True is not supported"),  # equal to 1 in Python: it was read
+        (lambda d: d.update(version=1.0), "version 1.0 is not supported"),
         (lambda d: d.update(format="other"), "not a hand description"),
         (lambda d: d["taxels"]["sensor"].__setitem__(0, 42), r"taxels\.sensor\[0\] is 42: .*\[0, 11\)"),
         (lambda d: d["taxels"]["finger"].__setitem__(0, 3), r"taxels\.finger\[0\] is 3 but .*sensors\[0\].*finger 0"),
@@ -263,3 +265,15 @@ def test_builtin_hands_validate():
     for hand in [default_robot_hand(), human_hand(None)] + [human_hand(np.random.default_rng(s)) for s in range(5)]:
         back = HandDescription.from_dict(json.loads(json.dumps(hand.to_dict())), source="round trip")
         assert back.identity() == hand.identity()
+
+
+def test_editing_a_hands_dict_leaves_the_hand_as_it_was(robot_hand):
+    """``to_dict`` handed out the hand's own ``meta``, and ``from_dict`` kept the caller's:
+    a note added to the exported dict changed the hand, and its identity, unseen."""
+    identity = robot_hand.identity()
+    d = robot_hand.to_dict()
+    d["meta"]["note"] = "my robot"
+    assert "note" not in robot_hand.meta and robot_hand.identity() == identity
+    noted = HandDescription.from_dict(d)
+    d["meta"]["note"] = "changed after reading"
+    assert noted.meta["note"] == "my robot"

@@ -48,6 +48,17 @@ def test_contact_is_strictly_above_threshold_on_sensor_max():
     assert c.tolist() == [[False, True, False], [True, False, False]]
 
 
+@pytest.mark.parametrize("threshold", [-1.0, math.nan, math.inf])
+def test_a_threshold_that_is_no_force_is_refused(threshold):
+    """A negative threshold called every frame touched (T-IoU 1.0 for any prediction) and
+    NaN none (T-IoU nan), unsaid."""
+    f = _forces_from_mags([[0.0, 0.2, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="contact threshold must be a finite force >= 0 N"):
+        M.t_iou(f, f, TS, threshold=threshold)
+    with pytest.raises(ValueError, match="contact threshold must be a finite force >= 0 N"):
+        MetricAccumulator(TS, threshold=threshold)
+
+
 def test_sensor_signals_sum_over_taxels_and_empty_sensor():
     mags = np.array([[1.0, 2.0, 3.0, 4.0]])
     assert M.sensor_signals(mags, TS).tolist() == [[3.0, 3.0, 4.0]]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -65,8 +66,11 @@ def test_preprocess_resizes_frames_of_another_size():
     blocks = frames.reshape(2, H, 2, W, 2, 3).astype(np.float64).mean(axis=(2, 4))
     got = x.numpy().transpose(0, 2, 3, 1).astype(np.float64)
     assert np.abs(got - blocks).max() <= 1.0
-    # upscaling works too
-    assert preprocess(_video_frames(1, h=12, w=16), H, W).shape == (1, 3, H, W)
+    # frames smaller than the model's are enlarged as a decoded video's are (linear), so a clip predicts
+    # the same from its file and from its frames: they were enlarged with area interpolation here
+    small = _video_frames(2, h=12, w=16)
+    want = np.stack([cv2.resize(f, (W, H), interpolation=cv2.INTER_LINEAR) for f in small])
+    assert np.array_equal(preprocess(small, H, W).numpy().transpose(0, 2, 3, 1), want)
 
 
 def test_preprocess_keeps_the_right_size_untouched_and_goes_channels_first():
@@ -111,14 +115,14 @@ def test_preprocess_float_frames_in_unit_range(dtype):
 
 def _preprocess_at_once(a, height, width, bgr=False):
     """The conversion as it was, the whole array at once (the reference)."""
-    import cv2
+    from mtnet.video import resize_frame
 
     if a.dtype != np.uint8:
         a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
     if bgr:
         a = a[..., ::-1]
     if a.shape[1:3] != (height, width):
-        a = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in a])
+        a = np.stack([resize_frame(f, (width, height)) for f in a])
     return torch.from_numpy(np.ascontiguousarray(a.transpose(0, 3, 1, 2)))
 
 
@@ -498,6 +502,7 @@ def test_predict_video_file_keeps_every_frame_of_a_30_hz_matroska_clip(predictor
     with np.load(tmp_path / "pred.npz", allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
         assert z["source_frame"].tolist() == list(range(20)) and meta["resampled"] is None
+        assert meta["warnings"] == []  # its 33/33/34 ms steps are 30 Hz in whole milliseconds, not a variable rate
     assert summary["frames"] == 20
 
 
@@ -635,10 +640,52 @@ def test_predict_windows_wants_the_uint8_that_preprocess_makes(predictor):
         predictor.predict_windows(x.float())  # 0-255 floats would saturate the normalised input
 
 
+def test_predict_windows_takes_an_array_and_refuses_none_at_all(predictor):
+    """A uint8 numpy array was refused as "must be uint8 ...; got uint8", and zero windows
+    were torch.cat's bare error."""
+    x = preprocess(_video_frames(K), predictor.height, predictor.width)[None]
+    assert np.array_equal(predictor.predict_windows(x.numpy()).forces, predictor.predict_windows(x).forces)
+    with pytest.raises(PredictionInputError, match="no windows given"):
+        predictor.predict_windows(x[:0])
+    with pytest.raises(PredictionInputError, match="must be a tensor or array .* got list"):
+        predictor.predict_windows([x])
+
+
+def test_frames_given_channels_first_point_to_predict_windows(predictor):
+    x = preprocess(_video_frames(K), predictor.height, predictor.width)  # (K, 3, H, W), a dataset item's frames
+    with pytest.raises(PredictionInputError, match="channels first.*Predictor.predict_windows"):
+        predictor.predict_window(x)
+
+
+def test_frames_of_mixed_types_are_refused_as_such(predictor):
+    """numpy promoted a uint8 frame beside a float one to float, and the refusal blamed the
+    range: "float frames must lie in [0, 1]; these span 0.04 to 185"."""
+    u8 = _video_frames(K)
+    mixed = [u8[0], *(f.astype(np.float32) / 255 for f in u8[1:])]
+    with pytest.raises(PredictionInputError, match=r"the frames differ in type \(float32, uint8\)"):
+        predictor.predict_window(mixed)
+
+
 @pytest.mark.parametrize("threads", [0, -1, 2.5, "2", True])
 def test_threads_must_be_a_whole_number(run_dir, threads):
     with pytest.raises(ValueError, match="threads must be a whole number"):
         Predictor(run_dir, threads=threads)
+
+
+@pytest.mark.parametrize("size", [-1, 2.5, "3", True])
+def test_feature_cache_must_be_a_whole_number(run_dir, size):
+    """True and 2.5 were taken, and the first window failed inside torch ("empty() takes 1
+    positional argument")."""
+    with pytest.raises(ValueError, match="feature_cache must be a whole number"):
+        Predictor(run_dir, feature_cache=size)
+
+
+def test_the_hand_may_be_given_as_its_file(run_dir, robot_hand, tmp_path):
+    """A path (the CLI's --hand takes one) and a dict were an AttributeError: 'str' object has
+    no attribute 'identity'."""
+    assert Predictor(run_dir, hand=robot_hand.save(tmp_path / "hand.json")).hand.identity() == robot_hand.identity()
+    with pytest.raises(TypeError, match="HandDescription.from_dict makes one of a dict"):
+        Predictor(run_dir, hand=robot_hand.to_dict())
 
 
 def test_a_model_that_predicts_nan_is_an_error_not_no_contact(run_dir):

@@ -98,7 +98,10 @@ def test_items_match_files(train, files):
 
 def test_negative_index_and_bounds(train):
     assert train[-1]["frame"] == train[len(train) - 1]["frame"]
-    assert train[np.int64(2)]["frame"] == train[2]["frame"]
+    assert train[np.int64(2)]["frame"] == train[torch.tensor(2)]["frame"] == train[2]["frame"]
+    for bad in (1.7, "3"):  # int() took them: item 1 and item 3
+        with pytest.raises(TypeError, match="index is a whole number"):
+            train[bad]
     with pytest.raises(IndexError):
         train[len(train)]
 

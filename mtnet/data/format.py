@@ -117,9 +117,16 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
 
     ``hand_sizes`` ({"N": taxels, "S": sensors, "J": joints}) makes the
     tactile shapes be checked against the hand; ``frames=False`` skips
-    decoding the images (fast, for statistics).
+    decoding the images (fast, for statistics). The hand itself is taken
+    for its sizes too.
     """
     path = Path(path)
+    if hand_sizes is not None and not isinstance(hand_sizes, dict):
+        if not all(hasattr(hand_sizes, a) for a in ("n_taxels", "n_sensors", "n_joints")):
+            raise TypeError(f"hand_sizes must be a hand or its sizes (mtnet.data.format.hand_sizes(hand)), not {type(hand_sizes).__name__}")
+        hand_sizes = {"N": hand_sizes.n_taxels, "S": hand_sizes.n_sensors, "J": hand_sizes.n_joints}
+    if hand_sizes is not None and not set(hand_sizes) <= {"N", "S", "J"}:
+        raise TypeError(f"hand_sizes has keys {sorted(hand_sizes)}; it takes N (taxels), S (sensors) and J (joints)")
     try:
         with np.load(path, allow_pickle=False) as z:
             if "meta" not in z.files:

@@ -70,6 +70,7 @@ Oversampling contact
 
 from __future__ import annotations
 
+import operator
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -411,10 +412,11 @@ class WindowDataset(Dataset):
         return len(self._items)
 
     def __getitem__(self, index: int) -> dict:
-        try:
-            end, target, episode, frame, sequence, robot_frame = self._items[index]
+        try:  # a whole number of any kind (numpy's, a sampler's 0-d tensor); int() would take 1.7 and "3" too
+            i = operator.index(index)
         except TypeError:
-            end, target, episode, frame, sequence, robot_frame = self._items[int(index)]
+            raise TypeError(f"a window's index is a whole number, not {index!r}") from None
+        end, target, episode, frame, sequence, robot_frame = self._items[i]
         if self.cache:
             # numpy copies: single-threaded, so no OpenMP start-up per item (that
             # degrades badly when the cores are busy); torch shares the copies' memory.

@@ -10,6 +10,7 @@ file, documented in ``docs/hand-format.md``.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -217,6 +218,14 @@ class HandDescription:
         model trained for one hand is never silently used with another."""
         blob = json.dumps(_canonical(self.to_dict()), sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def differences(self, other: "HandDescription") -> list[str]:
+        """The parts of the description (top-level fields; ``meta`` key by key)
+        that differ from ``other``'s, as the identity sees them."""
+        a, b = _canonical(self.to_dict()), _canonical(other.to_dict())
+        parts = [k for k in sorted(set(a) | set(b)) if k != "meta" and a.get(k) != b.get(k)]
+        ma, mb = a.get("meta") or {}, b.get("meta") or {}
+        return parts + [f"meta.{k}" for k in sorted(set(ma) | set(mb)) if ma.get(k) != mb.get(k)]
 
     # ---------------------------------------------------------- validation
     def validate(self, source: str = "hand description") -> None:
@@ -430,14 +439,14 @@ class HandDescription:
                 "sensor": self.taxel_sensor.astype(int).tolist(),
                 "finger": self.taxel_finger.astype(int).tolist(),
             },
-            "meta": self.meta,
+            "meta": copy.deepcopy(self.meta),  # a copy: editing the dict must not change this hand (its identity)
         }
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "hand description") -> "HandDescription":
         if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
             raise HandFormatError(f"{source}: not a hand description (expected format {FORMAT_NAME!r})")
-        if d.get("version") != FORMAT_VERSION:
+        if type(d.get("version")) is not int or d["version"] != FORMAT_VERSION:  # not true or 1.0, which equal 1
             raise HandFormatError(
                 f"{source}: hand format version {d.get('version')!r} is not supported "
                 f"(this mtnet reads version {FORMAT_VERSION})"
@@ -572,7 +581,7 @@ class HandDescription:
             taxel_sensor=arr("sensor", None),
             taxel_finger=arr("finger", None),
             domain=text(get(d, "domain", "", "robot"), "domain"),
-            meta=meta,
+            meta=copy.deepcopy(meta),  # nor editing the dict it was read from
         )
         hand.validate(source)
         return hand

@@ -4,7 +4,7 @@
 * ``WS /viewer/s/{session}``: the client's WebSocket, relayed to the loopback viser server
   (the subprotocol ``viser-v{version}`` is passed on; frames both ways untouched);
 * ``WS /viewer/control/{session}``: the page's playback messages (JSON):
-  ``{"type": "job", "job": ID}`` -> ``{"type": "job", "frames", "scale_max", "duration_s"}``;
+  ``{"type": "job", "job": ID}`` -> ``{"type": "job", "job", "frames", "scale_max", "duration_s"}``;
   the session's playback clock, which runs on the server (no answer to these):
   ``{"type": "play", "t": seconds, "rate": 1.0}`` (the video plays from ``t``; sent again as a
   resync about once a second, or when the video drifts from the clock by over a frame),
