@@ -159,14 +159,20 @@ def _check_map_location(where) -> None:
 def checkpoint_identity(path: str | Path, info: dict) -> dict:
     """What names the weights an evaluation or prediction came from: the run's
     place, a digest of its weights file (the same weights anywhere give the
-    same digest), its step and save time, and the mtnet version that read it."""
+    same digest), its step and save time, and the mtnet version that read it.
+
+    The digest reads the file's JSON header with its keys sorted: safetensors
+    writes the metadata's keys in an order that changes from save to save, so
+    the bytes of two saves of the same weights could differ."""
     import hashlib
     from importlib.metadata import PackageNotFoundError, version
 
     path = Path(path).resolve()
     weights = path / WEIGHTS if path.is_dir() else path.with_name(WEIGHTS)
     digest = hashlib.sha256()
-    with open(weights, "rb") as fh:
+    with open(weights, "rb") as fh:  # read whole by load_checkpoint before: the header is sound
+        header = json.loads(fh.read(int.from_bytes(fh.read(8), "little")))
+        digest.update(json.dumps(header, sort_keys=True).encode())
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     try:
@@ -274,8 +280,12 @@ def load_training_state(out: Path, model, optimiser, sampler, average=None, aver
             sampler.rng.bit_generator.state = ranks[0]["sampler_rng"]
         else:
             sampler.rng = np.random.default_rng([seed, rank, step])
-        if rank == 0 and world > 1:
+        if rank == 0 and world > len(ranks):
             warnings.warn(f"{path}: holds the sampler state of {len(ranks)} process(es), not of all {world}: the other ranks' samplers "
                           "are re-seeded, so this resumed run draws other batches than an uninterrupted one would", stacklevel=2)
+        elif rank == 0:  # fewer processes than the run was started with: its global batch shrinks with them
+            warnings.warn(f"{path}: the run was trained by {len(ranks)} processes and goes on with {world}: its global batch is now "
+                          f"{world}/{len(ranks)} of what it was, and the batches drawn differ from an uninterrupted run's; "
+                          f"resume it with torchrun --nproc_per_node {len(ranks)} to go on as it was", stacklevel=2)
     return step
 

@@ -13,8 +13,17 @@ import click
 from mtnet import __version__
 
 
+# What Ctrl+C leaves, by command (the others write their outputs whole at the end, or not at all)
+INTERRUPTED = {
+    "data_generate": "the finished episodes are kept: the same command again resumes where it stopped",
+    "train_cmd": "the run keeps its last checkpoint: the same command with --resume goes on from it",
+    "ablate_cmd": "the finished runs are kept: the same command again trains only the rest",
+}
+
+
 def friendly_errors(func):
     """Turn the package's own errors into one clear line, not a traceback."""
+    interrupted = INTERRUPTED.get(func.__name__, "no output was left half-written")
 
     @wraps(func)
     def wrapper(*args, **kwargs):
@@ -24,7 +33,7 @@ def friendly_errors(func):
         try:
             return func(*args, **kwargs)
         except KeyboardInterrupt:  # click's own answer is "Aborted!" and exit 1; a shell's is 128 + SIGINT
-            click.echo("interrupted (Ctrl+C); what was finished is kept: the same command again resumes where it can", err=True)
+            click.echo(f"interrupted (Ctrl+C); {interrupted}", err=True)
             sys.exit(130)
         except BrokenPipeError:  # the reader left (`| head`): stop quietly, as a shell's tools do (128 + SIGPIPE)
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor fail flushing what is left, at exit
@@ -235,6 +244,8 @@ def train_cmd(data, out, preset, config_file, ablate, seed, steps, resume, force
     from mtnet.io import writable_dir
 
     writable_dir(out)
+    if resume and not (out / "checkpoint.json").exists() and not (out / "state.pt").exists():
+        click.echo(f"no checkpoint to resume in {out}: the run starts from step 0", err=True)
     run = train(data, out, cfg, resume=resume, progress=not quiet, force=force, device=device)
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun every rank gets here; rank 0 wrote the run
         click.echo(f"checkpoint and logs in {run}")
@@ -263,6 +274,8 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, n_figures, f
         raise click.UsageError("--figure-episodes and --figure-episode choose the figures of --figures: give --figures DIR too")
     if figure_ids and n_figures is not None:  # the ids were drawn and the count ignored, without a word
         raise click.UsageError("give --figure-episodes N (the first N episodes with a touch) or --figure-episode ID (those named), not both")
+    if json_file is not None and markdown is not None and json_file.resolve() == markdown.resolve():  # the table overwrote the JSON
+        raise click.UsageError(f"--json and --markdown both name {json_file}: give each its own file")
     for path in (json_file, markdown):  # before the evaluation, not after it
         if path is not None:
             writable_path(path)

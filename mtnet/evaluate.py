@@ -359,6 +359,14 @@ def figure_frames(true_forces: np.ndarray, true_contact: np.ndarray, pred_contac
     return [(i, ", ".join(chosen[i])) for i in sorted(chosen)]
 
 
+def figure_title(entry: dict, threshold: float) -> str:
+    """A prediction figure's title: the episode, its object and whether it was seen in training
+    (an imported recording's objects are known to be neither, as the metrics count it)."""
+    seen = "imported recording" if entry.get("source") == "imported" else "unseen object" if entry.get("unseen_object") else "seen object"
+    return (f"episode {entry['id']} ({entry['object']}, {seen}): true and predicted taxel forces; "
+            f"outlined: sensors in contact (largest taxel > {threshold:g} N)")
+
+
 def prediction_figures(shown: list[dict], hand, out: Path, k: int, threshold: float) -> list[Path]:
     """The paper's Fig. 2b: chosen frames (:func:`figure_frames`) with the true
     and predicted taxel maps on one shared colour scale, the sensors in
@@ -389,9 +397,7 @@ def prediction_figures(shown: list[dict], hand, out: Path, k: int, threshold: fl
         axes[2, 0].set_ylabel("predicted", fontsize=12)
         bar = fig.colorbar(coll, ax=axes[1:, :].ravel().tolist(), fraction=0.025, pad=0.01)
         bar.set_label("|F| per taxel (N), square-root scale", fontsize=10)
-        seen = "unseen object" if e.get("unseen_object") else "seen object"
-        fig.suptitle(f"episode {e['id']} ({e['object']}, {seen}): true and predicted taxel forces; "
-                     f"outlined: sensors in contact (largest taxel > {threshold:g} N)", fontsize=12)
+        fig.suptitle(figure_title(e, threshold), fontsize=12)
         path = out / f"prediction_episode_{e['id']:05d}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)

@@ -176,7 +176,7 @@ def _between(low, high, high_open=False):
 #: every setting's kind and range (None: any of its kind); a field missing here fails the test that checks them all
 _RULES = {
     "train": {
-        "preset": ("str", None), "steps": ("int", _at_least(1)), "runs_per_batch": ("int", _at_least(1)), "run_length": ("int", _at_least(1)),
+        "preset": ("str", (lambda v: v in ("demo", "paper"), "'demo' or 'paper'")), "steps": ("int", _at_least(1)), "runs_per_batch": ("int", _at_least(1)), "run_length": ("int", _at_least(1)),
         "contact_run_fraction": ("number", _between(0, 1)), "lr": ("number", _above(0)), "weight_decay": ("number", _at_least(0)),
         "warmup_steps": ("int", _at_least(0)), "grad_clip": ("number", _above(0)), "hard_negative_from": ("int", _at_least(0)),
         "weight_average": ("number", _between(0, 1, high_open=True)), "seed": ("int", _at_least(0)), "val_every": ("int", _at_least(0)),
@@ -649,7 +649,15 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
                               touch_cell=cfg.model.touch_map_stride)
     hand = train_set.hand
+    if cfg.val_every > 0:  # first read at the first validation: a file missing there failed the run after its steps
+        from mtnet.data import format as fmt
+
+        fmt.check_split_files(data, "val", hand)
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
+        if dist.main:  # the model is built for the frames it is given, and says so (it was silent)
+            warnings.warn(f"the model takes the dataset's {train_set.width} x {train_set.height} frames, not the "
+                          f"{cfg.model.image_width} x {cfg.model.image_height} of its settings; to train at another size, resize "
+                          "the dataset (docs/data-format.md: the intrinsics must follow)", stacklevel=2)
         cfg.model.image_height, cfg.model.image_width = train_set.height, train_set.width
     # before the run directory is made: a split too short for the runs is refused with nothing written
     sampler = RunSampler(train_set, cfg.run_length, cfg.contact_run_fraction, cfg.seed + dist.rank, cfg.augment)
@@ -699,8 +707,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         # a resume hides the events logged past its state's step, from step 1 when it
         # starts over from none (a run killed before its first checkpoint)
         writer = _tensorboard(out, purge_step=start + 1 if resume else None)
-    if dist.main and cfg.preset == "paper" and device.type == "cpu":
-        warnings.warn("the paper preset is the full-size model, meant for a GPU: on a CPU a step takes tens of seconds "
+    # the full-size encoder's widths, whatever the run's name says (a --config may shrink the paper preset)
+    if dist.main and tuple(cfg.model.channels) == tuple(preset("paper").model.channels) and device.type == "cpu":
+        warnings.warn("the paper preset's model is the full-size one, meant for a GPU: on a CPU a step takes tens of seconds "
                       f"(its {cfg.steps:,} steps would take days); train on a GPU (--device cuda), or use --preset demo", stacklevel=2)
     model.train()
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))

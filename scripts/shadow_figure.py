@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         b = fmt.read_episode(args.with_ / item["file"])
         if not np.array_equal(a.arrays["forces"], b.arrays["forces"]):
             raise SystemExit(f"{item['file']}: the forces differ, so these are not the same scenes (same seed and size?)")
-        touches = [e for e in b.meta["events"] if e["kind"] != "near_miss"]
+        touches = [e for e in b.meta["events"] if e["kind"] in ("touch", "dual")]  # not near misses, nor incidental contacts
         if not touches:
             continue
         ev, last = touches[0], b.meta["events"][-1]

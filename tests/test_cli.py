@@ -54,6 +54,31 @@ def test_a_reader_that_leaves_early_is_no_error():
     assert p.wait() == 141 and err == ""  # 128 + SIGPIPE, as a shell's own tools end
 
 
+def test_ctrl_c_says_what_each_command_leaves(capsys):
+    """One line served every command: "the same command again resumes where it can", where
+    train resumes only with --resume and eval has nothing to resume."""
+    import pytest
+
+    from mtnet.cli import friendly_errors
+
+    def train_cmd():
+        raise KeyboardInterrupt
+
+    def eval_cmd():
+        raise KeyboardInterrupt
+
+    for func, said in ((train_cmd, "with --resume goes on from it"), (eval_cmd, "no output was left half-written")):
+        with pytest.raises(SystemExit) as stop:
+            friendly_errors(func)()
+        assert stop.value.code == 130 and said in capsys.readouterr().err
+
+
+def test_eval_refuses_one_file_for_both_the_json_and_the_table(tmp_path):
+    """The Markdown table overwrote the JSON without a word."""
+    res = run_cli("eval", "--data", str(tmp_path), "--json", str(tmp_path / "x"), "--markdown", str(tmp_path / "." / "x"))
+    assert res.returncode == 2 and "--json and --markdown both name" in res.stderr
+
+
 def test_train_config_file_changes_only_the_loss_weights_it_names(tmp_path):
     import json
 

@@ -70,6 +70,14 @@ def test_a_recording_touched_only_before_the_first_window_is_scored_and_not_draw
     assert res.exit_code == 0 and "warning: 1 episode(s) shorter than the 5 frames" in res.stderr and "(1 episodes scored, 1 shorter" in res.stdout
 
 
+def test_a_figure_of_an_imported_recording_is_not_called_a_seen_object():
+    """Its title said "seen object", where the metrics count an imported recording in neither set."""
+    entry = {"id": 0, "object": "unknown", "source": "imported", "unseen_object": False}
+    assert "(unknown, imported recording)" in ev.figure_title(entry, 0.05)
+    assert "(box, seen object)" in ev.figure_title({"id": 1, "object": "box", "unseen_object": False}, 0.05)
+    assert "(torus, unseen object)" in ev.figure_title({"id": 2, "object": "torus", "unseen_object": True}, 0.05)
+
+
 def test_episode_scene_is_none_for_an_imported_recording():
     imported = {"events": [], "objects": [], "frames": 10, "source": "imported"}
     assert episode_scene(imported, np.zeros((10, 0, 7))) is None
@@ -136,6 +144,29 @@ def test_figure_episodes_alternate_seen_and_unseen_objects():
 
 def test_timing_medians_keep_a_half_frame_and_no_minus_zero():
     assert ev.lag(0.5) == "+0.5" and ev.lag(-0.04) == "+0.0" and ev.lag(-1.5) == "-1.5"
+
+
+def test_the_weights_digest_does_not_depend_on_the_order_safetensors_wrote_its_metadata_in(run, tmp_path):
+    """safetensors writes its metadata's keys in an order that changes from save to save, so two
+    saves of the same weights (a run and its reproduction by ablate) had different digests."""
+    import shutil
+
+    from mtnet.checkpoint import WEIGHTS, checkpoint_identity, load_checkpoint
+
+    other = tmp_path / "resaved"
+    shutil.copytree(run, other)
+    raw = (other / WEIGHTS).read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    header = json.loads(raw[8 : 8 + n])
+    header["__metadata__"] = dict(reversed(list(header["__metadata__"].items())))  # the other order
+    header = {"__metadata__": header.pop("__metadata__"), **header}
+    text = json.dumps(header, separators=(",", ":")).encode()
+    assert len(text) <= n
+    (other / WEIGHTS).write_bytes(raw[:8] + text.ljust(n) + raw[8 + n :])
+    assert (other / WEIGHTS).read_bytes() != (run / WEIGHTS).read_bytes()
+    info = json.loads((run / "checkpoint.json").read_text())
+    assert checkpoint_identity(other, info)["weights_sha256"] == checkpoint_identity(run, info)["weights_sha256"]
+    load_checkpoint(other)  # and it is still a checkpoint
 
 
 def test_the_json_names_the_weights_it_scored(run, small_dataset, tmp_path):

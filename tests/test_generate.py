@@ -255,14 +255,14 @@ def test_a_dataset_of_another_generator_version_is_not_finished_by_this_one(tmp_
     cfg = GenerateConfig(episodes=1, hand_sequences=0, width=64, height=48)
     generate(root, cfg, workers=1, progress=False)
     manifest = fmt.read_manifest(root)
-    assert manifest["generator_version"] == 2
+    assert manifest["generator_version"] == 3
     del manifest["generator_version"]  # as a manifest of version 1 was written
     fmt.write_manifest(root, manifest)
     (root / "vt/ep_00000.npz").unlink()
     with pytest.raises(FileExistsError, match="version 1 of the generator"):
         generate(root, cfg, workers=1, progress=False)
     generate(root, cfg, workers=1, progress=False, force=True)
-    assert fmt.read_manifest(root)["generator_version"] == 2 and dataset_info(root)["complete"]
+    assert fmt.read_manifest(root)["generator_version"] == 3 and dataset_info(root)["complete"]
 
 
 def test_workers_end_when_the_generating_process_is_killed(tmp_path):
@@ -336,7 +336,7 @@ def test_ctrl_c_stops_the_generation_soon(tmp_path):
     proc.wait(120)
     made = list((out / "vt").glob("ep_*.npz"))
     assert 4 <= at_interrupt <= len(made) <= at_interrupt + 6 < 40, (at_interrupt, len(made))
-    assert proc.returncode == 130 and "interrupted (Ctrl+C)" in proc.stderr.read().decode()  # a shell's 128 + SIGINT, not click's 1
+    assert proc.returncode == 130 and "interrupted (Ctrl+C); the finished episodes are kept" in proc.stderr.read().decode()  # a shell's 128 + SIGINT, not click's 1
     for path in made:
         fmt.read_episode(path)
 

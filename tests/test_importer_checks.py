@@ -167,7 +167,7 @@ def test_info_reports_the_mix_of_sources(mixed, imported):
     info = dataset_info(mixed)
     assert info["sources"] == {"synthetic": 2, "imported": 1} and info["episodes"] == 3
     text = format_info(info)
-    assert "(file format v1, 2 synthetic + 1 imported; generator v2)" in text
+    assert "(file format v1, 2 synthetic + 1 imported; generator v3)" in text
     assert "64x48 at 30 Hz, synthetic episodes aliased" in text
     only = format_info(dataset_info(imported))
     assert "(file format v1, imported)" in only and "aliased" not in only and "generator" not in only

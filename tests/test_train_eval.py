@@ -621,6 +621,18 @@ def test_a_stale_state_json_does_not_change_the_resume(small_dataset, tiny_run, 
     assert strip((run / "losses.csv").read_text().splitlines()[1:]) == strip((tiny_run / "losses.csv").read_text().splitlines()[1:])
 
 
+def test_a_run_of_two_processes_resumed_by_one_says_its_batch_shrinks(small_dataset, tmp_path):
+    """A torchrun run of 2 resumed by a plain `mtnet train --resume` went on without a word,
+    its global batch halved."""
+    run = tmp_path / "was_two"
+    train_killed(small_dataset, run, tiny_config(), after=3)
+    state = torch.load(run / "state.pt", weights_only=True)
+    state["ranks"] = [state["ranks"][0], state["ranks"][0]]  # as a run of 2 processes saves it
+    torch.save(state, run / "state.pt")
+    with pytest.warns(UserWarning, match=r"trained by 2 processes and goes on with 1: its global batch is now 1/2.*--nproc_per_node 2"):
+        train(small_dataset, run, tiny_config(), resume=True, progress=False)
+
+
 def test_an_old_format_state_whose_step_disagrees_is_refused(small_dataset, tmp_path):
     from mtnet.checkpoint import CheckpointError
 
@@ -678,6 +690,7 @@ def test_resume_before_the_first_checkpoint_purges_tensorboard_from_step_1(small
     ({"loss": {"weights": {"touch_map": 0.0}}}, "every loss has weight 0: nothing to train"),  # else a traceback at step 1
     ({"loss": {"ablate": "unaligned", "weights": {"kl_visual": 1.0, "infonce": 1.0}}}, "every loss has weight 0 or switched off by --ablate unaligned"),
     ({"stepz": 10}, "unknown training setting 'stepz'"),
+    ({"preset": "xyz"}, "preset must be a string 'demo' or 'paper', not 'xyz'"),  # it was taken, and named the run "train xyz"
     ({"model": {"chanels": [4, 8]}}, "unknown training setting 'model.chanels'"),
 ])
 def test_wrong_settings_are_refused_before_the_run_directory_is_made(small_dataset, tmp_path, over, message):
@@ -709,6 +722,22 @@ def test_runs_longer_than_the_episodes_are_refused_before_the_run_directory_is_m
                                          r"\d+ frames or more at K = \d+\); lower run_length"):
         train(small_dataset, run, tiny_config(run_length=500), progress=False)
     assert not run.exists()
+
+
+def test_a_val_episode_that_is_gone_is_refused_before_the_first_step(small_dataset, tmp_path):
+    """The val split was first read at the first validation: a run trained all its steps
+    (or up to val_every) and then failed, its checkpoint left without the state to resume."""
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(small_dataset, data)
+    val = next(e for e in fmt.read_manifest(data)["episodes"] if e["split"] == "val")
+    (data / val["file"]).unlink()
+    run = tmp_path / "run"
+    with pytest.raises(fmt.DatasetFormatError, match=re.escape(val["file"]) + ": file not found"):
+        train(data, run, tiny_config(val_every=3), progress=False)
+    assert not run.exists()
+    train(data, run, tiny_config(val_every=0, steps=2), progress=False)  # without validation it is not read
 
 
 def test_every_setting_has_a_rule():
@@ -791,7 +820,16 @@ def test_cuda_asked_for_without_one_is_refused_before_anything_is_written(small_
 
 
 def test_the_paper_preset_on_a_cpu_says_it_is_meant_for_a_gpu(small_dataset, tmp_path):
-    # the paper preset's name on the tiny model: the warning is the preset's, whatever its size
-    with pytest.warns(UserWarning, match=r"the paper preset .* meant for a GPU.*--device cuda"):
-        train(small_dataset, tmp_path / "paper", tiny_config(preset="paper", steps=1, val_every=0), progress=False, device="cpu")
+    # the warning is the full-size encoder's (its widths), not the name's: the paper preset's name on
+    # the tiny model said its step would take tens of seconds, for a step of under one
+    import warnings
+
+    from mtnet.train import preset
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        train(small_dataset, tmp_path / "named", tiny_config(preset="paper", steps=1, val_every=0), progress=False, device="cpu")
+    wide = {**TINY["model"], "channels": list(preset("paper").model.channels)}
+    with pytest.warns(UserWarning, match=r"the paper preset's model is the full-size one, meant for a GPU.*--device cuda"):
+        train(small_dataset, tmp_path / "paper", tiny_config(steps=1, val_every=0, model=wide), progress=False, device="cpu")
     assert read_info(tmp_path / "paper")["step"] == 1

@@ -210,6 +210,18 @@ def fill_from_file(root: str | Path, item: dict, kind: str, made_by: str | None 
     return True
 
 
+def check_split_files(root: str | Path, split: str, hand=None) -> int:
+    """Read every episode of ``split`` but its frames, and return how many: a
+    file missing, damaged or made for another hand is a :class:`DatasetFormatError`
+    now (training checks its val split so, before its first step, not at its
+    first validation)."""
+    root = Path(root)
+    items = [e for e in read_manifest(root)["episodes"] if e["split"] == split]
+    for e in items:
+        read_episode(root / e["file"], hand, frames=False)
+    return len(items)
+
+
 def check_version(meta: dict, path: Path) -> None:
     if meta.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{path}: not a Mirror Touch file (format {meta.get('format')!r})")

@@ -166,7 +166,9 @@ SETTINGS_BEFORE_THEY_EXISTED = {"shadows": False, "antialias": 0}
 # is never finished by a generator that would make its episodes otherwise.
 # 2 (2026-12-23): a dual touch in an unseen-object episode lays an ellipsoid, not a
 # capsule (a seen class), across the pads; manifests without the field are version 1.
-GENERATOR_VERSION = 2
+# 3 (2026-12-24): a near miss holds its stand-off from its approach on (it came within 0.3-3 mm
+# of the pad on the approach's last frame, then jumped back); events record what they touched.
+GENERATOR_VERSION = 3
 
 
 def generator_version(manifest: dict) -> int:
@@ -303,7 +305,7 @@ def vt_look(cfg: GenerateConfig, item: dict):
 
 def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) -> dict:
     """Worker: simulate, render and write one VT episode; return its summary."""
-    from mtnet.sim.episode import FPS
+    from mtnet.sim.episode import FPS, annotate_events
 
     hand = HandDescription.from_dict(hand_dict)
     cfg = GenerateConfig(**cfg_dict)
@@ -318,7 +320,7 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
         "object": item["object"],
         "unseen_object": item["unseen_object"],
         "objects": [o.to_dict() for o in script.objects],
-        "events": script.events,
+        "events": annotate_events(script.events, contact, hand.sensor_names),
         "fps": FPS,
         "hand_identity": hand.identity(),
         "joint_names": hand.joint_names,

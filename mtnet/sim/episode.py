@@ -100,6 +100,34 @@ def sample_hand_motion(hand: HandDescription, rng: np.random.Generator, n_frames
 
 
 # ----------------------------------------------------------------- touch events
+def annotate_events(events: list[dict], contact: np.ndarray, sensor_names: list[str]) -> list[dict]:
+    """The script's events with what the forces made of them: each event's
+    ``touched``, the sensors it names that went into contact within its frames
+    (a dual bar may reach one pad of the two, a light press none), and an
+    ``incidental`` event for each run of a sensor's contact frames that no
+    event touching that sensor covers (a large object held still while the
+    fingers move into it, or one that brushes a neighbouring pad). So every
+    sensor-frame in contact lies in an event whose ``touched`` names it.
+
+    ``contact``: (T, S) bool, the episode's sensor contact states."""
+    index = {name: k for k, name in enumerate(sensor_names)}
+    covered = np.zeros_like(contact, dtype=bool)
+    out = []
+    for ev in events:
+        frames = slice(int(ev["start"]), int(ev["end"]) + 1)
+        touched = [name for name in ev["sensors"] if contact[frames, index[name]].any()]
+        for name in touched:
+            covered[frames, index[name]] = True
+        out.append({**ev, "touched": touched})
+    stray = contact & ~covered
+    for k in np.flatnonzero(stray.any(axis=0)):
+        frames = np.flatnonzero(stray[:, k])
+        for run in np.split(frames, np.flatnonzero(np.diff(frames) > 1) + 1):
+            name = sensor_names[k]
+            out.append({"kind": "incidental", "sensors": [name], "touched": [name], "start": int(run[0]), "end": int(run[-1])})
+    return sorted(out, key=lambda ev: (ev["start"], ev["kind"] == "incidental"))
+
+
 def sensor_centre_taxel(hand: HandDescription, sensor: int) -> int:
     idx = hand.sensor_taxels(sensor)
     c = hand.taxel_pos[idx].mean(0)
@@ -275,8 +303,10 @@ def script_episode(
         t1, t2, t3, t4 = a, a + p, a + p + h, a + p + h + r
         clearance = np.where(i < t1, clear_in * (1 - ease(i / max(a, 1))), 0.0) + np.where(i >= t4, clear_out * ease((i - t4 + 1) / max(b, 1)), 0.0)
         press = np.where(i < t1, 0.0, np.where(i < t2, ease((i - t1 + 1) / p), np.where(i < t3, 1.0, np.where(i < t4, 1 - ease((i - t3 + 1) / r), 0.0))))
-        if depth_max < 0:  # near miss: stop short of the pad, then leave
-            offset = clearance - depth_max * (i >= t1)
+        if depth_max < 0:  # near miss: come in to a stand-off short of the pad, hold there, then leave
+            # (the stand-off from the first frame on: added at the press, the object came within a
+            # millimetre or two of the pad on the approach's last frame and jumped back out)
+            offset = clearance - depth_max
         else:
             offset = clearance - depth_max * press
         slide = slide_len * ease((i - t2) / max(h, 1))
@@ -292,8 +322,9 @@ def script_episode(
                 "sensors": [hand.sensors[s_].name for s_ in sensors],
                 "start": int(start),
                 "end": int(end),
-                "press_start": int(start + t1),
-                "release_end": int(start + t4 - 1),
+                # an event cut short by the episode's end ends there, its phases too
+                "press_start": int(min(start + t1, end)),
+                "release_end": int(min(start + t4 - 1, end)),
                 "depth_mm": float(depth_max / MM),
                 "slide_mm": float(slide_len / MM),
             }
