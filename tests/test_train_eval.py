@@ -740,6 +740,21 @@ def test_a_val_episode_that_is_gone_is_refused_before_the_first_step(small_datas
     train(data, run, tiny_config(val_every=0, steps=2), progress=False)  # without validation it is not read
 
 
+def test_the_model_takes_the_datasets_frame_size_and_says_so(small_dataset, tmp_path):
+    """A config's image size was replaced by the dataset's without a word."""
+    small = {**TINY["model"], "image_height": 60, "image_width": 80}
+    with pytest.warns(UserWarning, match=r"the model takes the dataset's 160 x 120 frames, not the 80 x 60 of its settings"):
+        train(small_dataset, tmp_path / "run", tiny_config(steps=1, val_every=0, model=small), progress=False)
+    assert read_info(tmp_path / "run")["model_config"]["image_width"] == 160
+
+
+def test_resume_with_nothing_to_resume_says_so(small_dataset, tmp_path):
+    config = tmp_path / "tiny.json"
+    config.write_text(json.dumps({**TINY, "steps": 1, "val_every": 0}))
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(tmp_path / "new"), "--config", str(config), "--resume", "--quiet")
+    assert res.returncode == 0 and "no checkpoint to resume in" in res.stderr and "the run starts from step 0" in res.stderr
+
+
 def test_every_setting_has_a_rule():
     from dataclasses import fields
 
