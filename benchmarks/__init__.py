@@ -1,4 +1,4 @@
-"""Mirror Touch benchmarks: ``python -m benchmarks [generate|loader|all]``.
+"""Mirror Touch benchmarks: ``python -m benchmarks [generate|render|loader|train|model|server|viewer|all]``.
 
 Each benchmark returns a :class:`Result` (a titled table plus notes); the
 runner prints it and writes it into ``docs/benchmarks.md``, replacing that
@@ -92,6 +92,20 @@ def machine() -> dict:
         "torch_threads": torch.get_num_threads(),
         "load_before": load(),
     }
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM (a plain ``kill``) exit through Python, so each benchmark's ``finally``
+    stops the servers it started and removes its temporary directories."""
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
+
+
+def clean_env() -> dict:
+    """This process's environment without its ``MTNET_*`` settings, for a server a benchmark
+    starts: its figures are labelled as those of the defaults (or of the settings it passes)."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("MTNET_")}
 
 
 def wait_ready(proc, url: str, timeout: float = 300.0) -> None:

@@ -164,10 +164,10 @@ def _encoder_variants(predictor) -> dict:
     counts = predictor.model.frame_encoder.blocks
     if counts[0] > 0:
         other, name = (0, *counts[1:]), "no full-resolution stage"
-    else:
-        other, name = 1, "a full-resolution first stage"
+    else:  # the other stages as they are (a 1 here cut the model's deeper stages to one block too)
+        other, name = (1, *counts[1:]), "a full-resolution first stage"
     shapes = {name: other}
-    if any(c > 1 for c in counts) and other != 1:
+    if any(c > 1 for c in counts):
         shapes["one block per stage"] = 1
     variants = {"model": predictor.model}
     variants.update({n: MTNet(predictor.hand, dataclasses.replace(cfg, blocks_per_stage=b)).eval() for n, b in shapes.items()})
@@ -297,7 +297,7 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
         ["ratio window / streamed frame", f"{win_ms / stream_ms:.1f}x"],
         ["one window of a client sliding it a frame a request (predict_window), with the frame-feature cache / without",
          f"median {1000 * median(t_sliding_cached):.2f} / {1000 * median(t_sliding):.2f} ms, p99 {1000 * _percentile(t_sliding_cached, 99):.2f} / "
-         f"{1000 * _percentile(t_sliding, 99):.2f} ms: {median(t_sliding) / median(t_sliding_cached):.1f}x; "
+         f"{1000 * _percentile(t_sliding, 99):.2f} ms: {median(t_sliding) / median(t_sliding_cached):.1f}x faster with the cache; "
          f"{'meets' if 1000 * median(t_sliding_cached) <= GOAL_WINDOW_MS else 'misses'} {GOAL_WINDOW_MS:.0f} ms with the cache "
          f"({cache_stats['hits']:,} of {cache_stats['hits'] + cache_stats['misses']:,} frames found in it)"],
         [f"batched video ({video_frames} frames, predict_video)", f"{video_fps:.0f} frames/s ({video_fps / CAMERA_HZ:.0f}x real time at {CAMERA_HZ:.0f} Hz)"],
@@ -326,11 +326,11 @@ def run(checkpoint: str | None = None, repeats: int = 200, video_frames: int = 3
     base = median(t_variants["model"])
     for name, flops in flops_variants.items():
         rows.append([f"one window (model.predict), the model / {name}",
-                     f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x ({flops / 1e6:.1f} MFLOP a window)"])
+                     f"median {1000 * base:.2f} / {1000 * median(t_variants[name]):.2f} ms: {median(t_variants[name]) / base:.2f}x the model's time ({flops / 1e6:.1f} MFLOP a window)"])
     if epoch_row:
         rows.append(epoch_row)
     notes = [
-        f"{repeats} timed calls each after 5 warm-up calls, all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
+        f"{repeats} timed calls each after 5 warm-up calls (the video {max(3, repeats // 40)} after 1; fast inference in blocks of 20 calls after 3, below), all in this one run on {cores()} threads; random frames (the cost does not depend on the content).",
         "Fast inference is a second predictor of the same checkpoint (`Predictor(fast=True)`: the frame encoder compiled by torch.compile with frozen weights, under bfloat16 autocast where the CPU has native bfloat16; fusion, prior and decoder stay float32). It and the plain predictor are timed in blocks of 20 calls, the blocks in turn: called alternately call by call, both ran slower (most likely the compiled kernels' OpenMP threads and PyTorch's spin-waiting against each other on 2 cores).",
         "A sliding client's windows are those of a 400-frame random clip, each one frame on from the last; the cache holds 64 frames, so each window brings one frame it has not seen (the first, and the first after the clip starts over, bring K). Without the cache every window encodes its K frames; it is not the goal's window either way (that is one window from nothing, the row above), but what a camera's REST client costs.",
         "The window, the streamed frame and the encoder variants are timed call by call in turn, so the machine's changing speed hits them alike; the variants and the model run model.predict on a preprocessed window (predict_window adds the frame conversion); the variants are untrained, as their cost does not depend on the weights.",

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import REPO, Result, load, machine, median, now, wait_ready, write_doc
+from benchmarks import REPO, Result, clean_env, exit_on_sigterm, load, machine, median, now, wait_ready, write_doc
 
 GOAL_VIDEO_SPEEDUP = 10.0
 DISTINCT_CLIENTS = (1, 4, 16)  # independent clients: every window new
@@ -86,13 +86,18 @@ class _Server:
             s.bind(("127.0.0.1", 0))
             self.port = s.getsockname()[1]
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "PYTHONPATH": str(REPO), **{f"MTNET_{k.upper()}": str(v) for k, v in settings.items()}}
+        # the caller's own MTNET_* settings left out: a column called the defaults must be them
+        env = {**clean_env(), "PYTHONPATH": str(REPO), **{f"MTNET_{k.upper()}": str(v) for k, v in settings.items()}}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mtnet.cli", "serve", "--port", str(self.port), "--data-dir", str(data),
              "--checkpoint", str(checkpoint), "--log-level", "warning"],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
-        wait_ready(self.proc, self.url)
+        try:
+            wait_ready(self.proc, self.url)
+        except BaseException:  # a server that never came up (or a stop meanwhile) is not left running
+            self.stop()
+            raise
 
     def rss(self) -> int:
         for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
@@ -175,6 +180,7 @@ def _load(url: str, windows: list[list], clients: int, per_client: int) -> dict:
         "rate": len(lat) / wall if wall else 0.0,
         "p50": lat[len(lat) // 2] * 1000 if lat else float("nan"),
         "p99": lat[min(len(lat) - 1, round(0.99 * (len(lat) - 1)))] * 1000 if lat else float("nan"),
+        "tail": "p99" if len(lat) >= 100 else "max",  # of fewer than 100 requests the "p99" is the slowest one
         "mean_batch": statistics.mean(sizes) if sizes else 0.0,
         "errors": len(errors),
     }
@@ -283,7 +289,8 @@ def _soak(server: _Server, windows: list, frame_png: bytes, seconds: float, tmp:
         w.join(600)
     t = np.array([a for a, _ in samples])
     mib = np.array([b for _, b in samples]) / 2**20
-    after = t >= min(SOAK_WARMUP_S, t[-1] / 2)
+    judged = t[-1] >= 2 * SOAK_WARMUP_S  # a slope "after the warm-up" needs as long again after it
+    after = t >= SOAK_WARMUP_S
     slope = float(np.polyfit(t[after] / 60, mib[after], 1)[0]) if after.sum() >= 3 else float("nan")
     half = t >= t[-1] / 2
     slope_half = float(np.polyfit(t[half] / 60, mib[half], 1)[0]) if half.sum() >= 3 else float("nan")
@@ -294,7 +301,7 @@ def _soak(server: _Server, windows: list, frame_png: bytes, seconds: float, tmp:
     slope_floor = float(np.polyfit(minutes[1:], floor[1:], 1)[0]) if len(minutes) >= 4 else float("nan")
     return {"seconds": seconds, "t": t, "mib": mib, "slope": slope, "slope_half": slope_half, "counts": counts,
             "floor": floor, "slope_floor": slope_floor, "job_times": job_times,
-            "flat": bool(slope < SOAK_FLAT_MIB_PER_MIN)}  # fmt: skip
+            "flat": bool(slope < SOAK_FLAT_MIB_PER_MIN) if judged and np.isfinite(slope) else None}  # fmt: skip
 
 
 def _soak_plot(soak: dict, path: Path) -> Path:
@@ -376,8 +383,8 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
             off, on = results[("off", key)], results[("on", key)]
             who = f"{clients} client{'s' if clients > 1 else ''}" + (", each sliding its window a frame a request" if sliding_row else "")
             rows.append([f"/v1/predict, {who}",
-                         f"{off['rate']:.1f} pred/s; p50 / p99 {off['p50']:.0f} / {off['p99']:.0f} ms",
-                         f"{on['rate']:.1f} pred/s; p50 / p99 {on['p50']:.0f} / {on['p99']:.0f} ms (mean batch {on['mean_batch']:.1f})",
+                         f"{off['rate']:.1f} pred/s; p50 / {off['tail']} {off['p50']:.0f} / {off['p99']:.0f} ms",
+                         f"{on['rate']:.1f} pred/s; p50 / {on['tail']} {on['p50']:.0f} / {on['p99']:.0f} ms (mean batch {on['mean_batch']:.1f})",
                          f"{on['rate'] / off['rate']:.2f}x" if off["rate"] else "-"])  # fmt: skip
         speeds = {k: [video_s / j["job"] for j in v] for k, v in jobs.items()}
         med = {k: median(j["job"] for j in v) for k, v in jobs.items()}
@@ -411,17 +418,18 @@ def run(checkpoint: str | None = None, quick: bool = False, soak: float = 600.0,
             length = f"{soaked['seconds'] / 60:.0f} min" if soaked["seconds"] >= 120 else f"{soaked['seconds']:.0f} s"
             rows.append([f"memory soak, {length} of mixed load: server RSS",
                          f"start {mib[0]:.0f} MiB, median {np.median(mib):.0f} MiB, end {mib[-1]:.0f} MiB, max {mib.max():.0f} MiB",
-                         f"slope {soaked['slope']:+.2f} MiB/min after the first minute ({soaked['slope_half']:+.2f} over the second half)",
-                         "no growth" if soaked["flat"] else "GROWS"])  # fmt: skip
+                         f"slope {soaked['slope']:+.2f} MiB/min after the first minute ({soaked['slope_half']:+.2f} over the second half)"
+                         if soaked["flat"] is not None else f"slope {soaked['slope_half']:+.2f} MiB/min over the second half",
+                         {True: "no growth", False: "GROWS", None: f"too short to judge (under {2 * SOAK_WARMUP_S / 60:.0f} min)"}[soaked["flat"]]])  # fmt: skip
             notes.append(
                 f"Soak: 2 clients predicting back to back ({c['predict']} answered, {c['predict_errors']} refused; going round "
                 f"{len(pool)} windows, {len(pool) * k:,} frames, against the feature cache's {(cs or {}).get('capacity', 0):,}), one WebSocket "
                 f"stream at 30 frames/s ({c['stream']} frames), a 10 s video job every minute ({c['jobs']} jobs); RSS from "
                 f"/proc every {SOAK_SAMPLE_S:.0f} s ({len(mib)} samples). The rule, fixed before the run: no growth when the "
                 f"least-squares slope after the first minute is below {SOAK_FLAT_MIB_PER_MIN} MiB/min. Samples that catch a "
-                f"job running hold its transient (a chunk's activations being encoded); between jobs, the least RSS of "
-                f"each minute: {', '.join(f'{x:.0f}' for x in soaked['floor'])} MiB, slope {soaked['slope_floor']:+.2f} MiB/min "
-                f"from the second minute on."
+                f"job running hold its transient (a chunk's activations being encoded)"
+                + (f"; between jobs, the least RSS of each minute: {', '.join(f'{x:.0f}' for x in soaked['floor'])} MiB, slope "
+                   f"{soaked['slope_floor']:+.2f} MiB/min from the second minute on." if len(soaked["floor"]) >= 4 else ".")
                 + (f" Plot: `{plot.relative_to(REPO)}`." if plot else "")
             )
             if plot:
@@ -446,6 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3, help="video jobs per setting [default 3]")
     p.add_argument("--no-write", action="store_true", help="print only; do not update docs/benchmarks.md")
     args = p.parse_args(argv)
+    exit_on_sigterm()
     result = run_cli(args.checkpoint, args.quick, args.soak, args.video_seconds, args.repeats, write=not args.no_write)
     print(result.markdown(), flush=True)
     if not args.no_write:

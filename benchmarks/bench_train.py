@@ -141,7 +141,7 @@ def _measure(root: Path, repeats: int, generated: float | None) -> Result:
     rows = [
         ["dataset", f"`{root}`: train split, {len(ds):,} windows of K={cfg.model.k} frames {ds.width}x{ds.height}" if generated is None else f"{len(ds):,} training windows of a dataset generated for the run"],
         ["batch", f"{cfg.runs_per_batch} runs of {cfg.run_length} windows ({per_step} windows, {per_step * ds.hand.n_taxels:,} taxel readings); loaded taxels {median(loaded):.1%} of them (median of {len(loaded)} batches, {min(loaded):.1%}-{max(loaded):.1%})"],
-        ["tactile pathway (online forward + backward, momentum forward), loaded taxels / every taxel", f"{spread([t * 1e3 for t in tactile['loaded taxels']], '{:.1f}')} ms / {spread([t * 1e3 for t in tactile['every taxel']], '{:.1f}')} ms: {median(tactile['every taxel']) / median(tactile['loaded taxels']):.1f}x"],
+        ["tactile pathway (online forward + backward, momentum forward), loaded taxels / every taxel", f"{spread([t * 1e3 for t in tactile['loaded taxels']], '{:.1f}')} ms / {spread([t * 1e3 for t in tactile['every taxel']], '{:.1f}')} ms: {median(tactile['every taxel']) / median(tactile['loaded taxels']):.1f}x faster on the loaded taxels"],
         ["demo training step, loaded taxels (what `mtnet train` runs)", spread(steps["loaded taxels"], "{:.3f}") + " s"],
         ["demo training step, every taxel (the formulation before)", spread(steps["every taxel"], "{:.3f}") + " s"],
         ["ratio every taxel / loaded taxels", f"{plain / fast:.2f}x (step pairs {pairs[0]:.2f}x-{pairs[-1]:.2f}x); {saved * 1e3:.0f} ms a step saved, the tactile pathway alone {tactile_saved * 1e3:.0f} ms"],

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import REPO, Result, load, machine, now, wait_ready, write_doc
+from benchmarks import REPO, Result, clean_env, exit_on_sigterm, load, machine, now, wait_ready, write_doc
 
 RATE = 30.0
 RESYNC_S = 1.0  # the page resyncs the server's clock this often while playing (webui/predict.js RESYNC_MS)
@@ -56,10 +56,14 @@ class _Server:
             s.bind(("127.0.0.1", 0))
             self.port = s.getsockname()[1]
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "PYTHONPATH": str(REPO)}
+        env = {**clean_env(), "PYTHONPATH": str(REPO)}  # the server's defaults, whatever MTNET_* the caller has set
         self.proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "demo", "--port", str(self.port), "--data-dir", str(data),
                                       "--no-browser"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-        wait_ready(self.proc, self.url)
+        try:
+            wait_ready(self.proc, self.url)
+        except BaseException:  # a server that never came up (or a stop meanwhile) is not left running
+            self.stop()
+            raise
 
     def cpu_seconds(self) -> float:
         fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -237,6 +241,10 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
         finally:
             s.stop()
     m["load_after"] = load()
+    from mtnet.checkpoint import read_info
+    from mtnet.predict import demo_checkpoint
+
+    model = read_info(demo_checkpoint())
     notes = [
         (f"Each viewer: a raw viser WebSocket through the server's proxy, counting the updates that carry taxel colours "
          f"different from the last it received, plus a control WebSocket that plays the job as the page does (the server "
@@ -244,6 +252,8 @@ def run(quick: bool = False, counts: list[int] | None = None, seconds: float | N
          f"{stretch[0]}-{stretch[1]} of the sample clip, its longest stretch whose every frame changes colour ({n_changes} "
          f"of its frames change colour); {seconds:.0f} s measured after {warm:.0f} s of connecting and warming up. CPU is the "
          "server process only (including its viser thread); the viewers run in the benchmark's own process on the same cores."),
+        (f"Model: the shipped demo model (`mtnet/assets/demo_model`, step {model['step']}, saved {model['saved']}): the stretch "
+         "played, and whether its frames hold reflex flicks (which add the moved taxels and link rotations to an update), depend on it."),
         (f"Viewers held at {RATE:.0f} Hz (median >= 95 %, 10th percentile >= 90 % of {RATE:.0f} updates/s): **{held}** of the "
          f"counts tried (goal >= {GOAL_VIEWERS})."),
     ]
@@ -263,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=None, help="seconds measured per count [default 10; 4 with --quick]")
     p.add_argument("--no-write", action="store_true", help="print only; do not update docs/benchmarks.md")
     args = p.parse_args(argv)
+    exit_on_sigterm()
     result = run(args.quick, args.viewers, args.seconds)
     print(result.markdown(), flush=True)
     if not args.no_write:
