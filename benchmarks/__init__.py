@@ -12,6 +12,7 @@ import os
 import platform
 import re
 import statistics
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -109,20 +110,29 @@ def clean_env() -> dict:
 
 
 def wait_ready(proc, url: str, timeout: float = 300.0) -> None:
-    """Wait until the server subprocess ``proc`` at ``url`` answers ``/v1/ready``."""
+    """Wait until the server subprocess ``proc`` at ``url`` answers ``/v1/ready``; one that
+    never does (or a stop meanwhile) is terminated, not left running."""
     import httpx
 
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the server exited with {proc.returncode}")
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the server exited with {proc.returncode}")
+            try:
+                if httpx.get(url + "/v1/ready", timeout=2).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError("the server did not become ready")
+    except BaseException:
+        proc.terminate()
         try:
-            if httpx.get(url + "/v1/ready", timeout=2).status_code == 200:
-                return
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError("the server did not become ready")
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        raise
 
 
 def bench_dataset(data: str | None, episodes: int, tmp: Path, tag: str, seed: int = 0) -> tuple[Path, float | None]:

@@ -93,11 +93,7 @@ class _Server:
              "--checkpoint", str(checkpoint), "--log-level", "warning"],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
-        try:
-            wait_ready(self.proc, self.url)
-        except BaseException:  # a server that never came up (or a stop meanwhile) is not left running
-            self.stop()
-            raise
+        wait_ready(self.proc, self.url)
 
     def rss(self) -> int:
         for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():

@@ -59,11 +59,7 @@ class _Server:
         env = {**clean_env(), "PYTHONPATH": str(REPO)}  # the server's defaults, whatever MTNET_* the caller has set
         self.proc = subprocess.Popen([sys.executable, "-m", "mtnet.cli", "demo", "--port", str(self.port), "--data-dir", str(data),
                                       "--no-browser"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-        try:
-            wait_ready(self.proc, self.url)
-        except BaseException:  # a server that never came up (or a stop meanwhile) is not left running
-            self.stop()
-            raise
+        wait_ready(self.proc, self.url)
 
     def cpu_seconds(self) -> float:
         fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()

@@ -60,8 +60,9 @@ def preprocess(frames, height: int, width: int, bgr: bool = False) -> torch.Tens
 
     if isinstance(frames, torch.Tensor):
         frames = frames.detach().cpu().numpy()
-    if isinstance(frames, (list, tuple)) and len({np.asarray(f).dtype for f in frames}) > 1:  # numpy would promote them all
-        raise PredictionInputError(f"the frames differ in type ({', '.join(sorted({str(np.asarray(f).dtype) for f in frames}))}); "
+    kinds = {str(np.asarray(f).dtype) for f in frames} if isinstance(frames, (list, tuple)) else set()
+    if len(kinds) > 1:  # numpy would promote them all
+        raise PredictionInputError(f"the frames differ in type ({', '.join(sorted(kinds))}); "
                                    "give every frame as uint8 in [0, 255], or every one as float in [0, 1]")
     try:
         a = np.asarray(frames)
