@@ -136,11 +136,36 @@ def load_settings(config: str | Path | None = None, **overrides) -> Settings:
     config = config or os.environ.get("MTNET_CONFIG")
     if config is not None and not Path(config).is_file():
         raise ValueError(f"{config}: settings file not found")
+    if config is not None:
+        check_settings_file(Path(config))
     kw = {k: v for k, v in overrides.items() if v is not None}
     try:
         return Settings(_env_file=config, **kw) if config else Settings(**kw)
     except ValidationError as exc:  # pydantic's text names neither the variable nor the file it came from
         raise ValueError("; ".join(_setting_error(e, kw, config) for e in exc.errors())) from None
+
+
+def check_settings_file(path: Path) -> None:
+    """Refuse a settings file naming a setting that does not exist: pydantic
+    ignores unknown names, so ``MTNET_MAX_BACH=4`` would start the server with
+    the default batch and no word. Names without the prefix are left alone (an
+    env file may be shared with other programs) unless they are a setting's
+    name, which the prefix was most likely forgotten on."""
+    from difflib import get_close_matches
+
+    from dotenv import dotenv_values  # pydantic-settings reads the file with it
+
+    fields = {f"MTNET_{name.upper()}" for name in Settings.model_fields} | {"MTNET_CONFIG"}
+    problems = []
+    for key in dotenv_values(path):
+        name = key.upper()
+        if name.startswith("MTNET_") and name not in fields:
+            close = get_close_matches(name[6:], [f[6:] for f in sorted(fields)], n=1, cutoff=0.75)
+            problems.append(f"{key} is not a setting" + (f" (did you mean MTNET_{close[0]}?)" if close else ""))
+        elif f"MTNET_{name}" in fields:
+            problems.append(f"{key} needs the prefix: MTNET_{name}")
+    if problems:
+        raise ValueError(f"{path}: " + "; ".join(problems) + " (the settings: docs/server.md)")
 
 
 def _setting_error(e: dict, overrides: dict, config) -> str:

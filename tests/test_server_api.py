@@ -534,6 +534,26 @@ def test_settings_file_environment_and_options(tmp_path, monkeypatch):
         load_settings(None, port=70000)
 
 
+def test_a_settings_file_naming_no_setting_is_refused(tmp_path):
+    """pydantic ignores unknown names, so a misspelt setting started the server on its default."""
+    from server.settings import load_settings
+
+    f = tmp_path / "server.env"
+    f.write_text("MTNET_MAX_BACH=4\n")
+    with pytest.raises(ValueError, match=r"MTNET_MAX_BACH is not a setting \(did you mean MTNET_MAX_BATCH\?\)"):
+        load_settings(f)
+    f.write_text("max_batch=4\nMTNET_WORKERS=2\n")
+    with pytest.raises(ValueError, match="max_batch needs the prefix: MTNET_MAX_BATCH"):
+        load_settings(f)
+    f.write_text("MTNET_BIND=0.0.0.0\n")  # nothing near it: no suggestion
+    with pytest.raises(ValueError, match=r"MTNET_BIND is not a setting \(the settings"):
+        load_settings(f)
+    # other programs' names, comments, export lines and lower case are fine
+    f.write_text("# the demo\nexport MTNET_PORT=9003\nCOMPOSE_PROJECT_NAME=x\nmtnet_max_batch=2\n")
+    s = load_settings(f)
+    assert (s.port, s.max_batch) == (9003, 2)
+
+
 # ----------------------------------------------------------------------------- OpenAPI, docs
 def test_openapi_is_complete_with_examples(client):
     spec = client.get("/openapi.json").json()
