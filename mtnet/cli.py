@@ -9,6 +9,7 @@ from functools import wraps
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
 from mtnet import __version__
 
@@ -369,7 +370,7 @@ def manifold_cmd(checkpoints, names, untrained, data, split, episodes, per_senso
 @click.option("--data", default=None, type=click.Path(file_okay=False, exists=True, path_type=Path), help="Dataset directory (required unless --report).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seeds", default=3, show_default=True, type=click.IntRange(min=1), help="Runs per variant (seeds 0 .. N-1).")
-@click.option("--seed", "only_seeds", multiple=True, type=click.IntRange(min=0), help="Only these seeds (repeatable) instead of 0 .. N-1: one process per run.")
+@click.option("--seed", "only_seeds", multiple=True, type=click.IntRange(min=0), help="Only these seeds (repeatable) instead of 0 .. N-1, so several processes can share the work; not with --seeds.")
 @click.option("--preset", default="demo", type=click.Choice(["demo", "paper"]), show_default=True)
 @click.option("--steps", default=None, type=click.IntRange(min=1), help="Override the preset's step count.")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="JSON of TrainConfig fields overriding the preset.")
@@ -393,6 +394,9 @@ def ablate_cmd(data, out, seeds, only_seeds, preset, steps, config_file, variant
     else:
         if data is None:
             raise click.UsageError("--data is required to train (or pass --report to tabulate finished runs)")
+        if only_seeds and click.get_current_context().get_parameter_source("seeds") is not ParameterSource.DEFAULT:
+            raise click.UsageError(f"--seeds {seeds} and --seed {' --seed '.join(map(str, only_seeds))} both given: --seeds N "
+                                   "trains seeds 0 .. N-1, --seed S only the seeds named; pass one of them")
         cfg = _train_config(preset, config_file)
         if steps is not None:
             cfg.steps = steps

@@ -145,3 +145,10 @@ def test_the_table_explains_its_cells_and_prints_the_papers_small_sds():
     table = ablation_table(summarise({"none": [run]}))
     assert "Each cell: mean ± sample SD over the seeds; a cell of one seed shows its value alone." in table
     assert "| Aligned MTNet | 0.0102 ± < 0.0001 | 0.6097 ± 0.0010 |" in table and "± 0.0000" not in table
+
+
+def test_ablate_refuses_seeds_beside_seed(tmp_path):
+    """--seeds was ignored beside --seed: --seeds 5 --seed 1 trained seed 1 alone without a word."""
+    res = CliRunner().invoke(main, ["ablate", "--data", str(tmp_path), "--out", str(tmp_path / "abl"), "--seeds", "5", "--seed", "1"])
+    assert res.exit_code == 2 and "--seeds 5 and --seed 1 both given" in res.output
+    assert not (tmp_path / "abl").exists()
