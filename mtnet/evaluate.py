@@ -68,6 +68,8 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         if unknown:  # before the model loads, not after the split is scored
             raise ValueError(f"{data}: split {split!r} has no episode {', '.join(map(str, unknown))}; give ids of its episodes "
                              f"(the \"episodes\" of {data / fmt.MANIFEST} list each one's id and split)")
+    if predictions is None:  # a file missing or damaged is named now, not after the episodes before it are scored
+        fmt.check_split_files(data, split, hand)
     predictor = Predictor(checkpoint, hand=hand)
     k = predictor.k
     threshold = DEFAULT_THRESHOLD

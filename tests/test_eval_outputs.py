@@ -183,3 +183,19 @@ def test_the_json_names_the_weights_it_scored(run, small_dataset, tmp_path):
     from mtnet.diagnose import diagnose_paths
 
     assert diagnose_paths(run, small_dataset, split="test", progress=False)["model"]["weights_sha256"] == a["model"]["weights_sha256"]
+
+
+def test_an_unfinished_dataset_is_named_as_such_before_anything_is_scored(run, small_dataset, tmp_path):
+    """eval on a killed generation said only '.../ep_000NN.npz: file not found', and
+    only once the episodes before it were scored."""
+    import shutil
+
+    root = tmp_path / "data"
+    shutil.copytree(small_dataset, root)
+    manifest = json.loads((root / fmt.MANIFEST).read_text())
+    manifest["complete"] = False
+    last = [e for e in manifest["episodes"] if e["split"] == "test"][-1]
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    (root / last["file"]).unlink()
+    with pytest.raises(fmt.DatasetFormatError, match=rf"{last['file']}: file not found.*\(the manifest says generation has not finished"):
+        ev.evaluate(run, root, "test", progress=False)

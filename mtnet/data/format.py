@@ -216,10 +216,22 @@ def check_split_files(root: str | Path, split: str, hand=None) -> int:
     now (training checks its val split so, before its first step, not at its
     first validation)."""
     root = Path(root)
-    items = [e for e in read_manifest(root)["episodes"] if e["split"] == split]
+    manifest = read_manifest(root)
+    items = [e for e in manifest["episodes"] if e["split"] == split]
     for e in items:
-        read_episode(root / e["file"], hand, frames=False)
+        try:
+            read_episode(root / e["file"], hand, frames=False)
+        except DatasetFormatError as exc:
+            raise unfinished(manifest, exc) from None
     return len(items)
+
+
+def unfinished(manifest: dict, exc: DatasetFormatError) -> DatasetFormatError:
+    """``exc``, saying so when the dataset's generation never finished: then
+    the file is most likely one not yet written, not a damaged one."""
+    if manifest.get("complete", True):
+        return exc
+    return DatasetFormatError(f"{exc} (the manifest says generation has not finished: run it again to finish)")
 
 
 def check_version(meta: dict, path: Path) -> None:

@@ -209,16 +209,9 @@ class WindowDataset(Dataset):
         try:
             ep = fmt.read_episode(src.path, hand_sizes=sizes, frames=frames)
         except DatasetFormatError as exc:
-            raise self._unfinished(exc) from None
+            raise fmt.unfinished(self.manifest, exc) from None
         self._check_meta(src, ep, frames)
         return ep
-
-    def _unfinished(self, exc: DatasetFormatError) -> DatasetFormatError:
-        """``exc``, saying so when the dataset's generation never finished: then
-        the file is most likely one not yet written, not a damaged one."""
-        if self.manifest.get("complete", True):
-            return exc
-        return DatasetFormatError(f"{exc} (the manifest says generation has not finished: run it again to finish)")
 
     def _check_meta(self, src: _Source, ep: fmt.Episode, frames: bool) -> None:
         path, meta, entry = src.path, ep.meta, src.entry
@@ -252,7 +245,7 @@ class WindowDataset(Dataset):
                 try:
                     src.n_frames = _peek_frames(src.path)
                 except DatasetFormatError as exc:
-                    raise self._unfinished(exc) from None
+                    raise fmt.unfinished(self.manifest, exc) from None
             src.offset = offset
             offset += src.n_frames
 
