@@ -25,6 +25,7 @@ import torch
 
 from mtnet.averaging import WeightAverage
 from mtnet.checkpoint import save_checkpoint
+from mtnet.data import format as fmt
 from mtnet.data.augment import AugmentConfig, augment_run
 from mtnet.io import atomic_path
 from mtnet.losses import AUX_LOSSES, LOSS_NAMES, LossConfig, mtnet_losses
@@ -645,13 +646,13 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
     if device.type == "cuda":
         torch.cuda.set_device(device)
     out = Path(out)
+    if (out / fmt.MANIFEST).is_file():  # --data and --out swapped, most likely: the run's files would land among the episodes
+        raise ValueError(f"{out} is a dataset (it holds {fmt.MANIFEST}); give --out a directory of the run's own, such as runs/NAME")
     closeness = "proximity" in active or cfg.loss.hard_negative_weight > 0
     train_set = WindowDataset(data, split="train", k=cfg.model.k, touch_maps="touch_map" in active, proximity=closeness,
                               touch_cell=cfg.model.touch_map_stride)
     hand = train_set.hand
     if cfg.val_every > 0:  # first read at the first validation: a file missing there failed the run after its steps
-        from mtnet.data import format as fmt
-
         fmt.check_split_files(data, "val", hand)
     if (train_set.height, train_set.width) != (cfg.model.image_height, cfg.model.image_width):
         if dist.main:  # the model is built for the frames it is given, and says so (it was silent)

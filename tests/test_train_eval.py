@@ -567,6 +567,15 @@ def test_a_finished_run_is_not_overwritten_without_resume_or_force(small_dataset
     assert (run / "notes.txt").read_text() == "mine"
 
 
+def test_a_dataset_given_as_out_is_refused_with_force_too(small_dataset):
+    """--data and --out swapped wrote the run's checkpoint, log and state among the episodes."""
+    before = sorted(p.name for p in small_dataset.iterdir())
+    for force in (False, True):
+        with pytest.raises(ValueError, match=r"is a dataset \(it holds dataset.json\); give --out a directory of the run's own"):
+            train(small_dataset, small_dataset, tiny_config(steps=1), progress=False, force=force)
+    assert sorted(p.name for p in small_dataset.iterdir()) == before
+
+
 # ------------------------------------------------------------------ resume keeps the run's settings and hand
 def test_resume_with_other_settings_is_refused_naming_the_keys(small_dataset, tmp_path):
     run = tmp_path / "finished"
