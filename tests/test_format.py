@@ -171,8 +171,17 @@ def _raw_episode(path, meta_change=None, **changes):
 
 @pytest.mark.parametrize("meta_change, changes, message", [
     (lambda m: [m], {}, r"not a Mirror Touch episode \(its 'meta' is not a JSON object\)"),
-    (lambda m: {**m, "frames": "many"}, {}, r"its meta 'frames' is 'many', not a frame count"),
+    (lambda m: {**m, "frames": "many"}, {}, r"its meta 'frames' is 'many'; it must be a frame count"),
     (None, {"hand_pose": np.full((5, 7), np.nan, np.float32)}, r"array 'hand_pose' holds NaN"),
+    # each of these was a KeyError or ValueError traceback, a misleading message, or read silently
+    (lambda m: {k: v for k, v in m.items() if k != "frames"}, {}, r"its meta 'frames' is missing; it must be a frame count"),
+    (lambda m: {**m, "kind": "VT"}, {}, r"its meta 'kind' is 'VT'; it must be \"vt\""),
+    (lambda m: {**m, "episode": "3"}, {}, r"its meta 'episode' is '3'; it must be an episode id"),
+    (None, {"forces": np.zeros((5, 1140, 2), np.float32)}, r"array 'forces' has shape \(5, 1140, 2\): axis 2 is 2 but should be 3 \(the format's shape: \(T, N, 3\)\)"),
+    (None, {"frames": np.zeros((5, 24, 32, 4), np.uint8)}, r"array 'frames' has shape \(5, 24, 32, 4\): axis 3 is 4 but should be 3"),
+    (None, {"hand_pose": np.zeros((5, 7), np.float32)}, r"array 'hand_pose' holds a quaternion of length 0; each pose is a position \(m\) and a unit quaternion"),
+    (None, {"object_pose": np.tile(np.array([np.inf, 0, 0, 1, 0, 0, 0], np.float32), (5, 1, 1))}, r"array 'object_pose' holds infinite values"),
+    (None, {"object_pose": np.tile(np.array([0, 0, 0, np.nan, 0, 0, 0], np.float32), (5, 1, 1))}, r"array 'object_pose' has poses partly NaN"),
 ])
 def test_a_bad_meta_or_hand_pose_is_named(tmp_path, meta_change, changes, message):
     """Each a DatasetFormatError naming the file (was: an AttributeError traceback,

@@ -135,7 +135,8 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
             if not isinstance(meta, dict):
                 raise DatasetFormatError(f"{path}: not a Mirror Touch episode (its 'meta' is not a JSON object)")
             check_version(meta, path)
-            fields = VT_FIELDS if meta.get("kind") == "vt" else HUMAN_FIELDS
+            check_meta(meta, path)
+            fields = VT_FIELDS if meta["kind"] == "vt" else HUMAN_FIELDS
             names = [n for n in fields if frames or n != "frames"]
             missing = [n for n in names if n not in z.files]
             if missing:
@@ -234,6 +235,20 @@ def unfinished(manifest: dict, exc: DatasetFormatError) -> DatasetFormatError:
     return DatasetFormatError(f"{exc} (the manifest says generation has not finished: run it again to finish)")
 
 
+def check_meta(meta: dict, path: Path) -> None:
+    """The meta keys every reader relies on: ``kind``, ``frames`` and, where
+    present, ``episode`` (the readers' KeyError or int() error, or a robot
+    episode of another kind read as a human sequence, were the alternative)."""
+    if meta.get("kind") not in ("vt", "human"):
+        raise DatasetFormatError(f"{path}: its meta 'kind' is {meta.get('kind')!r}; it must be \"vt\" (a robot episode) or "
+                                 "\"human\" (a human sequence)")
+    for key in ("frames", "episode"):
+        value = meta.get(key)
+        if (key == "frames" or key in meta) and (not isinstance(value, int) or isinstance(value, bool) or value < 0):
+            what = "a frame count" if key == "frames" else "an episode id"
+            raise DatasetFormatError(f"{path}: its meta {key!r} is {'missing' if value is None else repr(value)}; it must be {what} (an integer >= 0)")
+
+
 def check_version(meta: dict, path: Path) -> None:
     if meta.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{path}: not a Mirror Touch file (format {meta.get('format')!r})")
@@ -245,11 +260,9 @@ def check_version(meta: dict, path: Path) -> None:
 
 
 def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict | None) -> None:
+    check_meta(meta, path)
     sizes: dict[str, int] = dict(hand_sizes or {})
-    if "frames" in meta:
-        if not isinstance(meta["frames"], int) or isinstance(meta["frames"], bool) or meta["frames"] < 0:
-            raise DatasetFormatError(f"{path}: its meta 'frames' is {meta['frames']!r}, not a frame count")
-        sizes.setdefault("T", meta["frames"])
+    sizes.setdefault("T", meta["frames"])
     for name, (dtype, shape) in fields.items():
         a = arrays[name]
         if a.dtype != np.dtype(dtype):
@@ -263,13 +276,37 @@ def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict 
                 ok = sizes.setdefault(want, dim) == dim
             if not ok:
                 what = {"N": "taxels (the hand's count)", "S": "sensors (the hand's count)", "J": "joints (the hand's count)", "T": "frames"}.get(str(want), str(want))
-                raise DatasetFormatError(
-                    f"{path}: array {name!r} has shape {a.shape}: axis {axis} is {dim} but should be {sizes[want]} {what}"
-                )
+                should = want if isinstance(want, int) else f"{sizes[want]} {what}"  # a fixed axis (3 channels, 7 pose values) has no count to name
+                raise DatasetFormatError(f"{path}: array {name!r} has shape {a.shape}: axis {axis} is {dim} but should be {should} "
+                                         f"(the format's shape: {_shape_text(shape)})")
         # object_pose alone may hold NaN (an object out of the scene); a NaN hand pose
         # would silently turn every touch map and proximity of the episode into NaN
         if a.dtype.kind == "f" and name in ("forces", "timestamps", "joints", "hand_pose") and not np.isfinite(a).all():
             raise DatasetFormatError(f"{path}: array {name!r} holds NaN or infinite values")
+        if name in ("hand_pose", "object_pose"):
+            _check_pose(path, name, a)
+
+
+def _shape_text(shape: tuple) -> str:
+    return "(" + ", ".join(map(str, shape)) + ")"
+
+
+def _check_pose(path: Path, name: str, pose: np.ndarray) -> None:
+    """Positions finite and quaternions of unit length (NaN only where an object
+    is out of the scene, every value of that pose then NaN): a zero quaternion
+    rotates every point to the origin, and the touch maps and proximity drawn
+    from it were silently empty or NaN."""
+    present = ~np.isnan(pose).any(-1)
+    if name == "object_pose" and not np.isnan(pose[~present]).all():
+        raise DatasetFormatError(f"{path}: array {name!r} has poses partly NaN; an object out of the scene has all 7 values NaN")
+    poses = pose[present]
+    if not np.isfinite(poses).all():
+        raise DatasetFormatError(f"{path}: array {name!r} holds infinite values")
+    norm = np.linalg.norm(poses[..., 3:], axis=-1)
+    if norm.size and np.abs(norm - 1).max() > 1e-3:
+        worst = float(norm.flat[np.abs(norm - 1).argmax()])
+        raise DatasetFormatError(f"{path}: array {name!r} holds a quaternion of length {worst:.4g}; each pose is a position (m) "
+                                 "and a unit quaternion (w, x, y, z)")
 
 
 # --------------------------------------------------------------------- manifest
