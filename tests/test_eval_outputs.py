@@ -199,3 +199,26 @@ def test_an_unfinished_dataset_is_named_as_such_before_anything_is_scored(run, s
     (root / last["file"]).unlink()
     with pytest.raises(fmt.DatasetFormatError, match=rf"{last['file']}: file not found.*\(the manifest says generation has not finished"):
         ev.evaluate(run, root, "test", progress=False)
+
+
+def test_eval_refuses_episodes_of_another_hand_as_training_does(run, small_dataset, tmp_path):
+    """WindowDataset (so training) refused both; eval scored them and exited 0."""
+    import shutil
+
+    root = tmp_path / "data"
+    shutil.copytree(small_dataset, root)
+    manifest = json.loads((root / fmt.MANIFEST).read_text())
+    entry = [e for e in manifest["episodes"] if e["split"] == "test"][0]
+    with np.load(root / entry["file"]) as z:
+        arrays = dict(z)
+    meta = json.loads(str(arrays["meta"]))
+    arrays["meta"] = np.array(json.dumps({**meta, "hand_identity": "0" * 16}))
+    np.savez(root / entry["file"], **arrays)
+    with pytest.raises(fmt.DatasetFormatError, match=rf"{entry['file']}: was made for hand 0000000000000000, but the dataset's hand"):
+        ev.evaluate(run, root, "test", progress=False)
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(root / entry["file"], **arrays)
+    manifest["hand"]["identity"] = "f" * 16
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(fmt.DatasetFormatError, match=r"robot_hand.json: hand identity \w+ differs from the manifest's ffffffffffffffff"):
+        ev.evaluate(run, root, "test", progress=False)

@@ -136,6 +136,8 @@ def _entry(i, split="train"):
     (lambda m: m["episodes"].append(_entry(1)), r"episodes\[2\] \(id 1\): the id is listed twice"),
     (lambda m: m["hand_sequences"][0].pop("episode"), r"hand_sequences\[0\] \(id 0\) has no integer 'episode'"),
     (lambda m: m.update(hand_sequences=[7]), r"hand_sequences\[0\] is not a JSON object"),
+    # a sequence of a train episode listed in test put that episode's targets in the test windows
+    (lambda m: m["hand_sequences"][0].update(split="test"), r"hand_sequences\[0\] \(id 0\) has 'split' 'test', but the episode it reproduces \(0\) is in 'train'"),
 ])
 def test_a_damaged_manifest_names_the_entry(tmp_path, change, message):
     """Every reader gets one clear error, not a KeyError (or a silently dropped episode)."""

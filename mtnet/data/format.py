@@ -218,13 +218,31 @@ def check_split_files(root: str | Path, split: str, hand=None) -> int:
     first validation)."""
     root = Path(root)
     manifest = read_manifest(root)
+    hand = hand if hand is not None else load_hand(root)
+    identity = hand.identity()
+    check_manifest_hand(root, manifest, identity)
     items = [e for e in manifest["episodes"] if e["split"] == split]
     for e in items:
         try:
-            read_episode(root / e["file"], hand, frames=False)
+            ep = read_episode(root / e["file"], hand, frames=False)
         except DatasetFormatError as exc:
             raise unfinished(manifest, exc) from None
+        check_episode_hand(ep.path, ep.meta, identity)
     return len(items)
+
+
+def check_manifest_hand(root: Path, manifest: dict, identity: str) -> None:
+    """The manifest's hand identity is that of the dataset's hand file."""
+    want = (manifest.get("hand") or {}).get("identity")
+    if want is not None and want != identity:
+        raise DatasetFormatError(f"{Path(root) / HAND_FILE}: hand identity {identity} differs from the manifest's {want}")
+
+
+def check_episode_hand(path: Path, meta: dict, identity: str) -> None:
+    """A robot episode that records the hand it was made for was made for this one."""
+    found = meta.get("hand_identity")
+    if meta.get("kind") == "vt" and found is not None and found != identity:
+        raise DatasetFormatError(f"{path}: was made for hand {found}, but the dataset's hand ({HAND_FILE}) is {identity}")
 
 
 def unfinished(manifest: dict, exc: DatasetFormatError) -> DatasetFormatError:
@@ -340,6 +358,7 @@ def check_manifest(manifest: dict, path: Path) -> None:
             "(a synthetic one: `mtnet data generate` with the settings in its `generator`)"
         )
 
+    episode_splits: dict = {}  # filled from the episodes, which are checked first
     for key, required in (("episodes", True), ("hand_sequences", False)):
         if key not in manifest and not required:
             continue
@@ -366,8 +385,14 @@ def check_manifest(manifest: dict, path: Path) -> None:
                 raise damaged(f"{where} has 'split' {entry.get('split')!r}, not one of {', '.join(SPLITS)}")
             if key == "hand_sequences" and (not isinstance(entry.get("episode"), int) or isinstance(entry.get("episode"), bool)):
                 raise damaged(f"{where} has no integer 'episode' (the VT episode it reproduces)")
+            if key == "hand_sequences" and entry["episode"] in episode_splits and entry["split"] != episode_splits[entry["episode"]]:
+                # a sequence whose targets are a train episode's would leak it into another split
+                raise damaged(f"{where} has 'split' {entry['split']!r}, but the episode it reproduces ({entry['episode']}) is in "
+                              f"{episode_splits[entry['episode']]!r}; a sequence belongs to its episode's split")
             ids.add(ident)
             files.add(file)
+            if key == "episodes":
+                episode_splits[ident] = entry["split"]
 
 
 def write_manifest(root: str | Path, manifest: dict) -> None:

@@ -225,9 +225,7 @@ class WindowDataset(Dataset):
             raise DatasetFormatError(f"{path}: reproduces episode {meta.get('episode')} but the manifest says episode {entry['episode']}")
         if "frames" in entry and int(entry["frames"]) != ep.n_frames:
             raise DatasetFormatError(f"{path}: holds {ep.n_frames} frames but the manifest says {entry['frames']}")
-        ident = meta.get("hand_identity")
-        if src.kind == "vt" and ident is not None and ident != self._hand_identity:
-            raise DatasetFormatError(f"{path}: was made for hand {ident}, but the dataset's hand ({fmt.HAND_FILE}) is {self._hand_identity}")
+        fmt.check_episode_hand(path, meta, self._hand_identity)
         if frames:
             h, w = ep.frames.shape[1:3]
             if self.height is None:
@@ -580,9 +578,7 @@ def _load_hand(root: Path, manifest: dict):
         raise
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise DatasetFormatError(f"{path}: cannot read the hand description ({type(exc).__name__}: {exc})") from None
-    want = (manifest.get("hand") or {}).get("identity")
-    if want is not None and want != hand.identity():
-        raise DatasetFormatError(f"{path}: hand identity {hand.identity()} differs from the manifest's {want}")
+    fmt.check_manifest_hand(root, manifest, hand.identity())
     return hand
 
 
