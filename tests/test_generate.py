@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -534,3 +535,31 @@ def test_force_starts_over_from_a_damaged_manifest(tmp_path, damage):
         generate(root, cfg, workers=1, progress=False)
     generate(root, cfg, workers=1, progress=False, force=True)
     assert dataset_info(root)["complete"]
+
+
+def test_data_info_of_a_damaged_or_hand_made_manifest(small_dataset, tmp_path):
+    """A manifest entry without its object or with broken stats was a KeyError or
+    TypeError traceback; stats left out (another tool's writer) are worked out from
+    the file; the hand's counts are the hand file's, not the manifest's copy."""
+    root = tmp_path / "data"
+    shutil.copytree(small_dataset, root)
+    want = dataset_info(small_dataset)
+    manifest = json.loads((root / fmt.MANIFEST).read_text())
+    manifest["hand"].update(taxels=2000, sensors=5)
+    for e in manifest["episodes"]:
+        e.pop("stats")
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    info = dataset_info(root)
+    assert (info["taxels"], info["sensors"]) == (want["taxels"], want["sensors"]) == (1140, 11)
+    assert info["sensor_stats"] == want["sensor_stats"] and info["complete"]
+    for change, says in ((lambda e: e.pop("object"), r"episodes\[0\] \(id 0\) has 'object' None"),
+                         (lambda e: e.update(stats={"contact_frames": [1, 2]}), r"episodes\[0\] \(id 0\) has 'stats' .*not lists of 11 values")):
+        broken = json.loads(json.dumps(manifest))
+        change(broken["episodes"][0])
+        (root / fmt.MANIFEST).write_text(json.dumps(broken))
+        with pytest.raises(fmt.DatasetFormatError, match=says):
+            dataset_info(root)
+    manifest["hand"]["identity"] = "0" * 16
+    (root / fmt.MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(fmt.DatasetFormatError, match="differs from the manifest's 0000000000000000"):
+        dataset_info(root)

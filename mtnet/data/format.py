@@ -204,7 +204,11 @@ def fill_from_file(root: str | Path, item: dict, kind: str, made_by: str | None 
         if found != made_by and (found is not None or not unsigned):
             return False
     item["frames"] = ep.n_frames
-    if kind == "vt":
+    if kind == "vt" and "stats" not in ep.meta:  # a file another tool wrote: work them out as the writers do
+        from mtnet.data.generate import _episode_stats
+
+        item["stats"] = _episode_stats(load_hand(root), ep.forces, ep.contact)
+    elif kind == "vt":
         item["stats"] = ep.meta["stats"]
     else:
         item["pairs"] = int(len(ep.pairs))

@@ -27,7 +27,14 @@ def dataset_info(root: str | Path) -> dict:
             f"{root / fmt.MANIFEST}: its 'hand' (taxels, sensors, fingers, identity) is missing or incomplete; the manifest is "
             f"damaged: correct it from {fmt.HAND_FILE}, or make the dataset again"
         )
+    if (root / fmt.HAND_FILE).is_file():  # the hand file is what the readers use: its counts, not the manifest's copy
+        described = fmt.load_hand(root)
+        fmt.check_manifest_hand(root, manifest, described.identity())
+        hand = {**hand, "taxels": described.n_taxels, "sensors": described.n_sensors, "fingers": described.n_fingers,
+                "sensor_names": list(described.sensor_names)}
     episodes = [_on_disk(root, e, "vt") for e in manifest["episodes"]]
+    for i, e in enumerate(episodes):
+        _check_entry(root, i, e, hand["sensors"])
     sequences = [_on_disk(root, s, "human") for s in manifest.get("hand_sequences", [])]
     missing = [e["id"] for e in episodes if "frames" not in e]
     missing_sequences = [s["id"] for s in sequences if "frames" not in s]
@@ -84,7 +91,7 @@ def dataset_info(root: str | Path) -> dict:
         counts[e["split"]] += 1
 
     names = hand.get("sensor_names") or [f"S{i}" for i in range(hand["sensors"])]
-    done = [e for e in episodes if "stats" in e]
+    done = [e for e in episodes if e.get("stats") is not None]
     if done:
         contact = np.array([e["stats"]["contact_frames"] for e in done], dtype=float)
         onsets = np.array([e["stats"]["onsets"] for e in done], dtype=float)
@@ -104,6 +111,22 @@ def dataset_info(root: str | Path) -> dict:
     return info
 
 
+def _check_entry(root: Path, index: int, entry: dict, sensors: int) -> None:
+    """The summary keys an episode entry must hold for these statistics (a
+    KeyError or TypeError traceback was the alternative)."""
+    where = f"{root / fmt.MANIFEST}: episodes[{index}] (id {entry['id']})"
+    if not isinstance(entry.get("object"), str):
+        raise fmt.DatasetFormatError(f"{where} has 'object' {entry.get('object')!r}, not an object's name (an imported "
+                                     "recording's is \"unknown\"); the manifest is damaged: correct it, or make the dataset again")
+    stats = entry.get("stats")
+    if stats is None:
+        return  # not written yet (counted as unfinished), or its file unreadable: left out of the statistics
+    keys = ("contact_frames", "onsets", "max_force")
+    if not isinstance(stats, dict) or any(not isinstance(stats.get(k), list) or len(stats[k]) != sensors for k in keys):
+        raise fmt.DatasetFormatError(f"{where} has 'stats' {str(stats)[:80]}, not lists of {sensors} values (one a sensor) "
+                                     f"under {', '.join(keys)}; the manifest is damaged: correct it, or make the dataset again")
+
+
 def _imported(manifest: dict, entry: dict) -> bool:
     return entry.get("source", manifest.get("source")) == "imported"
 
@@ -112,7 +135,7 @@ def _on_disk(root: Path, entry: dict, kind: str) -> dict:
     """``entry`` with ``frames`` (and ``stats`` or ``pairs``) filled in from its
     file when the manifest was saved before the file was written; unchanged
     when the file is not there (or not whole): still unfinished."""
-    if "frames" in entry:
+    if "frames" in entry and (kind != "vt" or entry.get("stats") is not None):
         return entry
     found = dict(entry)
     return found if fmt.fill_from_file(root, found, kind) else entry
