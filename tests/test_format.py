@@ -194,6 +194,29 @@ def test_a_bad_meta_or_hand_pose_is_named(tmp_path, meta_change, changes, messag
         fmt.read_episode(path)
 
 
+@pytest.mark.parametrize("meta, says", [
+    (np.array(b'{"format": 1}'), r"its 'meta' is a \|S13 array of shape \(\); the format stores it as a 0-d string array of JSON"),
+    (np.array(['{"format": 1}']), r"its 'meta' is a <U13 array of shape \(1,\)"),
+    (np.array([{"format": 1}], dtype=object), r"holds an array of Python objects, which is never loaded"),
+])
+def test_a_meta_of_another_type_is_named_not_called_corrupt(tmp_path, meta, says):
+    """The file is whole: 'corrupt or truncated ... delete the file' sent the user the wrong way."""
+    path = tmp_path / "ep.npz"
+    np.savez(path, meta=meta, **arrays())
+    with pytest.raises(fmt.DatasetFormatError, match=says):
+        fmt.read_episode(path)
+
+
+def test_pairs_without_their_header_are_refused(tmp_path):
+    """The header line was skipped unread: a file without one lost its first pair."""
+    (tmp_path / "human").mkdir()
+    (tmp_path / fmt.PAIRS_FILE).write_text("0,1,0,0\n0,2,0,1\n")
+    with pytest.raises(fmt.DatasetFormatError, match=r"pairs.csv: its first line is '0,1,0,0', not the header 'sequence,human_frame,episode,robot_frame'"):
+        fmt.read_pairs(tmp_path)
+    (tmp_path / fmt.PAIRS_FILE).write_text("\ufeffsequence, human_frame, episode, robot_frame\r\n0,1,0,0\r\n0,2,0,1\r\n")
+    assert fmt.read_pairs(tmp_path).tolist() == [[0, 1, 0, 0], [0, 2, 0, 1]]
+
+
 def test_a_listed_file_that_is_gone_says_how_to_rewrite_it(tmp_path):
     """'file not found' alone left the user to guess; the advice follows the manifest."""
     fmt.write_manifest(tmp_path, {"source": "synthetic", "episodes": [_entry(0)]})

@@ -36,6 +36,7 @@ VT_DIR = "vt"
 HUMAN_DIR = "human"
 TRUTH_DIR = "human/truth"
 PAIRS_FILE = "human/pairs.csv"
+PAIRS_HEADER = "sequence,human_frame,episode,robot_frame"
 SPLITS = ("train", "val", "test")
 
 
@@ -127,11 +128,17 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
         hand_sizes = {"N": hand_sizes.n_taxels, "S": hand_sizes.n_sensors, "J": hand_sizes.n_joints}
     if hand_sizes is not None and not set(hand_sizes) <= {"N", "S", "J"}:
         raise TypeError(f"hand_sizes has keys {sorted(hand_sizes)}; it takes N (taxels), S (sensors) and J (joints)")
+    opened = False  # np.load reads a file that is no zip as a pickle, and refuses it as it refuses object arrays
     try:
         with np.load(path, allow_pickle=False) as z:
+            opened = True
             if "meta" not in z.files:
                 raise DatasetFormatError(f"{path}: not a Mirror Touch episode (no 'meta' array)")
-            meta = json.loads(str(z["meta"]))
+            raw = z["meta"]
+            if raw.dtype.kind != "U" or raw.ndim != 0:  # str() of bytes or of an array is no JSON: it read as "corrupt"
+                raise DatasetFormatError(f"{path}: its 'meta' is a {raw.dtype} array of shape {raw.shape}; the format stores "
+                                         "it as a 0-d string array of JSON (np.array(json.dumps(meta)))")
+            meta = json.loads(str(raw))
             if not isinstance(meta, dict):
                 raise DatasetFormatError(f"{path}: not a Mirror Touch episode (its 'meta' is not a JSON object)")
             check_version(meta, path)
@@ -140,13 +147,17 @@ def read_episode(path: str | Path, hand_sizes: dict | None = None, frames: bool 
             names = [n for n in fields if frames or n != "frames"]
             missing = [n for n in names if n not in z.files]
             if missing:
-                raise DatasetFormatError(f"{path}: missing arrays {', '.join(missing)}")
+                kind = "a robot episode's (kind \"vt\")" if meta["kind"] == "vt" else "a human sequence's (kind \"human\")"
+                raise DatasetFormatError(f"{path}: missing arrays {', '.join(missing)}, which {kind} meta calls for")
             arrays = {n: z[n] for n in names}
     except FileNotFoundError:
         raise DatasetFormatError(f"{path}: file not found; {_rewrite_advice(path, missing=True)}") from None
     except DatasetFormatError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:  # JSONDecodeError is a ValueError
+        if opened and isinstance(exc, ValueError) and "allow_pickle" in str(exc):  # whole, but of a kind never loaded
+            raise DatasetFormatError(f"{path}: holds an array of Python objects, which is never loaded (unpickling runs code); "
+                                     "store numbers in numeric arrays and the meta as a 0-d string array of JSON") from None
         raise DatasetFormatError(
             f"{path}: corrupt or truncated episode file ({type(exc).__name__}: {exc}); {_rewrite_advice(path)}"
         ) from None
@@ -431,8 +442,14 @@ def read_pairs(root: str | Path) -> np.ndarray:
             "unfinished or damaged (an unfinished synthetic one: run `mtnet data generate` again with the same settings)"
         )
     try:
+        with open(path, encoding="utf-8-sig") as f:
+            header = f.readline().strip()
+        if header.replace(" ", "") != PAIRS_HEADER:  # skipped unread, a file without it lost its first pair
+            raise DatasetFormatError(f"{path}: its first line is {header[:60]!r}, not the header {PAIRS_HEADER!r}")
         data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.int64, ndmin=2)
-    except (OSError, ValueError) as exc:
+    except DatasetFormatError:
+        raise
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise DatasetFormatError(f"{path}: cannot read frame pairs ({exc})") from None
     if data.size and data.shape[1] != 4:
         raise DatasetFormatError(f"{path}: expected 4 columns (sequence, human_frame, episode, robot_frame)")
@@ -465,5 +482,5 @@ def remove_leftover_temp_files(root: str | Path) -> tuple[int, int]:
 
 
 def write_pairs(root: str | Path, rows: np.ndarray) -> None:
-    lines = ["sequence,human_frame,episode,robot_frame"] + [",".join(str(int(v)) for v in r) for r in rows]
+    lines = [PAIRS_HEADER] + [",".join(str(int(v)) for v in r) for r in rows]
     atomic_write_text(Path(root) / PAIRS_FILE, "\n".join(lines) + "\n")
