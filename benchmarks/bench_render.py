@@ -57,7 +57,7 @@ def run(episodes: int = 12) -> Result:
         item = {"id": i, "object": SEEN_OBJECTS[i % len(SEEN_OBJECTS)]}
         script = simulate_vt_episode(hand, plain, item)[0]
         for name, (cfg, antialias) in variants.items():  # the same scene and look, but for the key light's shadows
-            ms[name].append(_ms_per_frame(hand, script, vt_look(cfg, item), antialias))
+            ms[name].append(_ms_per_frame(hand, script, vt_look(cfg, item, hand), antialias))
         frames += script.n_frames
         print(f"[render] episode {i + 1}/{episodes}: " + " / ".join(f"{v[-1]:.2f}" for v in ms.values()) + " ms a frame", file=sys.stderr, flush=True)
     info["load_after"] = load()

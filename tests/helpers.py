@@ -64,6 +64,38 @@ def two_sensor_hand(robot_hand, keep=("index_distal", "thumb_distal"), stride=8)
     return HandDescription.from_dict(d, source="two-sensor test hand")
 
 
+def scaled_hand(hand: HandDescription, scale: float) -> HandDescription:
+    """``hand`` made ``scale`` times larger about the hand frame's origin: links,
+    joints, geoms, taxels and the segments' sizes (another robot's hand, as a
+    user's own hand file would describe it)."""
+    d = hand.to_dict()
+    for link in d["links"]:
+        link["pos"] = [v * scale for v in link["pos"]]
+        if link["joint"]:
+            link["joint"]["pos"] = [v * scale for v in link["joint"]["pos"]]
+        for g in link["geoms"]:
+            g["pos"], g["size"] = [v * scale for v in g["pos"]], [v * scale for v in g["size"]]
+    d["taxels"]["pos"] = [[v * scale for v in p] for p in d["taxels"]["pos"]]
+    d["meta"]["pitch_m"] *= scale
+    for seg in d["meta"]["segments"].values():
+        seg["length"] *= scale
+        seg["surface_z"] *= scale
+    d["name"] = f"{hand.name}-x{scale:g}"
+    return HandDescription.from_dict(d)
+
+
+def renamed_joints_hand(hand: HandDescription) -> HandDescription:
+    """``hand`` with its joints named j1, j2 ... along each finger instead of by segment."""
+    d = hand.to_dict()
+    count: dict = {}
+    for link in d["links"]:
+        if link["joint"]:
+            count[link["finger"]] = count.get(link["finger"], 0) + 1
+            link["joint"]["name"] = f"{link['finger']}_j{count[link['finger']]}"
+    d["name"] = f"{hand.name}-renamed-joints"
+    return HandDescription.from_dict(d)
+
+
 def write_mp4(path: Path, frames: np.ndarray, fps: int = 30, faststart: bool = False, lossless: bool = False,
               rotation: int = 0) -> Path:
     """Encode (T, H, W, 3) uint8 RGB frames as an H.264 MP4 with PyAV; ``rotation``: a display

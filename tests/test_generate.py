@@ -563,3 +563,45 @@ def test_data_info_of_a_damaged_or_hand_made_manifest(small_dataset, tmp_path):
     (root / fmt.MANIFEST).write_text(json.dumps(manifest))
     with pytest.raises(fmt.DatasetFormatError, match="differs from the manifest's 0000000000000000"):
         dataset_info(root)
+
+
+def test_a_hand_of_another_size_is_filmed_whole(robot_hand, tmp_path):
+    """The camera was aimed at the default hand: a hand 1.8 times its size had its touched
+    taxels outside the image in 62 % of the contact frames (the labels still said "contact")."""
+    from helpers import scaled_hand
+    from mtnet.geometry import pose_to_matrix, project
+    from mtnet.hand.kinematics import Kinematics
+    from mtnet.sim.render import CAMERA_DISTANCE, HAND_CENTRE, camera_placement
+
+    assert camera_placement(robot_hand) == (HAND_CENTRE, CAMERA_DISTANCE)  # the default hand's data unchanged
+    hand = scaled_hand(robot_hand, 1.8)
+    centre, distance = camera_placement(hand)
+    assert abs(distance / CAMERA_DISTANCE - 1.8) < 1e-6
+    cfg = GenerateConfig(episodes=4, hand_sequences=0, seed=3, width=64, height=48)
+    generate(tmp_path / "big", cfg, hand=hand, workers=1, progress=False)
+    kin, seen, frames = Kinematics(hand), 0, 0
+    for e in fmt.read_manifest(tmp_path / "big")["episodes"]:
+        ep = fmt.read_episode(tmp_path / "big" / e["file"], frames=False)
+        camera = ep.meta["camera"]
+        magnitude = np.linalg.norm(ep.forces, axis=-1)
+        for t in np.flatnonzero(magnitude.max(1) > 0.05):
+            pos = kin.taxel_frames(ep.joints[t], pose_to_matrix(ep.hand_pose[t]))[0][magnitude[t] > 0.05]
+            uv = project(pos, np.array(camera["intrinsics"]), np.array(camera["world_to_camera"]))
+            seen += bool(((uv >= 0) & (uv < [64, 48])).all(1).any())
+            frames += 1
+    assert frames > 10 and seen == frames
+
+
+def test_a_hand_the_person_cannot_imitate_is_refused_before_anything_is_written(robot_hand, tmp_path):
+    """The person copies the robot's joints and segments by name: with the fingers renamed, the human
+    sequences' fingers did not follow and the objects floated off them, without a word."""
+    from helpers import renamed_joints_hand
+
+    d = robot_hand.to_dict()
+    text = json.dumps(d).replace('"index_', '"pointer_')
+    hand = type(robot_hand).from_dict(json.loads(text))
+    with pytest.raises(ValueError, match=r"cannot be imitated .*sensor link 'pointer_proximal' is not a segment of the human hand.*--hand-sequences 0"):
+        generate(tmp_path / "d", GenerateConfig(episodes=4, hand_sequences=1), hand=hand, progress=False)
+    with pytest.raises(ValueError, match=r"joint 'index_j2' is not a joint of the human hand"):
+        generate(tmp_path / "d", GenerateConfig(episodes=4, hand_sequences=1), hand=renamed_joints_hand(robot_hand), progress=False)
+    assert not (tmp_path / "d").exists()

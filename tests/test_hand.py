@@ -251,6 +251,13 @@ def _perpendicular_broken(d):
         (_set(("sensors", 1, "link"), "nowhere"), r"sensors\[1\]\.link: no link is named 'nowhere'"),
         (_perpendicular_broken, r"taxels\.shear_u\[9\] is not perpendicular to taxels\.normal\[9\]"),
         (_set(("taxels", "normal", 4), [0, 0, 2]), r"taxels\.normal\[4\] .*unit vector.*norm 2"),
+        # each of these was read: a pad moving with one finger and counted for another, a blank name,
+        # "0 rows" for a missing array, a person wearing sensors
+        (_set(("sensors", 0, "link"), "middle_proximal"), r"sensors\[0\] \('index_proximal'\) is on finger 'index', but its link 'middle_proximal' is on finger 'middle'"),
+        (_set(("name",), ""), r"name is empty"),
+        (_set(("sensors", 2, "name"), " "), r"sensors\[2\]\.name is empty"),
+        (lambda d: d["taxels"].pop("normal"), r"taxels\.normal is missing"),
+        (_set(("domain",), "human"), r"a human hand carries no sensors or taxels; this one has 11 sensors and 1140 taxels"),
     ],
 )
 def test_messages_name_the_file_keys(robot_hand, tmp_path, mutate, message):

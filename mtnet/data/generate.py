@@ -296,11 +296,12 @@ def simulate_vt_episode(hand: HandDescription, cfg: GenerateConfig, item: dict):
     return script, forces, contact, contact_model, compliance
 
 
-def vt_look(cfg: GenerateConfig, item: dict):
-    """The look VT episode ``item`` is rendered in."""
-    from mtnet.sim.render import SceneLook
+def vt_look(cfg: GenerateConfig, item: dict, hand: HandDescription):
+    """The look VT episode ``item`` of ``hand`` is rendered in."""
+    from mtnet.sim.render import SceneLook, camera_placement
 
-    return SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot", shadows=cfg.shadows)
+    centre, distance = camera_placement(hand)
+    return SceneLook.sample(_rng(cfg.seed, STREAM_LOOK, item["id"]), "robot", centre=centre, shadows=cfg.shadows, distance=distance)
 
 
 def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) -> dict:
@@ -310,7 +311,7 @@ def generate_vt_episode(root: str, hand_dict: dict, cfg_dict: dict, item: dict) 
     hand = HandDescription.from_dict(hand_dict)
     cfg = GenerateConfig(**cfg_dict)
     script, forces, contact, contact_model, compliance = simulate_vt_episode(hand, cfg, item)
-    look = vt_look(cfg, item)
+    look = vt_look(cfg, item, hand)
     frames, extra = _render(hand, script, look, cfg)
     stats = _episode_stats(hand, forces, contact)
     meta = {
@@ -443,6 +444,15 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
         kind = "a human hand" if hand.domain != "robot" else "a hand without sensors"
         raise ValueError(f"hand {hand.name!r} is {kind}: a VT dataset needs a robot hand with tactile sensors "
                          "(`mtnet hand export FILE` writes the built-in one to edit)")
+    if cfg.hand_sequences:
+        from mtnet.hand.human import imitation_gaps
+
+        gaps = imitation_gaps(hand)
+        if gaps:
+            raise ValueError(f"hand {hand.name!r} cannot be imitated by the Hand dataset's person, who copies the robot's joints "
+                             f"and segments by name (docs/hand-format.md): {'; '.join(gaps[:3])}"
+                             f"{f' (and {len(gaps) - 3} more)' if len(gaps) > 3 else ''}; pass --hand-sequences 0, or name "
+                             "the links and joints as the built-in hand does")
     settings = {"generator": asdict(cfg), "hand_identity": hand.identity()}
     restart = False  # --force over another dataset: delete it first
     had_manifest = (root / fmt.MANIFEST).exists()  # whose settings were checked: only then are unsigned files kept
@@ -467,6 +477,8 @@ def generate(root: str | Path, cfg: GenerateConfig, hand: HandDescription | None
                 why = f"made by version {generator_version(old)} of the generator, whose episodes differ from this version's ({GENERATOR_VERSION})"
             else:
                 why = f"made with other settings ({'; '.join(setting_differences(old, settings))})"
+                if old.get("hand", {}).get("identity") != settings["hand_identity"] and (root / fmt.HAND_FILE).is_file():
+                    why += f" (to finish it with its own hand: --hand {root / fmt.HAND_FILE})"
             raise FileExistsError(f"{root} already holds a dataset {why}; choose another --out, or pass --force to delete it and start over")
         restart = other_version or other_settings or imported
     if check_space:  # before anything is deleted or written

@@ -735,6 +735,8 @@ def _load_forces(src, hand) -> np.ndarray:
         raise RecordingError(f"{label}: no frames (0 rows)")
     if a.shape[1] != n:
         hint = " (a flattened (T, N*3) array? store it as (T, N, 3))" if a.ndim == 2 and a.shape[1] == 3 * n else ""
+        hint = hint or ("; a recording of another hand is imported into a new dataset with --hand FILE, its description "
+                        "(docs/hand-format.md)")
         raise RecordingError(f"{label}: {a.shape[1]} taxels per frame, but hand {hand.name!r} has {n}{hint}")
     if a.dtype.kind == "f" and not np.isfinite(a).all():
         t, k = _first_bad(a)[:2]

@@ -257,6 +257,9 @@ class HandDescription:
 
         if self.domain not in DOMAINS:
             fail(f"domain {self.domain!r} is not 'robot' or 'human'")
+        if self.domain == "human" and (self.n_taxels or self.sensors):  # a person wears no sensors (docs/hand-format.md)
+            fail(f"a human hand carries no sensors or taxels; this one has {len(self.sensors)} sensors and {self.n_taxels} "
+                 "taxels (a robot hand's domain is \"robot\")")
         names = [link.name for link in self.links]
         duplicates(names, "link", "links")
         duplicates(list(self.fingers), "finger", "fingers")
@@ -327,6 +330,9 @@ class HandDescription:
                 fail(f"sensors[{k}].finger: unknown finger {s.finger!r} (fingers: {', '.join(self.fingers)})")
             if s.link not in names:
                 fail(f"sensors[{k}].link: no link is named {s.link!r}")
+            carrier = self.links[names.index(s.link)].finger
+            if carrier is not None and carrier != s.finger:  # its taxels would move with one finger and count for another
+                fail(f"sensors[{k}] ({s.name!r}) is on finger {s.finger!r}, but its link {s.link!r} is on finger {carrier!r}")
 
         n = self.n_taxels
         for attr, key, width in (
@@ -478,6 +484,8 @@ class HandDescription:
                 return None
             if not isinstance(value, str):
                 fail(f"{where} must be a string{' or null' if nullable else ''}, got {value!r}")
+            if not value.strip():  # a name, so never blank: messages and tables showed nothing for it
+                fail(f"{where} is empty")
             return value
 
         def number(value, where: str) -> float:
@@ -556,6 +564,8 @@ class HandDescription:
         obj(t, "taxels", "taxels")
 
         def arr(key: str, width: int | None) -> np.ndarray:
+            if t and key not in t:  # no taxels at all is a hand without sensors; some arrays only is a broken file
+                fail(f"taxels.{key} is missing")
             values = items(t.get(key, []), f"taxels.{key}")
             for i, row in enumerate(values):
                 if width:

@@ -135,3 +135,28 @@ def follow_robot_pose(
         out = out + pose_error
     lim = human.joint_limits
     return np.clip(out, lim[:, 0], lim[:, 1])
+
+
+def imitation_gaps(robot: HandDescription) -> list[str]:
+    """What keeps a person from reproducing ``robot``'s episodes in the Hand
+    dataset: :func:`follow_robot_pose` copies the robot's joints by name, and
+    the objects a robot segment holds go with the human segment of its name
+    (``meta.segments`` of both hands). So each link that carries a sensor must
+    be a segment of both and its joint a joint of the human hand; a hand named
+    otherwise got human sequences whose fingers did not follow and whose objects
+    floated off them, without a word. Empty when the hand can be imitated."""
+    human = human_hand()
+    robot_seg, human_seg = robot.meta.get("segments") or {}, human.meta.get("segments") or {}
+    human_joints = set(human.joint_names)
+    gaps = []
+    for name in dict.fromkeys(s.link for s in robot.sensors):
+        link = robot.links[robot.link_index(name)]
+        if link.joint is None:  # the palm: it moves with the hand, and the person's is where the robot's is
+            continue
+        if name not in human_seg:
+            gaps.append(f"sensor link {name!r} is not a segment of the human hand")
+        elif name not in robot_seg:
+            gaps.append(f"sensor link {name!r} is not in the hand's meta.segments")
+        elif link.joint.name not in human_joints:
+            gaps.append(f"joint {link.joint.name!r} is not a joint of the human hand")
+    return gaps

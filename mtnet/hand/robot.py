@@ -169,3 +169,26 @@ def default_robot_hand() -> HandDescription:
     }
     hand.validate("default robot hand")
     return hand
+
+
+
+def framing(hand: HandDescription, point) -> tuple[np.ndarray, float]:
+    """Where ``point``, placed for the default robot hand (metres, hand frame),
+    goes for ``hand``, and the scale between them: the similarity that maps the
+    box around the default hand's taxels at rest onto ``hand``'s (centre onto
+    centre, diagonal onto diagonal). A camera target so moved, and its distance
+    so scaled, frames ``hand`` as it framed the default one (the data's camera,
+    the 3D view). The default hand gets ``point`` and 1.0 exactly, so what is
+    framed for it does not move by a rounding."""
+    low, high = _taxel_box(hand)
+    ref_low, ref_high = _taxel_box(default_robot_hand())
+    point = np.asarray(point, dtype=np.float64)
+    if np.array_equal(low, ref_low) and np.array_equal(high, ref_high):
+        return point, 1.0
+    ratio = float(np.linalg.norm(high - low) / np.linalg.norm(ref_high - ref_low))
+    return (low + high) / 2 + ratio * (point - (ref_low + ref_high) / 2), ratio
+
+
+def _taxel_box(hand: HandDescription) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.asarray(hand.taxel_pos, dtype=np.float64)
+    return pos.min(0), pos.max(0)

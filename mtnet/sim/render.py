@@ -64,6 +64,22 @@ SHADOW_MAP_SIZE = 512
 MAX_ANTIALIAS = 16
 BACKDROP_HALF_SIZE = 0.6
 
+
+
+def camera_placement(hand) -> tuple[tuple[float, float, float], float]:
+    """The nominal camera's target and distance for robot ``hand``: the default
+    hand's, moved and scaled with the hand's taxels at rest
+    (:func:`mtnet.hand.robot.framing`), so a hand of another size or place is
+    framed as the default one is (HAND_CENTRE was aimed at the default hand: a
+    hand 1.8 times its size had its touched taxels outside the image in 62 % of
+    the contact frames). The default hand's data are unchanged."""
+    from mtnet.hand.robot import framing
+
+    target, ratio = framing(hand, HAND_CENTRE)
+    if ratio == 1.0 and np.array_equal(target, HAND_CENTRE):
+        return HAND_CENTRE, CAMERA_DISTANCE
+    return tuple(float(c) for c in target), CAMERA_DISTANCE * ratio
+
 #: Where hidden objects (and a hidden hand) go: far behind the camera and
 #: beyond the far clipping plane.
 HIDDEN_POS = (0.0, 0.0, 1.0e3)
@@ -257,7 +273,8 @@ class SceneLook:
 
     # -------------------------------------------------------------- sampling
     @classmethod
-    def sample(cls, rng: np.random.Generator, domain: str = "robot", centre: Sequence[float] = HAND_CENTRE, shadows: bool = False) -> "SceneLook":
+    def sample(cls, rng: np.random.Generator, domain: str = "robot", centre: Sequence[float] = HAND_CENTRE, shadows: bool = False,
+               distance: float = CAMERA_DISTANCE) -> "SceneLook":
         """Draw one episode's look: the nominal camera jittered by a few mm
         and 1-2 degrees, 1-3 lights, a textured backdrop with up to 3 clutter
         shapes, and (robot) a shell finish and pad colour.
@@ -275,7 +292,7 @@ class SceneLook:
         tilt = axis_angle((1, 0, 0), rng.uniform(-1.5, 1.5) * deg) @ axis_angle((0, 1, 0), rng.uniform(-1.5, 1.5) * deg)
         direction = tilt @ direction
         target = np.asarray(centre, dtype=np.float64) + rng.uniform(-0.003, 0.003, 3)
-        eye = target + (CAMERA_DISTANCE + rng.uniform(-0.006, 0.006)) * direction
+        eye = target + (distance + rng.uniform(-0.006, 0.006)) * direction
         up = axis_angle(direction, rng.uniform(-1.5, 1.5) * deg) @ np.asarray(CAMERA_UP, dtype=np.float64)
         fovy = CAMERA_FOVY + rng.uniform(-0.7, 0.7)
 

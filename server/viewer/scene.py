@@ -23,6 +23,7 @@ import trimesh
 from mtnet.geometry import matrix_to_quat
 from mtnet.hand.description import HandDescription
 from mtnet.hand.kinematics import Kinematics, geom_mesh
+from mtnet.hand.robot import framing
 
 SCALE = 10.0
 CENTRE = np.array([0.0, 0.1, 0.0])  # metres, hand frame: about the middle of the palm and fingers
@@ -110,6 +111,9 @@ class HandGeometry:
     def __post_init__(self):
         h = self.hand
         self.kin = Kinematics(h)
+        # a hand of another size or place is framed as the default one (the camera is the page's, fixed)
+        self.centre, ratio = framing(h, CENTRE)
+        self.scale = SCALE / ratio
         self.paths = []
         for link in h.links:
             parent = self.paths[h.link_index(link.parent)] if link.parent else "/hand"
@@ -119,7 +123,7 @@ class HandGeometry:
             parts = [geom_mesh(g) for g in link.geoms]
             if parts:
                 m = trimesh.util.concatenate(parts)
-                m.apply_scale(SCALE)
+                m.apply_scale(self.scale)
                 self.meshes[i] = m
         self.joint_link = {}
         j = 0
@@ -127,14 +131,7 @@ class HandGeometry:
             if link.joint is not None:
                 self.joint_link[j] = i
                 j += 1
-        names = h.joint_names
-        self.flick_joints = []
-        for finger in h.fingers:
-            js = []
-            for j, name in enumerate(names):
-                if name.startswith(finger + "_") and name[len(finger) + 1 :] in FLICK_RAD:
-                    js.append((j, FLICK_RAD[name[len(finger) + 1 :]]))
-            self.flick_joints.append(js)
+        self.flick_joints = [flick_joints(h, finger) for finger in h.fingers]
         self.rest_q = np.clip(np.zeros(h.n_joints), h.joint_limits[:, 0], h.joint_limits[:, 1])
         self._flick_cache()
 
@@ -166,29 +163,45 @@ class HandGeometry:
 
     def local_poses(self, q: np.ndarray, links=None) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Per link (or the given ones): (wxyz, position) relative to its parent node, scene units.
-        The root is placed so that the hand's middle (``CENTRE``) is at the origin."""
+        The root is placed so that the hand's middle (``self.centre``) is at the origin."""
         t = self.kin.link_transforms(q)
         out = {}
         for i in range(len(self.hand.links)) if links is None else links:
             link = self.hand.links[i]
             if link.parent:
                 rel = np.linalg.inv(t[self.hand.link_index(link.parent)]) @ t[i]
-                pos = rel[:3, 3] * SCALE
+                pos = rel[:3, 3] * self.scale
             else:
                 rel = t[i]
-                pos = (rel[:3, 3] - CENTRE) * SCALE
+                pos = (rel[:3, 3] - self.centre) * self.scale
             out[i] = (np.asarray(matrix_to_quat(rel[:3, :3])), pos)
         return out
 
     def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Per drawn link: its world (wxyz, position in scene units)."""
         t = self.kin.link_transforms(q)
-        return {self.hand.links[i].name: (np.asarray(matrix_to_quat(t[i, :3, :3])), (t[i, :3, 3] - CENTRE) * SCALE)
+        return {self.hand.links[i].name: (np.asarray(matrix_to_quat(t[i, :3, :3])), (t[i, :3, 3] - self.centre) * self.scale)
                 for i in self.meshes}  # fmt: skip
 
     def taxel_frames(self, q: np.ndarray):
         pos, normal, shear_u = self.kin.taxel_frames(q)
-        return (pos - CENTRE) * SCALE, normal, shear_u
+        return (pos - self.centre) * self.scale, normal, shear_u
+
+
+def flick_joints(hand: HandDescription, finger: str) -> list[tuple[int, float]]:
+    """The joints a flick of ``finger`` bends, with their peak angles: those named
+    FINGER_proximal / _middle / _distal (the default hand's; its sideways joints
+    stay), else the finger's last three joints, tip inwards, given the distal,
+    middle and proximal angles in turn (a sideways joint sits at a finger's root;
+    a hand named otherwise did not flick at all)."""
+    names = hand.joint_names
+    named = [(j, FLICK_RAD[n[len(finger) + 1 :]]) for j, n in enumerate(names)
+             if n.startswith(finger + "_") and n[len(finger) + 1 :] in FLICK_RAD]  # fmt: skip
+    if named:
+        return named
+    joints = [link.joint.name for link in hand.links if link.joint is not None and link.finger == finger]
+    from_tip = list(reversed(FLICK_RAD.values()))  # distal, middle, proximal
+    return sorted((names.index(n), from_tip[k]) for k, n in enumerate(reversed(joints[-len(from_tip):])))
 
 
 def flick_amounts(events: list[dict], fingers: list[str], t: float) -> np.ndarray:
