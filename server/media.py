@@ -84,8 +84,9 @@ def probe_video(path: str | Path, limits: VideoLimits, min_frames: int = 1) -> d
     except EOFError:
         raise MediaError("the file ends before any frame: a zero-frame or truncated video") from None
     except (av.error.FFmpegError, OSError, UnicodeDecodeError) as exc:
-        raise MediaError(f"not a video file that FFmpeg can read, or truncated ({type(exc).__name__}); "
-                         "export it again as MP4 (H.264) and upload that") from None
+        reason = getattr(exc, "strerror", None) or "unreadable"  # FFmpeg's own words ("Invalid data found ..."), not a class name
+        raise MediaError(f"not a video file that FFmpeg can read, or truncated ({reason.rstrip('.').lower()}); "
+                         "export it again as MP4 (H.264) and upload that.") from None
     with container:
         fmt = container.format.name or ""
         if fmt in STILL_IMAGE_FORMATS or fmt.endswith("_pipe"):

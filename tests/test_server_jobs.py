@@ -297,7 +297,8 @@ def earlier_job(client, tmp_path_factory):
     "make, status, message",
     [
         (lambda tp: b"this is a text file, named like a video", 422, "not a video file"),
-        (lambda tp: np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes(), 422, "not a video file"),
+        # FFmpeg's reason in words, not its exception's class name (InvalidDataError)
+        (lambda tp: np.random.default_rng(0).integers(0, 256, 20000, dtype=np.uint8).tobytes(), 422, "truncated (invalid data found when processing input); export"),
         (lambda tp: b"", 422, "empty"),
         (lambda tp: _mp4_bytes(tp)[: len(_mp4_bytes(tp)) // 2], 422, "truncated"),
         (_zero_frame_video, 422, "zero-frame"),
