@@ -81,6 +81,7 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     errors: dict[str, int] = {}
     shapes = []
     onset_lags, offset_lags = [], []
+    stored_disagree = stored_total = 0  # the stored contact against the forces' rule, which the metrics use
     candidates = {False: [], True: []}  # figure episodes with a touch, by unseen object
     for e in tqdm(episodes, desc=f"eval {split}", unit="ep", disable=not progress):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand))
@@ -100,6 +101,9 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
             acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
         acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
         pred_contact, true_contact = (sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true))
+        stored = ep.contact[k - 1 :]
+        stored_disagree += int((stored != true_contact).sum())
+        stored_total += stored.size
         scene = episode_scene(ep.meta, ep.arrays.get("object_pose"), first_frame=k - 1)
         scored += 1
         with_scene += scene is not None
@@ -149,6 +153,10 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "contact_timing": timing_summary(np.concatenate(onset_lags) if onset_lags else [], np.concatenate(offset_lags) if offset_lags else [],
                                          fps=float(manifest.get("fps", 30.0))),
         "error_budget": error_budget,
+        # training reads the stored contact; the metrics take it from the forces (DESIGN.md section 7), so a
+        # recording whose contact file follows another rule is scored on a definition it was not trained on
+        "stored_contact_disagreement": {"sensor_frames": stored_disagree, "of": stored_total,
+                                        "fraction": stored_disagree / stored_total if stored_total else None},
         "per_sensor": {hand.sensor_names[s]: v for s, v in per_sensor_with_scale(acc["all"]).items()},
         "paper_aligned_mtnet": PAPER_ALIGNED,
     }
@@ -264,6 +272,14 @@ def markdown_table(result: dict) -> str:
              "", *rows, "",
              "NRMSE is the RMSE of |F| per taxel over the set's frames divided by the range of the true |F| in that set, so each "
              "set has its own normaliser (the JSON gives each set's `rmse_n`, in N, and `nrmse_range_n`).", ""]
+    stored = result.get("stored_contact_disagreement") or {}
+    if stored.get("sensor_frames"):
+        from mtnet.metrics import DEFAULT_THRESHOLD
+
+        lines += [f"Note: the stored `contact` of {stored['sensor_frames']} of {stored['of']} sensor-frames "
+                  f"({100 * stored['fraction']:.1f} %) is not what the forces give (largest taxel above "
+                  f"{DEFAULT_THRESHOLD} N): a contact file of another rule. Training reads the stored contact, the metrics "
+                  "the forces' (docs/data-format.md).", ""]
     err = result.get("contact_errors")
     if err and err.get("segments"):
         lines += [

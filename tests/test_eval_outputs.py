@@ -222,3 +222,25 @@ def test_eval_refuses_episodes_of_another_hand_as_training_does(run, small_datas
     (root / fmt.MANIFEST).write_text(json.dumps(manifest))
     with pytest.raises(fmt.DatasetFormatError, match=r"robot_hand.json: hand identity \w+ differs from the manifest's ffffffffffffffff"):
         ev.evaluate(run, root, "test", progress=False)
+
+
+def test_a_stored_contact_of_another_rule_is_measured_and_said(run, small_dataset, tmp_path):
+    """Training reads the stored contact, the metrics the forces': a contact file of another rule was
+    scored on a definition it was not trained on without a word."""
+    import shutil
+
+    result = ev.evaluate(run, small_dataset, "test", progress=False)
+    assert result["stored_contact_disagreement"]["sensor_frames"] == 0 and "Note: the stored" not in ev.markdown_table(result)
+    root = tmp_path / "data"
+    shutil.copytree(small_dataset, root)
+    entry = [e for e in fmt.read_manifest(root)["episodes"] if e["split"] == "test"][0]
+    with np.load(root / entry["file"]) as z:
+        arrays = dict(z)
+    arrays["contact"] = np.ones_like(arrays["contact"])  # "every sensor touched throughout"
+    np.savez(root / entry["file"], **arrays)
+    result = ev.evaluate(run, root, "test", progress=False)
+    stored = result["stored_contact_disagreement"]
+    assert stored["sensor_frames"] > 0 and stored["of"] == sum(
+        (fmt.read_episode(root / e["file"], frames=False).n_frames - K + 1) * 11
+        for e in fmt.read_manifest(root)["episodes"] if e["split"] == "test")  # fmt: skip
+    assert f"Note: the stored `contact` of {stored['sensor_frames']} of {stored['of']} sensor-frames" in ev.markdown_table(result)

@@ -6,6 +6,7 @@ use the vendored uPlot (``webui/vendor/``). Nothing is fetched from elsewhere.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -46,9 +47,19 @@ def samples_list(ctx: Ctx):
     refused before its bytes are sent, and whether it has a token (a link to a result then works only
     for someone who opened the share link)."""
     data = json.loads((WEBUI / "samples" / "samples.json").read_text())
-    s = ctx.settings
-    data["server"] = {"max_upload_bytes": s.max_upload_bytes, "max_upload_mb": s.max_upload_mb, "token": s.token is not None}
+    s, hand = ctx.settings, ctx.predictor.hand
+    data["server"] = {"max_upload_bytes": s.max_upload_bytes, "max_upload_mb": s.max_upload_mb, "token": s.token is not None,
+                      # the clips film the built-in hand: a model of another hand would be shown them without a word
+                      "model_hand": hand.name, "samples_fit_model": hand.identity() == _builtin_hand_identity(),
+                      "shipped_model": s.checkpoint is None}
     return JSONResponse(data, headers={"Cache-Control": "no-cache"})
+
+
+@functools.cache
+def _builtin_hand_identity() -> str:
+    from mtnet.hand.robot import default_robot_hand
+
+    return default_robot_hand().identity()
 
 
 def _video_type(path: Path) -> str:
