@@ -160,10 +160,12 @@ class _ImportCommand(click.Command):
 @click.option("--joints", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Optional (T,J) joint angles.")
 @click.option("--hand", "hand_file", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Hand description JSON [default: the dataset's own hand when appending, the built-in robot hand for a new dataset]; when appending, a given hand must be the dataset's.")
 @click.option("--split", default="train", type=click.Choice(["train", "val", "test"]), show_default=True)
-@click.option("--fps", default=None, type=float, help="Frame rate of the tactile array, when it differs from the video's.")
-@click.option("--name", default=None, help="Free-text name of the recording.")
+@click.option("--fps", default=None, type=float, help="Frame rate of the tactile array, when it differs from the video's: 30, with a video of another rate, resamples the video to the rows (tactile rows at other rates are resampled to 30 Hz first, by you).")
+@click.option("--name", default=None, help="Free-text name of the recording [default: the video's or frames folder's name]; a dataset holds each name once.")
+@click.option("--width", default=None, type=click.IntRange(min=8), help="A new dataset's frame width [default: the recording's; with --height alone, kept in proportion]. Appending resizes to the dataset's size.")
+@click.option("--height", default=None, type=click.IntRange(min=8), help="A new dataset's frame height (the demo model's are 160 x 120).")
 @friendly_errors
-def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, split, fps, name):
+def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, split, fps, name, width, height):
     """Add a recording (video or frames + tactile array) to a dataset.
 
     Frames and tactile rows pair one to one at 30 Hz, unless --fps 30 asks to
@@ -177,7 +179,8 @@ def data_import(out, video, frames_dir, tactile, contact, joints, hand_file, spl
     if (video is None) == (frames_dir is None):
         raise click.UsageError("give exactly one of --video or --frames")
     # the path, not the loaded hand: the importer loads it and names the file in its errors
-    result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand_file, contact=contact, joints=joints, split=split, fps=fps, name=name)
+    result = import_recording(out, video=video, frames_dir=frames_dir, tactile=tactile, hand=hand_file, contact=contact, joints=joints, split=split, fps=fps, name=name,
+                             width=width, height=height)
     click.echo(format_result(result))
 
 
@@ -285,6 +288,8 @@ def eval_cmd(checkpoint, data, split, json_file, markdown, figures, n_figures, f
     result = evaluate(checkpoint, data, split=split, figures=figures, n_figures=n_figures or 3, figure_ids=figure_ids or None,
                       progress=not quiet, json_path=json_file, markdown_path=markdown)
     _warn_skipped(result)
+    for warning in result.get("warnings") or []:
+        click.echo(f"warning: {warning}", err=True)
     if figures is not None and not result.get("figures"):
         why = (f"the episodes named are shorter than the {result.get('window_frames')} frames of one window, so have no prediction"
                if figure_ids else f"no episode of split {split!r} has a touch in its scored frames")

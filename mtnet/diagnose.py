@@ -70,7 +70,7 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
     model, k = predictor.model.eval(), predictor.k
     chosen = [e for e in manifest["episodes"] if e["split"] == split][:episodes]
     if not chosen:
-        raise ValueError(f"{data}: no episodes in split {split!r}")
+        raise fmt.empty_split(data, manifest, split)
     generator = torch.Generator().manual_seed(seed)
     acc = {p: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for p in PATHS}
     evidence_acc = {t: MetricAccumulator(hand.taxel_sensor, threshold=DEFAULT_THRESHOLD) for t in EVIDENCE_LOGITS}
@@ -159,7 +159,8 @@ def diagnose_paths(checkpoint, data: str | Path, split: str = "val", episodes: i
         "touch_evidence": {
             "auroc": auroc(evidence_all, touched_all),
             "auroc_touch_vs_near": hard_auroc(evidence_all),
-            "near_sensor_frames": int(near_all.sum()),
+            # None where no episode records its objects' poses (imported recordings): near is unknown, not absent
+            "near_sensor_frames": int(near_all.sum()) if np.isfinite(truth).any() else None,
             "thresholds": [{"logit": t, **{m: evidence_acc[t].result()[m] for m in ("t_iou", "w_f1")}, "timing": timing(t)} for t in EVIDENCE_LOGITS],
         },
         "proximity": proximity,
@@ -205,8 +206,10 @@ def paths_table(result: dict) -> str:
     lines += [
         "",
         f"Touch evidence of the last frame (the touch maps' maximum), as a contact detector: AUROC {cell(ev['auroc'])} "
-        f"(touched against near, an object within 30 mm of the pad: {cell(ev.get('auroc_touch_vs_near'))} over {ev.get('near_sensor_frames', 0)} near sensor-frames); "
-        "as contact states, " + ", ".join(f"logit > {r['logit']:g}: T-IoU {cell(r['t_iou'])}, W-F1 {cell(r['w_f1'])}" for r in ev["thresholds"]) + ".",
+        + (f"(touched against near, an object within 30 mm of the pad: {cell(ev.get('auroc_touch_vs_near'))} over "
+           f"{ev['near_sensor_frames']} near sensor-frames); " if ev.get("near_sensor_frames") is not None else
+           "(touched against near not measured: no episode records its objects' poses, as imported recordings do not); ")
+        + "as contact states, " + ", ".join(f"logit > {r['logit']:g}: T-IoU {cell(r['t_iou'])}, W-F1 {cell(r['w_f1'])}" for r in ev["thresholds"]) + ".",
     ]
     lines += ["", timing_line(result)]
     prox = result.get("proximity")

@@ -54,14 +54,14 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
     from mtnet.metrics import (DEFAULT_THRESHOLD, ERROR_CLASSES, FALSE_ALARM_CAUSES, MetricAccumulator, contact_error_masks,
                                contact_errors, contact_map_shape, contact_timing, episode_scene, map_shape_summary,
                                sensor_contact, timing_summary)
-    from mtnet.predict import Predictor
+    from mtnet.predict import Predictor, stretch_warning
 
     data = Path(data)
     manifest = fmt.read_manifest(data)
     hand = fmt.load_hand(data)
     episodes = [e for e in manifest["episodes"] if e["split"] == split]
     if not episodes:
-        raise ValueError(f"{data}: no episodes in split {split!r}")
+        raise fmt.empty_split(data, manifest, split)
     if figure_ids is not None:
         figure_ids = {int(i) for i in figure_ids}
         unknown = sorted(figure_ids - {int(e["id"]) for e in episodes})
@@ -72,8 +72,10 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         fmt.check_split_files(data, split, hand)
     predictor = Predictor(checkpoint, hand=hand)
     k = predictor.k
+    image = manifest.get("image") or {}
+    stretched = stretch_warning(image["width"], image["height"], predictor.width, predictor.height) if image.get("width") else None
     threshold = DEFAULT_THRESHOLD
-    acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "head")}
+    acc = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in ("all", "seen", "unseen", "imported", "head")}
     # the error budget: T-IoU and W-F1 with one kind of contact error corrected
     budget = {name: MetricAccumulator(hand.taxel_sensor, threshold=threshold) for name in (*ERROR_CLASSES, *FALSE_ALARM_CAUSES)}
     scored = with_scene = 0
@@ -97,8 +99,8 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
                              "of all the processes must be put together")
         true = ep.forces[k - 1 :]
         acc["all"].add_episode(pred.forces, true)
-        if e.get("source") != "imported":  # a recording's objects are not known to be seen in training or not
-            acc["unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
+        # a recording's objects are not known to be seen in training or not: its own row
+        acc["imported" if e.get("source") == "imported" else "unseen" if e.get("unseen_object") else "seen"].add_episode(pred.forces, true)
         acc["head"].add_episode(pred.forces, true, pred_contact=pred.contact_prob > 0.5)
         pred_contact, true_contact = (sensor_contact(f, hand.taxel_sensor, threshold, hand.n_sensors) for f in (pred.forces, true))
         stored = ep.contact[k - 1 :]
@@ -147,12 +149,14 @@ def evaluate(checkpoint, data: str | Path, split: str = "test", figures: str | P
         "overall": with_scale(overall, acc["all"]),
         "seen_objects": with_scale(acc["seen"].result(), acc["seen"]),
         "unseen_objects": with_scale(acc["unseen"].result(), acc["unseen"]),
+        "imported_recordings": with_scale(acc["imported"].result(), acc["imported"]),
         "contact_errors": {**errors, "detection_rate": errors["segments_detected"] / errors["segments"] if errors.get("segments") else None},
         "contact_head": {f"{m}_head": acc["head"].result()[m] for m in ("t_iou", "w_f1")},
         "map_shape": map_shape_summary(np.concatenate(shapes) if shapes else np.zeros((0, 4))),
         "contact_timing": timing_summary(np.concatenate(onset_lags) if onset_lags else [], np.concatenate(offset_lags) if offset_lags else [],
                                          fps=float(manifest.get("fps", 30.0))),
         "error_budget": error_budget,
+        "warnings": [stretched] if stretched else [],
         # training reads the stored contact; the metrics take it from the forces (DESIGN.md section 7), so a
         # recording whose contact file follows another rule is scored on a definition it was not trained on
         "stored_contact_disagreement": {"sensor_frames": stored_disagree, "of": stored_total,
@@ -260,8 +264,11 @@ def markdown_table(result: dict) -> str:
         "| set | episodes | " + " | ".join(LABELS[m] for m in METRICS) + " |",
         "|---|---|" + "---|" * len(METRICS),
     ]
-    for name, key in (("all", "overall"), ("seen objects", "seen_objects"), ("unseen objects", "unseen_objects")):
-        r = result[key]
+    for name, key in (("all", "overall"), ("seen objects", "seen_objects"), ("unseen objects", "unseen_objects"),
+                      ("imported recordings (objects unknown)", "imported_recordings")):
+        r = result.get(key) or {}
+        if key != "overall" and not r.get("episodes"):  # no synthetic episodes, or no recordings: no row of n/a
+            continue
         rows.append(f"| {name} | {r.get('episodes', '')} | " + " | ".join(fmt_v(r.get(m)) for m in METRICS) + " |")
     rows.append("| paper, aligned MTNet (its real data) | | " + " | ".join(fmt_v(PAPER_ALIGNED[m]) for m in METRICS) + " |")
     skipped = result.get("skipped_short_episodes") or []
@@ -272,6 +279,7 @@ def markdown_table(result: dict) -> str:
              "", *rows, "",
              "NRMSE is the RMSE of |F| per taxel over the set's frames divided by the range of the true |F| in that set, so each "
              "set has its own normaliser (the JSON gives each set's `rmse_n`, in N, and `nrmse_range_n`).", ""]
+    lines += [f"Warning: {w}.", ""] if (w := next(iter(result.get("warnings") or []), None)) else []
     stored = result.get("stored_contact_disagreement") or {}
     if stored.get("sensor_frames"):
         from mtnet.metrics import DEFAULT_THRESHOLD

@@ -74,9 +74,10 @@ def isolated_touch_samples(data, split: str, hand, k: int, episodes: int | None 
     from mtnet.metrics import DEFAULT_THRESHOLD, sensor_contact
 
     data = Path(data)
-    chosen = [e for e in fmt.read_manifest(data)["episodes"] if e["split"] == split][:episodes]
+    manifest = fmt.read_manifest(data)
+    chosen = [e for e in manifest["episodes"] if e["split"] == split][:episodes]
     if not chosen:
-        raise ValueError(f"{data}: no episodes in split {split!r}")
+        raise fmt.empty_split(data, manifest, split)
     where, labels = [], []
     for i, e in enumerate(chosen):
         ep = fmt.read_episode(data / e["file"], fmt.hand_sizes(hand), frames=False)

@@ -692,6 +692,9 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
                                             device_ids=[device.index] if device.type == "cuda" else None)
         del first
     has_val = any(e["split"] == "val" for e in train_set.manifest["episodes"])
+    if cfg.val_every > 0 and not has_val and dist.main and not resume:  # val.csv and its curve were left out without a word
+        warnings.warn(f"{data} has no val split: the run is not validated (val_every {cfg.val_every} asks for it); "
+                      "give some episodes the split val (`mtnet data import --split val`)", stacklevel=2)
     log_path = out / "losses.csv"
     writer = None
     seconds_before = 0.0

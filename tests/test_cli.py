@@ -116,7 +116,7 @@ def test_training_on_a_dataset_without_a_train_split_says_so(small_dataset, tmp_
     data = tmp_path / "no_train"
     shutil.copytree(small_dataset, data)
     manifest = json.loads((data / "dataset.json").read_text())
-    for e in manifest["episodes"]:
+    for e in manifest["episodes"] + manifest["hand_sequences"]:  # a sequence is in its episode's split
         e["split"] = "test"
     (data / "dataset.json").write_text(json.dumps(manifest))
     (tmp_path / "c.json").write_text(json.dumps({"steps": 1, "val_every": 0}))

@@ -55,8 +55,13 @@ def test_a_recording_touched_only_before_the_first_window_is_scored_and_not_draw
     ids = {e["name"]: e["id"] for e in fmt.read_manifest(recordings)["episodes"]}
     assert result["episodes"] == result["overall"]["episodes"] == 1 and result["skipped_short_episodes"] == [ids["short"]]
     assert "1 episodes scored (1 shorter than the 5 frames of one window skipped)" in ev.markdown_table(result)
-    # nor whether its objects were seen in training: it is in neither group
+    # nor whether its objects were seen in training: it is in neither group, but a row of its own, and the
+    # table has no rows of n/a for the groups it is not in
     assert result["seen_objects"]["episodes"] == result["unseen_objects"]["episodes"] == 0
+    assert result["imported_recordings"]["episodes"] == 1 and result["imported_recordings"]["t_iou"] == result["t_iou"]
+    table = ev.markdown_table(result)
+    assert "| imported recordings (objects unknown) | 1 |" in table and "| seen objects |" not in table
+    assert "Touch evidence" not in table and result["warnings"] == []  # 160 x 120 recordings: nothing stretched
     # nothing is known of a recording's scene: no "what the scene held" split of its false alarms
     assert "fa_other" not in result["contact_errors"] and not any(k.startswith("without_fa_") for k in result["error_budget"])
     res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(recordings), "--figures", str(tmp_path / "f2"), "--quiet"])
@@ -68,6 +73,11 @@ def test_a_recording_touched_only_before_the_first_window_is_scored_and_not_draw
     assert res.exit_code == 0 and "no figure drawn: the episodes named are shorter than the 5 frames of one window" in res.stderr
     res = CliRunner().invoke(main, ["diagnose", "--checkpoint", str(run), "--data", str(recordings), "--split", "test", "--quiet"])
     assert res.exit_code == 0 and "warning: 1 episode(s) shorter than the 5 frames" in res.stderr and "(1 episodes scored, 1 shorter" in res.stdout
+    # a recording records no object poses: "near" is unknown, not "0 near sensor-frames"
+    assert "touched against near not measured: no episode records its objects' poses" in res.stdout
+    # the splits it has are named when one asked for is empty
+    res = CliRunner().invoke(main, ["eval", "--checkpoint", str(run), "--data", str(recordings), "--split", "val", "--quiet"])
+    assert res.exit_code == 1 and "no episodes in split 'val' (episodes by split: train 0, val 0, test 2); --split test takes the 2" in res.output
 
 
 def test_a_figure_of_an_imported_recording_is_not_called_a_seen_object():

@@ -214,8 +214,8 @@ def test_csv_tactile_taxel_major_and_contact_file(tmp_path, tiny):
     assert ep.meta["contact_source"] == "file"
     # a spreadsheet's "CSV UTF-8" begins with a byte-order mark: its first line of numbers is a frame, not a header
     (tmp_path / "bom.csv").write_text("\n".join(rows) + "\n", encoding="utf-8-sig")
-    out = import_recording(tmp_path / "ds", frames_dir=folder, tactile=tmp_path / "bom.csv", hand=tiny)
-    np.testing.assert_array_equal(check_episode(tmp_path / "ds", tiny, out).forces, forces)
+    out = import_recording(tmp_path / "ds2", frames_dir=folder, tactile=tmp_path / "bom.csv", hand=tiny)
+    np.testing.assert_array_equal(check_episode(tmp_path / "ds2", tiny, out).forces, forces)
 
 
 def test_normal_only_tactile_gets_zero_shear(tmp_path, tiny):
@@ -255,8 +255,83 @@ def test_append_second_recording_and_resize(tmp_path, tiny):
     assert any("resized" in n for n in ep.meta["notes"])
     np.testing.assert_array_equal(ep.forces, forces2)
     # the same hand passed explicitly is accepted too
-    out3 = import_recording(root, video=video2, tactile=tmp_path / "b.npy", hand=small_hand())
+    np.save(tmp_path / "c.npy", make_forces(tiny, 10, seed=3))
+    out3 = import_recording(root, video=video2, tactile=tmp_path / "c.npy", hand=small_hand(), name="third")
     assert out3["id"] == 2
+
+
+def test_the_same_recording_or_name_twice_is_refused(tmp_path, tiny):
+    """Imported again, a recording sat in train and in test at once (or twice in one split), without a word."""
+    root = tmp_path / "ds"
+    np.save(tmp_path / "a.npy", make_forces(tiny, 8, seed=1))
+    video = write_mp4(tmp_path / "a.mp4", make_frames(8))
+    import_recording(root, video=video, tactile=tmp_path / "a.npy", hand=tiny)
+    before = snapshot(root)
+    for kw, says in (({"split": "test"}, r"already holds this recording, as 'a' \(episode 0, train split\)"),
+                     ({"name": "again"}, r"already holds this recording, as 'a'")):
+        with pytest.raises(RecordingError, match=says):
+            import_recording(root, video=video, tactile=tmp_path / "a.npy", **kw)
+    np.save(tmp_path / "b.npy", make_forces(tiny, 8, seed=2))  # another recording under a name the dataset holds
+    with pytest.raises(RecordingError, match=r"already holds a recording named 'a' \(episode 0, train split\); import this one with --name"):
+        import_recording(root, video=video, tactile=tmp_path / "b.npy")
+    assert snapshot(root) == before
+    out = import_recording(root, video=video, tactile=tmp_path / "b.npy", name="b")
+    assert out["id"] == 1 and len(fmt.read_manifest(root)["episodes"][1]["recording_sha256"]) == 64
+
+
+def test_a_component_major_csv_header_is_refused_and_a_time_column_named(tmp_path, tiny):
+    """The header was skipped unread: columns numbered n0..nN-1, u0.. were read as n0,u0,v0,n1 and imported
+    scrambled; a time column in front got only 'not a multiple of 3'."""
+    t, n = 5, tiny.n_taxels
+    forces = make_forces(tiny, t, seed=4)
+    folder = write_pngs(tmp_path / "frames", make_frames(t))
+    by_component = forces.transpose(0, 2, 1).reshape(t, -1)
+    header = ",".join(f"{c}{k}" for c in "nuv" for k in range(n))
+    (tmp_path / "cm.csv").write_text(header + "\n" + "\n".join(",".join(map(repr, r.tolist())) for r in by_component) + "\n")
+    with pytest.raises(RecordingError, match=rf"cm.csv: its header numbers the columns n0, n1 ... u0: component by component \({n} of each\)"):
+        import_recording(tmp_path / "ds", frames_dir=folder, tactile=tmp_path / "cm.csv", hand=tiny)
+    timed = np.hstack([np.arange(t)[:, None] / 30, forces.reshape(t, -1)])
+    (tmp_path / "timed.csv").write_text("\n".join(",".join(map(repr, r.tolist())) for r in timed) + "\n")
+    with pytest.raises(RecordingError, match=r"one column more than that: a time or frame-number column\? remove it"):
+        import_recording(tmp_path / "ds", frames_dir=folder, tactile=tmp_path / "timed.csv", hand=tiny)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_a_recording_shorter_than_a_window_is_noted(tmp_path, tiny):
+    np.save(tmp_path / "f.npy", make_forces(tiny, 4))
+    out = import_recording(tmp_path / "ds", frames_dir=write_pngs(tmp_path / "fr", make_frames(4)), tactile=tmp_path / "f.npy", hand=tiny)
+    assert any("4 frames, fewer than the 5 of the demo preset's window" in n for n in out["notes"])
+
+
+def test_an_import_that_finds_the_dataset_made_meanwhile_joins_it(tmp_path, tiny):
+    """Two imports creating one dataset at once: the second said it 'must be a new or empty directory, or an
+    existing Mirror Touch dataset' (which it by then was), and its recording was lost."""
+    np.save(tmp_path / "a.npy", make_forces(tiny, 6, seed=1))
+    np.save(tmp_path / "b.npy", make_forces(tiny, 6, seed=2))
+    frames = write_pngs(tmp_path / "fr", make_frames(6))
+    import_recording(tmp_path / "ds", frames_dir=frames, tactile=tmp_path / "a.npy", hand=tiny)  # the other import, first
+    first = import_recording(tmp_path / "ds2", frames_dir=frames, tactile=tmp_path / "b.npy", hand=tiny)  # for its meta and arrays
+    ep = fmt.read_episode(tmp_path / "ds2" / first["file"])
+    entry = {k: v for k, v in first.items() if k in ("split", "object", "unseen_object", "frames", "stats", "source", "name",
+                                                      "recording_sha256")}
+    entry["name"] = "b"
+    path, created = importer._create_dataset(tmp_path / "ds", tiny, ep.meta, ep.arrays, entry, (W, H))
+    assert not created and path == tmp_path / "ds" / fmt.episode_file(1)
+    assert [e["name"] for e in fmt.read_manifest(tmp_path / "ds")["episodes"]] == [first["name"], "b"]
+    assert not list(tmp_path.glob(".ds.*.import.tmp"))
+
+
+def test_cli_import_takes_width_and_height(tmp_path, tiny):
+    from click.testing import CliRunner
+
+    from mtnet.cli import main
+
+    tiny.save(tmp_path / "hand.json")
+    np.save(tmp_path / "f.npy", make_forces(tiny, 5))
+    res = CliRunner().invoke(main, ["data", "import", "--out", str(tmp_path / "ds"), "--frames", str(write_pngs(tmp_path / "fr", make_frames(5))),
+                                    "--tactile", str(tmp_path / "f.npy"), "--hand", str(tmp_path / "hand.json"), "--width", "32", "--height", "24"])
+    assert res.exit_code == 0, res.output
+    assert fmt.read_manifest(tmp_path / "ds")["image"] == {"width": 32, "height": 24}
 
 
 def test_width_height_for_a_new_dataset(tmp_path, tiny):
@@ -308,7 +383,8 @@ def test_video_at_25_fps_resampled_to_30_hz_only_when_told(tmp_path, tiny):
     src = np.floor(np.round(np.arange(30) * 25 / 30, 6) + 0.5 - 1e-6).astype(int)
     np.testing.assert_allclose(ep.frames.mean(axis=(1, 2, 3)), 10 * src, atol=2)
 
-    with pytest.raises(RecordingError, match=r"v25\.mp4 runs at 25 fps but .*f30\.npy at 60 Hz"):
+    # the advice said to resample either; the importer resamples only the video, to 30 Hz rows
+    with pytest.raises(RecordingError, match=r"v25\.mp4 runs at 25 fps but .*f30\.npy at 60 Hz: .*resample the tactile rows to 30 Hz and pass --fps 30"):
         import_recording(root, video=video, tactile=tmp_path / "f30.npy", hand=tiny, fps=60)
     # 25 Hz tactile paired one to one with a 25 fps video: not a 30 Hz episode
     np.save(tmp_path / "f25.npy", make_forces(tiny, 25))
@@ -324,11 +400,13 @@ def test_video_at_25_fps_resampled_to_30_hz_only_when_told(tmp_path, tiny):
 # ----------------------------------------------------------------- rejections
 @pytest.fixture
 def dataset(tmp_path, tiny):
-    """An existing dataset (two episodes) and the files for a good third import."""
+    """An existing dataset (two episodes) and the files for a good third import (new.mp4, new.npy)."""
     root = tmp_path / "ds"
     for i, t in enumerate((6, 7)):
         np.save(tmp_path / f"ok{i}.npy", make_forces(tiny, t, seed=i))
         import_recording(root, video=write_mp4(tmp_path / f"ok{i}.mp4", make_frames(t)), tactile=tmp_path / f"ok{i}.npy", hand=tiny)
+    np.save(tmp_path / "new.npy", make_forces(tiny, 6, seed=9))
+    write_mp4(tmp_path / "new.mp4", make_frames(6))
     return root
 
 
@@ -512,10 +590,10 @@ def test_failure_while_writing_the_manifest_leaves_dataset_unchanged(tmp_path, d
     before = snapshot(dataset)
     monkeypatch.setattr(importer.fmt, "write_manifest", broken)
     with pytest.raises(OSError):
-        import_recording(dataset, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy")
+        import_recording(dataset, video=tmp_path / "new.mp4", tactile=tmp_path / "new.npy")
     assert snapshot(dataset) == before  # the episode written first was removed again
     monkeypatch.undo()
-    out = import_recording(dataset, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy")
+    out = import_recording(dataset, video=tmp_path / "new.mp4", tactile=tmp_path / "new.npy")
     assert out["id"] == 2
 
 
@@ -535,7 +613,7 @@ def test_failure_while_creating_leaves_nothing(tmp_path, tiny, monkeypatch):
 def test_unlisted_episode_file_is_never_overwritten(tmp_path, dataset):
     stray = dataset / "vt/ep_00002.npz"
     stray.write_bytes(b"someone else's file")
-    out = import_recording(dataset, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy")
+    out = import_recording(dataset, video=tmp_path / "new.mp4", tactile=tmp_path / "new.npy")
     assert out["file"] == "vt/ep_00003.npz" and stray.read_bytes() == b"someone else's file"
     assert json.loads((dataset / fmt.MANIFEST).read_text())["episodes"][-1]["id"] == 3
 
@@ -600,7 +678,7 @@ def test_leftovers_of_killed_imports_are_removed_by_the_next_import(tmp_path, da
     writer.send_signal(signal.SIGKILL)
     writer.wait(30)
     assert len(list(dataset.glob("vt/.ep_00002.npz.*.tmp"))) == 1
-    out = import_recording(dataset, video=tmp_path / "ok0.mp4", tactile=tmp_path / "ok0.npy")
+    out = import_recording(dataset, video=tmp_path / "new.mp4", tactile=tmp_path / "new.npy")
     assert out["removed_leftovers"][0] == 1 and "removed 1 temporary file(s)" in importer.format_result(out)
     assert not list(dataset.rglob(".*.tmp")) and out["file"] == "vt/ep_00002.npz"
 

@@ -76,7 +76,7 @@ def test_negative_normal_forces_are_refused(tmp_path, imported, tiny):
     noisy[forces[..., 0] == 0, 0] = -0.005
     noisy[..., 1] = -np.abs(noisy[..., 1])
     np.save(tmp_path / "noisy.npy", noisy)
-    out = import_recording(imported, video=tmp_path / "ok.mp4", tactile=tmp_path / "noisy.npy")
+    out = import_recording(imported, video=tmp_path / "ok.mp4", tactile=tmp_path / "noisy.npy", name="noisy")
     np.testing.assert_array_equal(fmt.read_episode(imported / out["file"]).forces, noisy)
 
 
@@ -95,8 +95,8 @@ def test_joint_angles_outside_the_limits_are_refused(tmp_path, imported, tiny):
     edge = np.tile([0.0, 1.5 + 0.8 * JOINT_LIMIT_TOLERANCE], (6, 1))
     edge[0, 0] = -0.8 * JOINT_LIMIT_TOLERANCE
     np.save(tmp_path / "edge.npy", edge)
-    out = import_recording(imported, joints=tmp_path / "edge.npy", **ok)
-    np.testing.assert_array_equal(fmt.read_episode(imported / out["file"]).joints, edge.astype(np.float32))
+    out = import_recording(tmp_path / "fresh", joints=tmp_path / "edge.npy", hand=tiny, **ok)  # ok itself is in `imported`
+    np.testing.assert_array_equal(fmt.read_episode(tmp_path / "fresh" / out["file"]).joints, edge.astype(np.float32))
 
 
 def test_appending_frames_of_another_aspect_is_refused(tmp_path, imported):

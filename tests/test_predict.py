@@ -430,6 +430,19 @@ def test_predict_video_file_writes_npz(predictor, robot_hand, tmp_path):
         assert np.array_equal(contact[K - 1 :, k], peak > 0.05)
 
 
+def test_a_video_of_another_aspect_is_predicted_with_a_warning(predictor, tmp_path):
+    """Stretched to the model's 4:3 without a word, a 16:9 or portrait video scored T-IoU 0.20 and 0.00."""
+    from mtnet.predict import stretch_warning
+
+    assert stretch_warning(640, 480, 160, 120) is None and stretch_warning(161, 120, 160, 120) is None
+    video = _mp4(tmp_path / "wide.mp4", np.zeros((8, 54, 96, 3), np.uint8))
+    summary = predict_video_file(predictor, video, tmp_path / "p.json")
+    meta = json.loads((tmp_path / "p.json").read_text())["meta"]
+    assert summary["warnings"] == meta["warnings"] and len(meta["warnings"]) == 1
+    assert meta["warnings"][0].startswith(f"the frames are 96 x 54 (aspect 1.78), the model's {predictor.width} x {predictor.height} (1.33): "
+                                          "they are stretched")
+
+
 def test_predict_video_file_writes_json(predictor, robot_hand, tmp_path):
     t = 6
     video = _write_mp4_(tmp_path / "clip.mp4", _video_frames(t, h=48, w=64))

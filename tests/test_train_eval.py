@@ -351,6 +351,8 @@ def test_torchrun_two_processes_train_one_model(small_dataset, tmp_path):
     for e in manifest["episodes"]:
         if e["id"] in (4, 5):  # three val episodes (1, 4, 5), two of them touched: rank 0 predicts 1 and 5, rank 1 episode 4
             e["split"] = "val"
+    for s in manifest["hand_sequences"]:  # a sequence is in its episode's split
+        s["split"] = next(e["split"] for e in manifest["episodes"] if e["id"] == s["episode"])
     (data / fmt.MANIFEST).write_text(json.dumps(manifest))
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({**TINY, "steps": 3, "checkpoint_every": 3, "val_every": 3}))

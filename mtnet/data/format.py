@@ -260,6 +260,18 @@ def check_episode_hand(path: Path, meta: dict, identity: str) -> None:
         raise DatasetFormatError(f"{path}: was made for hand {found}, but the dataset's hand ({HAND_FILE}) is {identity}")
 
 
+def empty_split(root: Path, manifest: dict, split: str) -> ValueError:
+    """The error for a split without episodes, saying which splits hold some
+    (`mtnet data import` puts a recording in train unless --split says otherwise)."""
+    counts = {s: sum(e["split"] == s for e in manifest["episodes"]) for s in SPLITS}
+    held = ", ".join(f"{s} {n}" for s, n in counts.items())
+    most = max(counts, key=counts.get)
+    hint = f"; --split {most} takes the {counts[most]} there" if any(counts.values()) else ""
+    imported = " (an imported recording goes to the split `mtnet data import --split` names, train by default)" if any(
+        e.get("source") == "imported" for e in manifest["episodes"]) else ""  # fmt: skip
+    return ValueError(f"{root}: no episodes in split {split!r} (episodes by split: {held}){hint}{imported}")
+
+
 def unfinished(manifest: dict, exc: DatasetFormatError) -> DatasetFormatError:
     """``exc``, saying so when the dataset's generation never finished: then
     the file is most likely one not yet written, not a damaged one."""

@@ -123,6 +123,7 @@ NEGATIVE_NORMAL_TOLERANCE = 0.01  # N
 # newtons. Noted, not refused: a hand with large taxels may carry it.
 LARGE_TAXEL_FORCE = 50.0  # N
 JOINT_LIMIT_TOLERANCE = 0.05  # rad (about 3 degrees) beyond a joint's limits: a calibration offset
+MODEL_WINDOW = 5  # K of the presets (MTNetConfig.k): a shorter recording holds no window
 ASPECT_TOLERANCE = 0.01  # relative change of width / height that resizing an appended recording may make
 
 
@@ -264,8 +265,9 @@ def import_recording(
     if video is not None and not _same_rate(src_fps, tact_fps):
         if not _same_rate(tact_fps, DATASET_FPS):
             raise RecordingError(
-                f"{source_label} runs at {src_fps:g} fps but {tactile_label} at {tact_fps:g} Hz: the importer only "
-                f"resamples a video to {DATASET_FPS} Hz tactile data; resample one of them to the other's rate first"
+                f"{source_label} runs at {src_fps:g} fps but {tactile_label} at {tact_fps:g} Hz: dataset episodes are "
+                f"{DATASET_FPS} Hz, and the importer resamples only the video: resample the tactile rows to {DATASET_FPS} Hz "
+                f"and pass --fps {DATASET_FPS} (the video is then resampled to match)"
             )
         frames = _resample(frames, clip["times"], src_fps, n_rows, source_label, tactile_label)
         resampled = True
@@ -289,6 +291,9 @@ def import_recording(
         if not _same_rate(tact_fps, DATASET_FPS):
             notes.append(f"{tact_fps:g} Hz frames and rows paired one to one and stored as {DATASET_FPS} Hz")
 
+    if n_rows < MODEL_WINDOW:
+        notes.append(f"{n_rows} frames, fewer than the {MODEL_WINDOW} of the demo preset's window: no window of it can be "
+                     "trained or scored (mtnet eval skips it)")
     largest = np.linalg.norm(forces, axis=-1)
     if largest.max() > LARGE_TAXEL_FORCE:
         t, k = np.unravel_index(int(np.argmax(largest)), largest.shape)
@@ -360,11 +365,11 @@ def import_recording(
         "stats": stats,
         "source": "imported",
         "name": rec_name,
+        "recording_sha256": _digest(arrays),
     }
     removed = _remove_leftovers(root)
     if existing is None:
-        path = _create_dataset(root, hand, meta, arrays, entry, clip["size"])
-        created = True
+        path, created = _create_dataset(root, hand, meta, arrays, entry, clip["size"])
     else:
         path = _append(root, hand, existing, meta, arrays, entry)
         created = False
@@ -372,6 +377,33 @@ def import_recording(
 
 
 # ----------------------------------------------------------------- writing
+def _digest(arrays: dict) -> str:
+    """The stored frames and forces' sha256: the same recording imported twice has the same."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in ("frames", "forces"):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}{a.dtype.str}{a.shape}".encode())
+        h.update(memoryview(a).cast("B"))
+    return h.hexdigest()
+
+
+def _check_not_listed(root: Path, episodes: list, entry: dict) -> None:
+    """Refuse a recording the dataset holds already (imported twice, it could sit in
+    train and test at once) or another under a name it holds (a name says which it is)."""
+    for e in episodes:
+        if e.get("source") != "imported":
+            continue
+        where = f"episode {e['id']}, {e['split']} split"
+        if e.get("recording_sha256") == entry["recording_sha256"]:
+            raise RecordingError(f"{root} already holds this recording, as {e.get('name')!r} ({where}): the same frames and "
+                                 "forces imported again would be two episodes of one, in train and test alike")
+        if e.get("name") == entry["name"]:
+            raise RecordingError(f"{root} already holds a recording named {entry['name']!r} ({where}); import this one "
+                                 "with --name NAME")
+
+
 def _manifest_hand(hand) -> dict:
     return {
         "file": fmt.HAND_FILE,
@@ -419,8 +451,10 @@ def _remove_leftovers(root: Path) -> tuple[int, int]:
     return count, size
 
 
-def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, size: tuple[int, int]) -> Path:
-    """Build the whole dataset in a temporary directory and rename it into place."""
+def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, size: tuple[int, int]) -> tuple[Path, bool]:
+    """Build the whole dataset in a temporary directory and rename it into place ->
+    (the episode's path, True); (its path, False) when another import created the
+    dataset meanwhile and the recording was appended to it."""
     if root.exists() and not root.is_dir():
         raise RecordingError(f"{root}: exists and is not a directory")
     root.parent.mkdir(parents=True, exist_ok=True)
@@ -428,6 +462,7 @@ def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, siz
     # locked while it is built: a later import's clean-up then knows it from a dead import's leftover
     held = os.open(tmp, os.O_RDONLY)
     fcntl.flock(held, fcntl.LOCK_EX)
+    joined = False
     try:
         eid, file = 0, fmt.episode_file(0)
         meta = {**meta, "episode": eid}
@@ -449,17 +484,31 @@ def _create_dataset(root: Path, hand, meta: dict, arrays: dict, entry: dict, siz
             # rename(2) onto an empty directory replaces it; onto a non-empty one it fails
             os.rename(tmp, root)
         except OSError as exc:
-            raise RecordingError(
-                f"{root}: cannot create the dataset there ({exc.strerror}); "
-                "it must be a new or empty directory, or an existing Mirror Touch dataset"
-            ) from None
+            if not (root / fmt.MANIFEST).is_file():
+                raise RecordingError(
+                    f"{root}: cannot create the dataset there ({exc.strerror}); "
+                    "it must be a new or empty directory, or an existing Mirror Touch dataset"
+                ) from None
+            joined = True  # another import made the dataset meanwhile: this recording joins it
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     finally:
         os.close(held)
+    if joined:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return _join(root, hand, meta, arrays, entry, size), False
     entry.update(id=eid, file=file)
-    return root / file
+    return root / file, True
+
+
+def _join(root: Path, hand, meta: dict, arrays: dict, entry: dict, size: tuple[int, int]) -> Path:
+    """Append to the dataset another import created at ``root`` while this one built its own."""
+    seen = fmt.read_manifest(root)
+    if seen.get("hand", {}).get("identity") != hand.identity() or seen.get("image") != {"width": int(size[0]), "height": int(size[1])}:
+        raise RecordingError(f"{root}: another import created a dataset there meanwhile, of another hand or frame size; "
+                             "import this recording into another --out")
+    return _append(root, hand, seen, meta, arrays, entry)
 
 
 def _append(root: Path, hand, seen: dict, meta: dict, arrays: dict, entry: dict) -> Path:
@@ -469,6 +518,7 @@ def _append(root: Path, hand, seen: dict, meta: dict, arrays: dict, entry: dict)
         if manifest.get("hand", {}).get("identity") != seen["hand"]["identity"] or manifest.get("image") != seen["image"]:
             raise RecordingError(f"{root / fmt.MANIFEST}: the dataset changed while the recording was read; import again")
         episodes = list(manifest.get("episodes", []))
+        _check_not_listed(root, episodes, entry)
         ids = [int(e["id"]) for e in episodes]
         files = {e.get("file") for e in episodes}
         eid = max(ids, default=-1) + 1
@@ -653,7 +703,7 @@ def _read_csv(path: Path) -> np.ndarray:
     names, no cell a number (a first data line with a typo is an error, not a header). A
     UTF-8 byte-order mark (spreadsheets' "CSV UTF-8") is dropped."""
     rows: list[np.ndarray] = []
-    width = None
+    width, header = None, None
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             for lineno, row in enumerate(csv.reader(fh), start=1):
@@ -663,7 +713,7 @@ def _read_csv(path: Path) -> np.ndarray:
                     values = np.asarray(row, dtype=np.float64)
                 except ValueError:
                     if not rows and width is None and not any(_is_number(c) or _separator(c) for c in row):  # a header
-                        width = -1
+                        width, header = -1, row
                         continue
                     bad = next(c for c in row if not _is_number(c)).strip()
                     sep = _separator(bad)
@@ -681,7 +731,29 @@ def _read_csv(path: Path) -> np.ndarray:
         raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
     if not rows:
         raise RecordingError(f"{path}: no data lines")
+    if header is not None:
+        _check_column_order(path, header)
     return np.stack(rows)
+
+
+def _check_column_order(path: Path, header: list[str]) -> None:
+    """Refuse a header whose names number the columns component-major (n0..n1139,
+    u0..u1139, v0..): the columns are read taxel-major (n0,u0,v0,n1,...), so such a
+    file was imported scrambled, without a word. Names without numbers, or numbered
+    in the order read, pass."""
+    import re
+
+    numbers = [re.search(r"(\d+)\s*$", c) for c in header]
+    if len(header) % 3 or not all(numbers):
+        return
+    ids = [int(m.group(1)) for m in numbers]
+    n = len(ids) // 3
+    base = min(ids)  # 0- or 1-based
+    if ids == [base + i % n for i in range(len(ids))] and n > 1:
+        raise RecordingError(
+            f"{path}: its header numbers the columns {header[0].strip()}, {header[1].strip()} ... {header[n].strip()}: "
+            f"component by component ({n} of each), but the columns are read taxel by taxel (n0,u0,v0,n1,u1,v1,...): "
+            "reorder them (an array of shape (T, 3, N): transpose it to (T, N, 3) and save it as .npy)")
 
 
 def _separator(cell: str) -> str | None:
@@ -722,9 +794,11 @@ def _load_forces(src, hand) -> np.ndarray:
             pass  # normal only
         else:
             per = f"{cols / 3:g} taxels x 3" if cols % 3 == 0 else "not a multiple of 3"
+            extra = (" (one column more than that: a time or frame-number column? remove it: rows are taken at the video's "
+                     "rate, or --fps)") if cols in (3 * n + 1, n + 1) else ""
             raise RecordingError(
                 f"{label}: {cols} columns per row ({per}), but hand {hand.name!r} has {n} taxels: expected "
-                f"{3 * n} columns (n,u,v per taxel, taxel-major: n0,u0,v0,n1,...) or {n} (normal only)"
+                f"{3 * n} columns (n,u,v per taxel, taxel-major: n0,u0,v0,n1,...) or {n} (normal only){extra}"
             )
     if a.ndim == 3:
         if a.shape[2] != 3:
