@@ -106,6 +106,9 @@ def test_the_samples_list_says_what_the_page_must_know_of_the_server(server):
     info = httpx.get(server.url + "/static/samples/samples.json", headers=server.headers, timeout=30).json()["server"]
     assert info["token"] is True  # the page then says that a result's link needs the share link
     assert info["max_upload_bytes"] == 200 * 2**20 and info["max_upload_mb"] == 200.0
+    # a model of the built-in hand, which the clips film, but not the shipped one (whose hints the pages then
+    # hide); a model of another hand has the samples hidden too (test_webui_browser)
+    assert info["samples_fit_model"] is True and info["shipped_model"] is False and info["model_hand"] == "mtnet-default-robot-hand"
 
 
 def test_the_samples_listed_are_there(server):
@@ -202,6 +205,68 @@ def test_a_view_over_the_session_limit_says_why_in_its_scene(checkpoint, tmp_pat
             assert said and said[0]["body"] == m["detail"], said
     finally:
         s.stop()
+
+
+WEBUI = Path(__file__).resolve().parents[1] / "webui"
+
+
+def _elements(page: str) -> list[dict]:
+    """Every element of a page as {"tag", "attrs", "text", "within"}: the words it shows (its children's
+    included) and the elements it lies in, itself first."""
+    from html.parser import HTMLParser
+
+    void = {"input", "meta", "link", "br", "img", "source", "hr"}
+
+    class Parser(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.out, self.open = [], []
+
+        def handle_starttag(self, tag, attrs):
+            el = {"tag": tag, "attrs": dict(attrs), "text": ""}
+            el["within"] = [el, *reversed(self.open)]
+            self.out.append(el)
+            if tag not in void:
+                self.open.append(el)
+
+        def handle_endtag(self, tag):
+            while self.open and self.open.pop()["tag"] != tag:
+                pass
+
+        def handle_data(self, data):
+            for el in self.open:
+                el["text"] += data
+
+    p = Parser()
+    p.feed((WEBUI / page).read_text())
+    return p.out
+
+
+def test_the_pages_controls_are_real_and_named_by_what_they_show():
+    """What axe-core found on the pages: a drop zone and a label acting as buttons (Space opened no file chooser,
+    and their names were not their visible words), a header cell without words, progress bars without a name."""
+    for page, chooser in (("index.html", "choose-file"), ("live.html", "clip-button")):
+        els = _elements(page)
+        # no made-up buttons: a real <button> opens the file chooser, from Space too
+        assert not [e for e in els if e["attrs"].get("role") == "button"], page
+        assert not [e for e in els if e["tag"] == "label" and "tabindex" in e["attrs"]], page
+        assert [e["tag"] for e in els if e["attrs"].get("id") == chooser] == ["button"], page
+        for e in els:
+            if e["tag"] == "th":
+                assert e["text"].strip(), f"{page}: an empty table header"
+            if e["tag"] == "progress":
+                assert e["attrs"].get("aria-label") or e["attrs"].get("aria-labelledby"), f"{page}: a progress bar without a name"
+            if "aria-label" in e["attrs"] and e["text"].strip():  # a name, where given, begins with the words shown
+                assert e["attrs"]["aria-label"].lower().startswith(e["text"].strip().lower()), (page, e["attrs"])
+
+
+def test_the_pages_say_their_phases_in_polite_live_regions():
+    """Progress and completion are said to a screen reader, but not each frame count: those lie outside the regions."""
+    for page, inside, outside in (("index.html", ["upload-verb", "upload-note", "job-stage"], ["job-frames", "upload-progress"]),
+                                  ("live.html", ["status"], ["status-detail", "latency", "rate"])):  # fmt: skip
+        regions = lambda e: [w for w in e["within"] if w["attrs"].get("role") == "status" or w["attrs"].get("aria-live") == "polite"]
+        live = {e["attrs"].get("id") for e in _elements(page) if regions(e)}
+        assert set(inside) <= live and not set(outside) & live, (page, live)
 
 
 # ----------------------------------------------------------------------------- playback control

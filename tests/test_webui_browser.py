@@ -162,11 +162,14 @@ def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() === {before}", timeout=60_000)
     page.evaluate(f"() => {{ document.getElementById('video').currentTime = {t_peak}; }}")
     page.wait_for_function(f"() => ({TAXEL_COLOURS})() !== {before}", timeout=60_000)
-    # a reflex event's row seeks from the keyboard too (to just before the event)
+    # a reflex event's time is a button: it seeks from the keyboard too (to just before the event); the row stays
+    # a table row, and the button's name begins with the time it shows
     row = page.locator("#events tbody tr").first
-    assert row.get_attribute("tabindex") == "0" and row.get_attribute("role") == "button"
-    row.focus()
-    page.keyboard.press("Enter")
+    assert row.get_attribute("role") is None and row.get_attribute("tabindex") is None
+    seek = row.locator("td").first.locator("button")
+    assert seek.get_attribute("aria-label").startswith(seek.inner_text() + " s: seek to ")
+    seek.focus()
+    page.keyboard.press("Space")
     t_event = max(0.0, result["events"][0]["time"] - 0.3)
     page.wait_for_function(f"() => Math.abs(document.getElementById('video').currentTime - {t_event}) < 0.05")
     # and brings the video and the 3D hand (above the table) on screen, to see the flick
@@ -181,6 +184,8 @@ def test_predict_page_upload_result_and_seek(open_page, demo, sample_video):
       return n;
     }""")
     assert drawn == 2
+    # the force axis has headroom above the peak: the peak and the labels are not on the plot's top edge
+    assert page.evaluate("() => window.mtnet.plot.scales.N.max") >= 1.1 * fm.max()
     # the 3D view's banner (a lost connection, the view's own errors) is drawn over the view, not
     # clipped away below it
     where = page.evaluate("""() => {
@@ -329,6 +334,7 @@ def test_predict_page_follows_a_job_across_reloads_tabs_and_history(open_page, d
     tab.wait_for_function(f"() => !document.querySelector('#jobs tr[data-job=\"{other}\"]')")
     assert c.get(f"/v1/jobs/{other}").status_code == 404
     assert tab.is_hidden("#results") and tab.url == demo.base + "/"
+    assert tab.evaluate("() => document.activeElement.id") == "jobs"  # the row's button gone, the list has the focus
     assert errors == [] and tab_errors == []
 
 
@@ -346,9 +352,85 @@ def test_predict_page_samples_one_upload_at_a_time_and_a_server_gone(open_page, 
     # two presses in quick succession send one video, not two whose progress would mix
     posts = []
     page.on("request", lambda r: posts.append(r.url) if r.method == "POST" and "/v1/videos" in r.url else None)
-    page.evaluate("() => { const b = document.querySelectorAll('#samples button'); b[1].click(); b[2].click(); }")
+    page.locator("#samples button").nth(1).focus()
+    page.keyboard.press("Enter")
+    page.evaluate("() => document.querySelectorAll('#samples button')[2].click()")
+    # the button pressed is off while its upload runs, yet keeps the keyboard's focus (a disabled one lost it
+    # to the page's top); the result, once open, takes it: its heading
+    assert page.evaluate("() => document.activeElement === document.querySelectorAll('#samples button')[1]")
+    assert page.locator("#samples button").nth(1).get_attribute("aria-disabled") == "true"
     page.wait_for_selector("#results:not(.hidden)", timeout=240_000)
     assert len(posts) == 1 and "robot-touch-b.mp4" in page.inner_text("#result-title")
+    assert page.evaluate("() => document.activeElement.id") == "result-title"
+    assert "Processing: done" in page.inner_text("#upload-box")
+    # the result deleted from its row: the upload box that told of it goes too, and the focus goes to the list
+    # (or, with no job left, to the upload's button), not to the page's top with the row's button
+    page.on("dialog", lambda dialog: dialog.accept())
+    job = page.evaluate("() => window.mtnet.job.id")
+    page.locator(f'#jobs tr[data-job="{job}"] button').press("Enter")
+    page.wait_for_function(f"() => !document.querySelector('#jobs tr[data-job=\"{job}\"]')")
+    assert page.is_hidden("#results") and page.is_hidden("#upload-box")
+    assert page.evaluate("() => document.activeElement.id") in ("jobs", "choose-file")
+    assert errors == []
+
+
+def test_predict_page_says_why_a_jobs_progress_went_back(open_page, demo):
+    """A server restarted mid-job: the job is requeued, its progress goes back to 0 (45 % -> 6 %) and its events
+    flow again. The page said nothing of the restart, and a "cannot be reached" from a press while the server was
+    down stayed up once it was back. Here the job and its event stream are the browser's own (routes)."""
+    page, errors = open_page()
+    job = "restarted01"
+    page.route(f"**/v1/jobs/{job}", lambda route: route.fulfill(json={"id": job, "state": "running", "filename": "clip.mp4",
+                                                                      "progress": 0.45, "stage": "predicting"}))  # fmt: skip
+    down = {"on": True}
+
+    def events(route):
+        if down["on"]:
+            return route.abort("connectionrefused")
+        route.fulfill(content_type="text/event-stream", body=(
+            'id: 7\nevent: requeued\ndata: {"state": "queued", "progress": 0.0, "reason": "the server stopped while the job ran"}\n\n'
+            'id: 8\nevent: progress\ndata: {"progress": 0.06, "stage": "predicting", "frames_done": 6, "frames": 100}\n\n'
+            "retry: 600000\n\n"))  # fmt: skip
+
+    page.route(f"**/v1/jobs/{job}/events", events)
+    page.goto(f"{demo.base}/?job={job}")
+    page.wait_for_function("() => document.getElementById('job-stage').textContent.startsWith('connection lost')")
+    # a press while the server is down
+    page.route("**/static/samples/*.mp4", lambda route: route.abort("connectionrefused"))
+    page.locator("#samples button").first.click()
+    page.wait_for_function("() => document.getElementById('error').textContent.includes('cannot be reached')")
+    down["on"] = False  # the server is back: the stream reconnects by itself
+    page.wait_for_function("() => document.getElementById('job-progress').value === 0.06", timeout=60_000)
+    assert page.is_hidden("#error")
+    assert "the server was restarted: processing starts again from the beginning" in page.inner_text("#upload-box")
+    assert errors == []
+
+
+def test_pages_open_the_file_chooser_from_the_keyboard(open_page, demo):
+    """Predict's drop zone was a div acting as a button, whose Space (a keydown, not prevented) scrolled the page;
+    Live's "or stream a video file" was a label acting as one. Both are real buttons now: Space and Enter open the
+    file chooser, and Space scrolls nothing."""
+    page, errors = open_page(viewport={"width": 1280, "height": 500})  # short: a page that can scroll
+    # a listener all along keeps Playwright's interception of choosers on (each expect_file_chooser alone turns it
+    # on and off again, and a chooser opened in between went amiss)
+    page.on("filechooser", lambda chooser: None)
+    page.goto(demo.base + "/")
+    page.wait_for_selector("#samples button")
+    assert page.evaluate("() => document.scrollingElement.scrollHeight > window.innerHeight")
+    for key in ("Space", "Enter"):
+        page.focus("#choose-file")
+        y = page.evaluate("() => window.scrollY")
+        with page.expect_file_chooser(timeout=60_000):
+            page.keyboard.press(key)
+        page.wait_for_timeout(500)  # a scroll would be under way by now
+        assert page.evaluate("() => window.scrollY") == y, key
+    page.set_viewport_size({"width": 1280, "height": 1200})  # the 3D view on screen, or Chromium does not draw it
+    page.goto(demo.base + "/live")
+    page.wait_for_function("() => window.mtnet.viewer.sceneNodes().includes('/taxels')", timeout=120_000)
+    for key in ("Space", "Enter"):
+        page.focus("#clip-button")
+        with page.expect_file_chooser(timeout=60_000):  # the first can take seconds, with the 3D view drawn in software
+            page.keyboard.press(key)
     assert errors == []
 
 
@@ -372,13 +454,21 @@ def test_live_page_threshold_and_switching_what_it_streams(open_page, demo, samp
     page, errors = open_page()
     page.add_init_script(RECORD_STREAM)
     page.goto(demo.urls["Live"])
+    # before streaming, the empty sections say what comes there
+    assert "appear when streaming starts" in page.inner_text("#bars") and page.is_visible("#no-events")
     page.fill("#threshold", str(THRESHOLD))
-    page.click("#start")
+    page.focus("#start")
+    page.keyboard.press("Enter")
     page.wait_for_function("() => window.mtnet.predictions >= 5", timeout=180_000)
+    # Start turned itself off: the keyboard's focus went to Stop, not to the page's top
+    assert page.evaluate("() => document.activeElement.id") == "stop"
     # the page's threshold goes to the stream before its first frame, and the reflex fires at it
     assert page.evaluate("() => window.__sent")[0] == {"type": "config", "threshold": THRESHOLD}
     assert page.inner_text("#threshold-shown") == str(THRESHOLD)
     page.wait_for_function("() => document.querySelectorAll('#events tbody tr').length > 0", timeout=120_000)
+    assert page.is_hidden("#no-events")
+    # its rows do nothing when clicked: no hand cursor on them
+    assert page.evaluate("() => getComputedStyle(document.querySelector('#events tbody tr')).cursor") != "pointer"
     # the camera, then a file, then another file: each switch closes the old socket on purpose,
     # which is no lost connection
     for _ in range(2):
@@ -387,6 +477,7 @@ def test_live_page_threshold_and_switching_what_it_streams(open_page, demo, samp
         page.wait_for_function(f"() => window.mtnet.predictions >= {n + 5}", timeout=180_000)
         page.wait_for_timeout(1000)
         assert page.is_hidden("#error"), page.inner_text("#error")
+    page.wait_for_function("() => document.querySelectorAll('#events tbody tr').length > 0", timeout=120_000)
     # a new threshold goes to the stream at once
     page.fill("#threshold", "0.05")
     page.dispatch_event("#threshold", "change")
@@ -395,6 +486,21 @@ def test_live_page_threshold_and_switching_what_it_streams(open_page, demo, samp
     page.click("#stop")
     assert page.inner_text("#latency") == "–" and page.inner_text("#rate") == "–"  # the last stream's figures go
     assert page.evaluate("() => window.__streams.flatMap((s) => s.getTracks()).every((t) => t.readyState === 'ended')")
+    # the force bars' too, and Stop hands the focus back to Start
+    assert set(page.locator("#bars .stat").all_inner_texts()) == {"–"}
+    assert page.evaluate("() => [...document.querySelectorAll('#bars .fill')].every((f) => f.getBoundingClientRect().width === 0)")
+    assert page.evaluate("() => document.activeElement.id") == "start"
+    # an answer that comes after Stop is not the next stream's: its events are not listed
+    rows = page.locator("#events tbody tr").count()
+    page.evaluate("""() => onMessage({type: 'prediction', ready: true, frame: 0, events: [{time: 0.1, finger_name: 'index', force: 0.5}],
+                                      finger_max: {index: 0.5, middle: 0, ring: 0, thumb: 0}})""")  # fmt: skip
+    assert page.locator("#events tbody tr").count() == rows and page.inner_text("#val-index") == "–"
+    # a new stream's times start at 0: its events are not listed with the last one's
+    assert rows > 0
+    page.keyboard.press("Enter")  # Start, which has the focus
+    page.wait_for_function("() => document.querySelectorAll('#events tbody tr').length === 0", timeout=60_000)
+    page.wait_for_function("() => document.activeElement.id === 'stop'", timeout=60_000)
+    page.keyboard.press("Enter")
     assert errors == []
 
 
@@ -419,7 +525,7 @@ def test_live_page_start_after_a_lost_connection_keeps_one_camera(open_page, dem
     assert errors == []
 
 
-# every text the 3D view's banner shows, in turn (a reason and the countdown that follows it come a moment apart)
+# every text the 3D view's banner shows, in turn (a reason and the retry's words that follow it come a moment apart)
 RECORD_BANNER = """
 window.__banners = [];
 document.addEventListener('DOMContentLoaded', () => {
@@ -443,10 +549,12 @@ def test_the_3d_views_banner_keeps_what_its_control_socket_was_told(open_page, t
         page, errors = open_page()
         page.add_init_script(RECORD_BANNER)
         page.goto(d.urls["Live"])
-        page.wait_for_function("() => window.__banners.some((t) => / in \\d+ s/.test(t))")  # the socket closed
-        countdown = next(t for t in page.evaluate("() => window.__banners") if re.search(r" in \d+ s", t))
-        assert countdown.startswith(f"3D view: the server already shows {MAX_SESSIONS} 3D views; close a tab and reload. "
-                                    "Trying again in 2 s"), countdown  # fmt: skip
+        page.wait_for_function("() => window.__banners.some((t) => t.includes('Trying again'))")  # the socket closed
+        retry = next(t for t in page.evaluate("() => window.__banners") if "Trying again" in t)
+        assert retry.startswith(f"3D view: the server already shows {MAX_SESSIONS} 3D views; close a tab and reload. "
+                                "Trying again…"), retry  # fmt: skip
+        # no seconds that stand still (they did not count down; counting, this live region would say each one)
+        assert not re.search(r"\d+ s\b", retry), retry
         assert errors == []
     finally:
         d.stop()
@@ -495,6 +603,8 @@ def test_live_page_without_a_camera_says_so(open_page, demo):
     page.click("#start")
     page.wait_for_selector("#error:not(.hidden)")
     assert "permission was refused" in page.inner_text("#error")
+    # the button is named, not placed: on a phone it is not beside Start but below it
+    assert "with the “or stream a video file” button" in page.inner_text("#error") and "beside" not in page.inner_text("#error")
 
 
 def test_live_page_streams_a_video_file_in_place_of_a_camera(open_page, demo, sample_video):
@@ -638,3 +748,35 @@ def test_live_page_on_a_phone(open_page, demo):
     shot(page, "phone-live")
     page.tap("#stop")
     assert errors == []
+
+
+def test_a_model_of_another_hand_with_awkward_finger_names(open_page, robot_hand, sample_video, tmp_path):
+    """A hand file's finger names went into the Live page's HTML as text: a quote or a "<" in one broke every
+    force bar (a TypeError at each frame); and the Predict page offered the built-in hand's sample clips to a
+    model of another hand, with hints about the shipped model's forces."""
+    import json as _json
+
+    from mtnet.hand.description import HandDescription
+    from server_helpers import make_checkpoint
+
+    d = robot_hand.to_dict()
+    text = _json.dumps(d).replace('"index"', '"pointer \\"A\\" <1>"').replace('"index_', '"pointer_')
+    hand = HandDescription.from_dict(_json.loads(text))
+    assert hand.fingers[0] == 'pointer "A" <1>'
+    demo = Demo(tmp_path / "data", checkpoint=make_checkpoint(tmp_path / "run", hand)).start()
+    try:
+        page, errors = open_page()
+        page.goto(demo.urls["Predict"])
+        page.wait_for_function("() => document.getElementById('samples').textContent.includes('film the built-in hand')")
+        assert f'this server\'s model is for hand “{hand.name}”' in page.inner_text("#samples")
+        assert page.locator("#samples button").count() == 0
+        assert all(not el.is_visible() for el in page.locator(".shipped-only").all())
+        page.goto(demo.urls["Live"])
+        page.wait_for_function("() => [...document.querySelectorAll('.shipped-only')].every((e) => e.offsetParent === null)")
+        page.set_input_files("#clip", str(sample_video))
+        page.wait_for_function("() => window.mtnet.predictions >= 3", timeout=180_000)
+        labels = page.locator("#bars > span:not(.stat)").all_inner_texts()
+        assert labels == hand.fingers and all(v.endswith(" N") for v in page.locator("#bars .stat").all_inner_texts())
+        assert not errors, errors
+    finally:
+        demo.stop()

@@ -63,6 +63,12 @@ MT.wsURL = function (path) {
 
 // The 3D view: viser's client in an iframe (through the server's proxy), and a control
 // socket that tells the server what this tab shows. Reconnects by itself; says so on screen.
+// What a page says of "the shipped model" (its forces run low, the samples it never saw) is hidden when the
+// server runs a model of the user's own (samples.json's server.shipped_model).
+MT.forModel = (server) => {
+  if (server.shipped_model === false) for (const el of document.querySelectorAll(".shipped-only")) el.classList.add("hidden");
+};
+
 MT.Viewer = class {
   constructor(frame, banner, session, onMessage) {
     this.frame = frame;
@@ -131,9 +137,11 @@ MT.Viewer = class {
       // 1013: too many 3D views); that reason stays in the banner, not replaced by "lost".
       const said = (ev.code === 1008 || ev.code === 1013) && this.lastError;
       this.lastError = null;
+      // No seconds in it: a number that stood still read as stuck, and one counting down in this live
+      // region (role=status) would be read out every second.
       MT.show(this.banner, said
-        ? `3D view: ${said}. Trying again in ${wait} s… (or reload the page)`
-        : `The connection to the 3D view was lost; reconnecting in ${wait} s… (or reload the page)`);
+        ? `3D view: ${said}. Trying again… (or reload the page)`
+        : "The connection to the 3D view was lost; reconnecting… (or reload the page)");
       setTimeout(() => {
         this.reloadFrame();
         this.connect();

@@ -12,6 +12,23 @@ function fail(text) {
   MT.show($("error"), text);
 }
 
+// #status is a polite live region: written only when its words change, so a screen reader says each phase
+// once; the warming-up frame count goes beside it (detail), not read out at every frame.
+function setStatus(text, detail = "") {
+  if ($("status").textContent !== text) $("status").textContent = text;
+  $("status-detail").textContent = detail;
+}
+
+// Start and Stop turn each other off: the one that has the keyboard's focus as it turns off hands the
+// focus to the other, not to the page's top.
+function setButtons(startOn, stopOn) {
+  const start = $("start"), stop = $("stop"), focused = document.activeElement;
+  start.disabled = !startOn;
+  stop.disabled = !stopOn;
+  if (focused === start && !startOn && stopOn) stop.focus();
+  else if (focused === stop && !stopOn && startOn) start.focus();
+}
+
 // A socket this page closes on purpose (Stop, another file, Start again) is marked, so that its close,
 // which comes later, is not taken for a lost connection.
 function closeSocket() {
@@ -35,17 +52,17 @@ async function start() {
   releaseCamera();
   if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
     return fail(window.isSecureContext
-      ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or stream a video file instead (the button beside Start)."
+      ? "This browser gives no access to a camera. Try a recent Chrome, Firefox or Safari — or stream a video file instead, with the “or stream a video file” button."
       : "The camera only works on a secure page (https:// or http://localhost). Open the demo over HTTPS, or upload a video on the Predict page.");
   }
   try {
     state.stream = await navigator.mediaDevices.getUserMedia({ video: { width: { ideal: 640 }, height: { ideal: 480 } }, audio: false });
   } catch (e) {
     if (e.name === "NotAllowedError" || e.name === "SecurityError") {
-      return fail("Camera permission was refused. Allow the camera for this site (the icon in the address bar) and press Start again — or stream a video file instead (the button beside Start).");
+      return fail("Camera permission was refused. Allow the camera for this site (the icon in the address bar) and press Start again — or stream a video file instead, with the “or stream a video file” button.");
     }
     if (e.name === "NotFoundError" || e.name === "OverconstrainedError") {
-      return fail("No camera was found. Plug one in and press Start again — or stream a video file instead (the button beside Start).");
+      return fail("No camera was found. Plug one in and press Start again — or stream a video file instead, with the “or stream a video file” button.");
     }
     return fail(`The camera could not be opened (${e.name}): ${e.message}. Close other programs using it and try again.`);
   }
@@ -69,7 +86,10 @@ function startClip(file) {
 function connect() {
   const ws = (state.ws = new WebSocket(MT.wsURL(`/v1/stream?viewer=${state.session}`)));
   ws.binaryType = "arraybuffer";
-  $("status").textContent = "connecting…";
+  setStatus("connecting…");
+  // a new stream's times start at 0 again: its reflex events are not listed with the last one's
+  $("events").tBodies[0].innerHTML = "";
+  $("no-events").classList.remove("hidden");
   ws.onopen = () => {
     sendConfig(); // before the first frame: the stream's reflex then uses this page's threshold from the start
     state.running = true;
@@ -77,9 +97,8 @@ function connect() {
     state.sent.clear();
     frameNo = 0;
     state.t0 = performance.now();
-    $("start").disabled = true;
-    $("stop").disabled = false;
-    $("status").textContent = "streaming";
+    setButtons(false, true);
+    setStatus("streaming");
     schedule();
   };
   ws.onmessage = (ev) => ws === state.ws && onMessage(JSON.parse(ev.data)); // not an older socket's last answers
@@ -93,12 +112,12 @@ function connect() {
     } else if (state.stream || state.clip) {
       fail("The server cannot be reached for the live stream. Is `mtnet demo` still running? Press Start to try again.");
     }
-    $("start").disabled = false;
     // the camera (or the clip) still runs, kept for Start to reuse: Stop must still turn it off
-    $("stop").disabled = !(state.stream || state.clip);
-    $("status").textContent = "disconnected";
+    setButtons(true, !!(state.stream || state.clip));
+    setStatus("disconnected");
     $("latency").textContent = "–"; // the last stream's figures are not this moment's
     $("rate").textContent = "–";
+    resetBars();
   };
 }
 
@@ -116,11 +135,12 @@ function onMessage(m) {
   }
   if (m.type === "error") {
     state.inflight = Math.max(0, state.inflight - 1);
-    $("status").textContent = "frame refused: " + m.detail;
+    setStatus("frame refused: " + m.detail);
     return;
   }
   if (m.type !== "prediction") return;
   state.inflight = Math.max(0, state.inflight - 1);
+  if (!state.running) return; // an answer after Stop: its stream is over, its events and forces with it
   const sentAt = state.sent.get(m.frame);
   state.sent.delete(m.frame);
   const now = performance.now();
@@ -134,23 +154,24 @@ function onMessage(m) {
   while (state.rateWindow.length && now - state.rateWindow[0] > 2000) state.rateWindow.shift();
   $("rate").textContent = (state.rateWindow.length / 2).toFixed(1);
   if (!m.ready) {
-    $("status").textContent = `warming up (${m.frame + 1} frames)`;
+    setStatus("warming up", ` (${m.frame + 1} frames)`);
     return;
   }
   state.predictions += 1;
-  $("status").textContent = "streaming";
+  setStatus("streaming");
   for (const e of m.events) {
     state.lastEvents.push({ ...e, at: now });
+    $("no-events").classList.add("hidden");
     const tr = $("events").tBodies[0].insertRow(0);
     for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3)]) tr.insertCell().textContent = v;
   }
   state.lastEvents = state.lastEvents.filter((e) => now - e.at < 400);
   for (const f of state.fingers) {
     const v = m.finger_max[f];
-    const fill = document.getElementById(`bar-${f}`);
+    const { fill, value } = state.bars.get(f);
     fill.style.width = `${Math.min(100, (v / LIVE_SCALE_N) * 100)}%`;
     fill.classList.toggle("flick", state.lastEvents.some((e) => e.finger_name === f));
-    document.getElementById(`val-${f}`).textContent = `${v.toFixed(3)} N`;
+    value.textContent = `${v.toFixed(3)} N`;
     const meter = fill.parentElement;
     meter.setAttribute("aria-valuenow", Math.min(LIVE_SCALE_N, v).toFixed(3));
     meter.setAttribute("aria-valuetext", `${v.toFixed(3)} N`);
@@ -169,14 +190,39 @@ function sendConfig() {
   state.ws.send(JSON.stringify({ type: "config", threshold: th }));
 }
 
+// No stream, no force: the bars empty, as the latency and the rate go to "–" (not the last stream's values).
+function resetBars() {
+  state.lastEvents = [];
+  for (const { fill, value } of (state.bars || new Map()).values()) {
+    fill.style.width = "0";
+    fill.classList.remove("flick");
+    value.textContent = "–";
+    fill.parentElement.setAttribute("aria-valuenow", "0");
+    fill.parentElement.setAttribute("aria-valuetext", "no prediction");
+  }
+}
+
+// Built from DOM nodes, not HTML text: a finger's name is the hand file's, and one holding a quote or a "<"
+// broke the markup and every bar with it. The nodes are kept, looked up by name, not by an id made of it.
 function buildBars(fingers) {
   const box = $("bars");
-  box.innerHTML = "";
-  for (const f of fingers) {
-    box.insertAdjacentHTML("beforeend", `<span id="lbl-${f}">${f}</span><div class="track" role="meter" aria-labelledby="lbl-${f}" `
-      + `aria-valuemin="0" aria-valuemax="${LIVE_SCALE_N}" aria-valuenow="0" aria-valuetext="no prediction yet"><div class="fill" id="bar-${f}"></div></div>`
-      + `<span class="stat" id="val-${f}">–</span>`);
-  }
+  box.replaceChildren();
+  state.bars = new Map();
+  fingers.forEach((f, i) => {
+    const label = Object.assign(document.createElement("span"), { id: `lbl-${i}`, textContent: f });
+    const track = Object.assign(document.createElement("div"), { className: "track" });
+    const fill = Object.assign(document.createElement("div"), { className: "fill", id: `bar-${f}` });
+    const value = Object.assign(document.createElement("span"), { className: "stat", id: `val-${f}`, textContent: "–" });
+    track.setAttribute("role", "meter");
+    track.setAttribute("aria-labelledby", label.id);
+    track.setAttribute("aria-valuemin", "0");
+    track.setAttribute("aria-valuemax", String(LIVE_SCALE_N));
+    track.setAttribute("aria-valuenow", "0");
+    track.setAttribute("aria-valuetext", "no prediction yet");
+    track.appendChild(fill);
+    box.append(label, track, value);
+    state.bars.set(f, { fill, value });
+  });
 }
 
 // One frame: the camera image as JPEG with its time (the reflex's reset time is measured on it, and a
@@ -221,9 +267,9 @@ function stop() {
     state.clip = null;
   }
   $("clip").value = "";
-  $("start").disabled = false;
-  $("stop").disabled = true;
-  $("status").textContent = "camera off";
+  setButtons(true, false);
+  setStatus("camera off");
+  resetBars();
   // the last stream's figures are not this one's
   state.latencies = [];
   state.rateWindow = [];
@@ -233,10 +279,12 @@ function stop() {
 
 $("start").onclick = start;
 $("clip").onchange = () => $("clip").files[0] && startClip($("clip").files[0]);
-$("clip-button").onkeydown = (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); $("clip").click(); } };
+$("clip-button").onclick = () => $("clip").click(); // a button's click, from Enter or Space too, may open the file chooser
 $("stop").onclick = stop;
 $("fps").onchange = () => state.running && schedule();
 $("threshold").onchange = sendConfig;
 state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), state.session, (m) => {
   if (m.type === "error") MT.show($("viewer-banner"), "3D view: " + m.detail);
 });
+// what the page says of the shipped model goes when the server runs another (the page works without it)
+MT.getJSON("/static/samples/samples.json").then((s) => MT.forModel(s.server || {})).catch(() => {});

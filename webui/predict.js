@@ -8,7 +8,7 @@ const FPS = 30;
 
 const RESYNC_MS = 1000; // while playing, the server's clock for this tab is set again this often
 const state = { job: null, result: null, plot: null, viewer: null, useClock: false, clockT: 0, clockPlaying: false,
-  sync: null, syncs: 0, duration: 0, events: null, es: null, following: null, uploading: false, server: {}, jobsTimer: null };
+  sync: null, syncs: 0, duration: 0, events: null, es: null, following: null, boxJob: null, uploading: false, server: {}, jobsTimer: null };
 window.mtnet = state; // the browser tests read this
 
 function fail(text) {
@@ -32,8 +32,10 @@ function setJobURL(jobId) {
 // ------------------------------------------------------------------ choosing
 function setupChoose() {
   const drop = $("drop"), input = $("file");
+  // a real button is the keyboard's way in: Enter and Space click it, and a click may open a file chooser
+  // (a keydown need not); a click anywhere else on the zone does the same for a mouse
+  $("choose-file").onclick = (e) => { e.stopPropagation(); if (!state.uploading) input.click(); };
   drop.onclick = () => state.uploading || input.click();
-  drop.onkeydown = (e) => { if ((e.key === "Enter" || e.key === " ") && !state.uploading) input.click(); };
   input.onchange = () => {
     const f = input.files[0];
     input.value = ""; // choosing the same file again (another threshold) is then a change too
@@ -51,6 +53,13 @@ function setupChoose() {
   MT.getJSON("/static/samples/samples.json").then((s) => {
     state.server = s.server || {};
     $("permalink-note").classList.toggle("hidden", !state.server.token);
+    MT.forModel(state.server);
+    if (state.server.samples_fit_model === false) {
+      // the clips film the built-in hand: a model of another hand would be shown them without a word
+      $("samples").textContent = `The bundled samples film the built-in hand; this server's model is for hand ` +
+        `“${state.server.model_hand}”: upload a video of that hand.`;
+      return;
+    }
     for (const clip of s.clips) {
       const b = document.createElement("button");
       b.className = "secondary";
@@ -80,9 +89,10 @@ function setupChoose() {
 // cannot send two videos whose progress would then mix on one line.
 function setUploading(on) {
   state.uploading = on;
-  for (const b of $("samples").querySelectorAll("button")) b.disabled = on;
+  // aria-disabled, not disabled: the button just pressed keeps the keyboard's focus (a disabled one drops
+  // it to the page's top); their presses are ignored while state.uploading
+  for (const b of [...$("samples").querySelectorAll("button"), $("choose-file")]) b.setAttribute("aria-disabled", on ? "true" : "false");
   $("drop").classList.toggle("busy", on);
-  $("drop").setAttribute("aria-disabled", on ? "true" : "false");
 }
 
 function mib(n) {
@@ -115,6 +125,7 @@ function choose(file, name) {
 
 function upload(file, name) {
   setUploading(true);
+  state.boxJob = null; // the upload box now tells of this upload, and of its job once it has one
   $("upload-box").classList.remove("hidden");
   $("upload-name").textContent = name;
   $("upload-verb").textContent = "Uploading";
@@ -172,11 +183,18 @@ function stopFollowing() {
   $("job-progress").classList.add("hidden");
 }
 
+// The stage is in a live region: written only when its words change, so a screen reader says each stage once.
+function setStage(text) {
+  if ($("job-stage").textContent !== text) $("job-stage").textContent = text;
+}
+
 function follow(jobId) {
   stopFollowing(); // one job's progress at a time on the progress line
   state.following = jobId;
+  state.boxJob = jobId; // the job the upload box tells of: it goes when that job's result is closed or deleted
   $("upload-box").classList.remove("hidden");
-  $("job-stage").textContent = "queued";
+  setStage("queued");
+  $("job-frames").textContent = "";
   $("job-progress").value = 0;
   $("job-line").classList.remove("hidden");
   $("job-progress").classList.remove("hidden");
@@ -184,9 +202,13 @@ function follow(jobId) {
   let finished = false;
   const update = (ev) => {
     const d = JSON.parse(ev.data);
+    // events flow again: the server is back, and an earlier "cannot be reached" no longer holds
+    if ($("error").textContent === MT.UNREACHABLE) clearError();
     if (d.progress !== undefined) $("job-progress").value = d.progress;
-    $("job-stage").textContent = d.stage || d.state || ev.type;
-    if (d.frames_done !== undefined) $("job-stage").textContent += ` (${d.frames_done} of ${d.frames} frames)`;
+    setStage(d.stage || d.state || ev.type);
+    $("job-frames").textContent = d.frames_done !== undefined ? ` (${d.frames_done} of ${d.frames} frames)` : "";
+    // the progress goes back to 0: say why, not only show the bar jump back
+    if (ev.type === "requeued") $("upload-note").textContent = " (the server was restarted: processing starts again from the beginning)";
     // the job's row in Recent jobs says the same, not the state it had when the list was drawn
     const cell = [...document.querySelectorAll("#jobs tr")].find((tr) => tr.dataset.job === jobId)?.querySelector("td.state");
     if (cell && d.progress !== undefined && ev.type !== "done") cell.textContent = `running ${Math.round(d.progress * 100)}%`;
@@ -202,7 +224,8 @@ function follow(jobId) {
   es.addEventListener("failed", (ev) => {
     finished = true;
     es.close();
-    $("job-stage").textContent = "failed";
+    setStage("failed");
+    $("job-frames").textContent = "";
     $("job-progress").classList.add("hidden");
     fail("Processing failed: " + (JSON.parse(ev.data).error || "no reason given") + ". Try another video.");
     listJobs();
@@ -210,7 +233,8 @@ function follow(jobId) {
   es.addEventListener("deleted", () => {
     finished = true;
     es.close();
-    $("job-stage").textContent = "deleted";
+    setStage("deleted");
+    $("job-frames").textContent = "";
     $("job-progress").classList.add("hidden");
     fail("The job was deleted before it finished.");
     listJobs();
@@ -218,7 +242,8 @@ function follow(jobId) {
   es.onerror = () => {
     if (finished) return;
     // EventSource reconnects by itself (resuming after the last event); say so meanwhile
-    $("job-stage").textContent = "connection lost, reconnecting…";
+    setStage("connection lost, reconnecting…");
+    $("job-frames").textContent = "";
   };
   listJobs();
 }
@@ -259,6 +284,9 @@ async function openJob(jobId, fromHistory = false) {
   state.duration = result.meta.duration_s;
   $("results").classList.remove("hidden");
   $("result-title").textContent = `Result: ${job.filename || jobId} (${result.meta.frames} frames, ${result.meta.duration_s.toFixed(1)} s)`;
+  // the result takes the place of what was pressed for it (a sample, the chooser, a row of Recent jobs, which
+  // is drawn anew): the keyboard's focus goes to its heading, not to the page's top; not away from a field being typed in
+  if (!document.activeElement || !document.activeElement.matches("input, select, textarea")) $("result-title").focus({ preventScroll: true });
   setupVideo(jobId);
   if (!state.viewer) {
     state.viewer = new MT.Viewer($("viewer"), $("viewer-banner"), MT.newSession(), (m) => {
@@ -411,7 +439,8 @@ function drawPlot(r) {
     width: wrap.clientWidth || 800,
     height: 260,
     series,
-    scales: { x: { time: false }, N: { range: (u, lo, hi) => [0, Math.max(hi, threshold * 1.25)] }, grey: { range: (u, lo, hi) => [0, Math.max(hi, 1)] } },
+    // headroom above the peak: neither the peak nor the events' labels drawn on the plot's top edge
+    scales: { x: { time: false }, N: { range: (u, lo, hi) => [0, Math.max(hi * 1.15, threshold * 1.25)] }, grey: { range: (u, lo, hi) => [0, Math.max(hi, 1)] } },
     axes: [
       { label: "time (s)" },
       { scale: "N", label: "force (N)" },
@@ -472,16 +501,21 @@ function fillEvents(events) {
   $("no-events").classList.toggle("hidden", events.length > 0);
   for (const e of events) {
     const tr = body.insertRow();
-    for (const v of [e.time.toFixed(2), e.finger_name, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
+    tr.className = "clickable";
+    // the row stays a row (a screen reader reads the table as one); its time is a button, for the keyboard,
+    // whose name begins with the time it shows
+    const seek = document.createElement("button");
+    seek.className = "link";
+    seek.textContent = e.time.toFixed(2);
+    seek.setAttribute("aria-label", `${e.time.toFixed(2)} s: seek to ${e.finger_name}'s reflex`);
+    tr.insertCell().appendChild(seek);
+    for (const v of [e.finger_name, e.force.toFixed(3), e.peak.toFixed(3)]) tr.insertCell().textContent = v;
+    // a click anywhere on the row seeks, the button's own (Enter, Space) too
     tr.onclick = () => {
       seekTo(Math.max(0, e.time - 0.3));
       // the table is below the video and the 3D hand: bring them on screen to see the flick
       document.querySelector("#results .grid").scrollIntoView({ behavior: "smooth", block: "start" });
     };
-    tr.tabIndex = 0; // rows seek: reachable and usable from the keyboard too
-    tr.setAttribute("role", "button");
-    tr.setAttribute("aria-label", `seek to ${e.finger_name}'s reflex at ${e.time.toFixed(2)} s`);
-    tr.onkeydown = (ev) => { if (ev.key === "Enter" || ev.key === " ") { ev.preventDefault(); tr.onclick(); } };
   }
 }
 
@@ -498,6 +532,9 @@ async function listJobs() {
     return; // the page's own error box speaks for the important failures
   }
   const body = $("jobs").tBodies[0];
+  // drawn anew: a link or button of the list that has the keyboard's focus gets it back in the new list
+  const had = body.contains(document.activeElement) ? document.activeElement : null;
+  const refocus = had && { job: had.closest("tr").dataset.job, sel: had.tagName === "A" ? "a" : "button" };
   body.innerHTML = "";
   $("no-jobs").classList.toggle("hidden", list.jobs.length > 0);
   for (const j of list.jobs) {
@@ -523,8 +560,11 @@ async function listJobs() {
     del.setAttribute("aria-label", `delete the job of ${j.filename || j.id}`);
     del.onclick = (ev) => { ev.stopPropagation(); deleteJob(j); };
     cell.appendChild(del);
+    if (opens) tr.className = "clickable";
     tr.onclick = (ev) => { if (opens) { ev.preventDefault(); openJob(j.id); } };
   }
+  const again = refocus && [...body.rows].find((tr) => tr.dataset.job === refocus.job);
+  if (again && again.querySelector(refocus.sel)) again.querySelector(refocus.sel).focus();
   if (list.jobs.some((j) => j.state === "queued" || j.state === "running")) state.jobsTimer = setTimeout(listJobs, JOBS_REFRESH_MS);
 }
 
@@ -539,13 +579,20 @@ async function deleteJob(j) {
   if (!resp.ok && resp.status !== 404) return fail(`The job was not deleted: ${await MT.apiError(resp)}`);
   if (state.job && state.job.id === j.id) closeResult(); // the result on screen is gone
   if (new URLSearchParams(location.search).get("job") === j.id) history.replaceState(null, "", "/");
-  listJobs();
+  await listJobs();
+  // the row, and the button pressed in it, are gone: the keyboard's focus goes to the list (with none left,
+  // to the upload's button), not to the page's top
+  if (!document.activeElement || document.activeElement === document.body) ($("jobs").tBodies[0].rows.length ? $("jobs") : $("choose-file")).focus();
 }
 
 function closeResult() {
+  const id = state.job && state.job.id, hadFocus = $("results").contains(document.activeElement);
   $("video").pause();
   $("results").classList.add("hidden");
   state.job = state.result = null; // the clock loop stops sending the 3D view this job's time
+  // "Uploaded … / Processing: done" above told of this result: it goes with it
+  if (id && state.boxJob === id && !state.uploading) $("upload-box").classList.add("hidden");
+  if (hadFocus) $("choose-file").focus(); // not left on a control now hidden (the page's top)
 }
 
 // Back and Forward: the address bar names the job (or none) to show
@@ -555,6 +602,7 @@ window.addEventListener("popstate", () => {
   if (jobId) return openJob(jobId, true);
   stopFollowing();
   closeResult();
+  if (!state.uploading) $("upload-box").classList.add("hidden"); // nor a job's progress that is no longer followed
 });
 
 setupChoose();

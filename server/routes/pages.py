@@ -43,9 +43,10 @@ def live_page():
 @router.get("/static/samples/samples.json")
 def samples_list(ctx: Ctx):
     """The samples' list (``webui/samples/samples.json``, served before the static files) with what the
-    Predict page must know of this server when it loads: its upload limit, so that a file over it is
-    refused before its bytes are sent, and whether it has a token (a link to a result then works only
-    for someone who opened the share link)."""
+    pages must know of this server when they load: its upload limit, so that a file over it is
+    refused before its bytes are sent; whether it has a token (a link to a result then works only
+    for someone who opened the share link); and its model: whether the sample clips (of the built-in
+    hand) fit its hand, and whether it is the shipped one, of which the pages' hints speak."""
     data = json.loads((WEBUI / "samples" / "samples.json").read_text())
     s, hand = ctx.settings, ctx.predictor.hand
     data["server"] = {"max_upload_bytes": s.max_upload_bytes, "max_upload_mb": s.max_upload_mb, "token": s.token is not None,
