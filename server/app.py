@@ -48,7 +48,7 @@ Predict the 3-axis force on each taxel of a robot hand from RGB video (MTNet).
 * `POST /v1/predict`: one window of K frames -> forces, contacts, per-finger maxima (dynamically batched).
 * `POST /v1/videos` -> a job; `GET /v1/jobs/{id}`, `/events` (server-sent events), `/result?format=json|npz|csv`.
 * `POST /v1/reflex`: the reflex simulator over a force sequence.
-* `WS /v1/stream`: frames in, predictions and reflex events out (protocol in `server/routes/stream.py`).
+* `WS /v1/stream`: frames in, predictions and reflex events out (its protocol: docs/server.md, the live stream's protocol).
 
 When the server has a token, every route needs it: `Authorization: Bearer TOKEN`, or `?token=TOKEN`
 where headers cannot be set (browsers, WebSockets; open these docs as `/docs?token=TOKEN`).

@@ -76,10 +76,15 @@ class Metrics(BaseModel):
 
 
 # ----------------------------------------------------------------------------- predict
+#: A 16 x 12 grey PNG in base64: the examples' frames, so that "Try it out" on /docs sends a window the server takes.
+GREY_PNG = ("iVBORw0KGgoAAAANSUhEUgAAABAAAAAMCAIAAADkharWAAAALElEQVQoFZXBAQEAAAABIJ433QZV5FHkUeRR5FHkUeRR5FHkUeRR5FHk"
+            "UeQxU4QSDYjjU0wAAAAASUVORK5CYII=")
+
+
 class PredictRequest(Strict):
     frames: list[str] = Field(
         description="K images (PNG, JPEG, ...) as base64 strings (a data: URL prefix is allowed), oldest first.",
-        examples=[["iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo...", "iVBORw0KGgo..."]],
+        examples=[[GREY_PNG] * 5],
     )
     include_forces: bool = Field(True, description="Return the per-taxel forces (N x 3); false for the summaries only.")
 
@@ -153,13 +158,14 @@ class ReflexRequest(Strict):
                                                    "(signed components: normal, shear-u, shear-v).")
     fps: float | None = Field(None, gt=0, description="Frame rate [default 30]; give this or times, not both.")
     times: list[float] | None = Field(None, description="Time stamp of each frame, s.")
-    fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns, each once [default: the model's hand, when F matches].")
+    fingers: list[str] | None = Field(None, description="Finger names for finger_max's columns, each once [default: the model's hand's, when F is its finger count; else finger0, finger1, ...]; any names may be given.")
     threshold: float | None = Field(None, ge=0, description="N [default: the server's, 0.2].")
     reset_s: float | None = Field(None, ge=0, description="s [default: the server's, 0.5].")
 
     model_config = ConfigDict(
         allow_inf_nan=False, extra="forbid", strict=True,
-        json_schema_extra={"examples": [{"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.1, 0.25], [0.0, 0.0]], "fps": 30, "fingers": ["index", "thumb"]}]},
+        # the ReflexResponse example is what this one is answered (tests/test_server_api.py sends it)
+        json_schema_extra={"examples": [{"finger_max": [[0.0, 0.0], [0.3, 0.0], [0.1, 0.15], [0.0, 0.0]], "fps": 30, "fingers": ["index", "thumb"]}]},
     )  # fmt: skip
 
     @field_validator("fingers")
@@ -194,7 +200,7 @@ class FlickEventOut(BaseModel):
 
 class ReflexResponse(BaseModel):
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "events": [{"time": 0.0333, "frame": 1, "finger": 0, "finger_name": "index", "force": 0.3, "peak": 0.3}],
+        "events": [{"time": 1 / 30, "frame": 1, "finger": 0, "finger_name": "index", "force": 0.3, "peak": 0.3}],
         "fingers": ["index", "thumb"], "frames": 4, "threshold": 0.2, "reset_s": 0.5,
     }]})  # fmt: skip
 

@@ -145,6 +145,15 @@ def test_predict_bad_json_input(client, kind, body, status, message):
     assert message in r.json()["detail"]
 
 
+def test_predict_json_validation_errors_are_shaped_as_every_other_422(client):
+    """/v1/predict reads its body by hand: its 422s had no `errors` list, and named fields without `body.`."""
+    r = client.post("/v1/predict", json={"frames": [], "extra": 1})
+    assert r.status_code == 422 and r.json()["detail"] == "invalid request: body.extra: Extra inputs are not permitted"
+    assert r.json()["errors"] == [{"type": "extra_forbidden", "loc": ["body", "extra"], "msg": "Extra inputs are not permitted"}]
+    reflex = client.post("/v1/reflex", json={"finger_max": [[0, 0]], "extra": 1}).json()
+    assert set(reflex) == set(r.json()) == {"detail", "errors"}
+
+
 def test_predict_bad_multipart_input(client):
     imgs = frames(K5)
     r = client.post("/v1/predict", files=_files(imgs[:3]))
@@ -376,6 +385,33 @@ def test_websocket_messages_that_once_closed_the_stream_are_answered_as_errors(s
         assert o["type"] == "prediction" and o["frame"] == 0
 
 
+def test_websocket_frame_times_and_keys(server):
+    """One frame with its own time, then frames without: each was refused naming a time the client never
+    sent, until a reset; and a misspelt key ("time" for "t") was ignored, the frame timed by its index."""
+    img = _b64(frames(1))[0]
+    with _ws_connect(server) as ws:
+        json.loads(ws.recv())  # hello
+        ws.send(json.dumps({"type": "frame", "image": img, "t": 5.0}))
+        assert json.loads(ws.recv())["t"] == 5.0
+        ws.send(png(frames(1)[0]))  # binary: timed by its index, 1 / 30 s
+        err = json.loads(ws.recv())
+        assert err["type"] == "error" and "frame 1 has no time, so it is timed by its index (1 / 30 = 0.03333 s)" in err["detail"]
+        assert 'once a frame gives its time ("t"), give every frame one, or send {"type": "reset"}' in err["detail"]
+        ws.send(json.dumps({"type": "frame", "image": img, "t": 5.0}))  # the same time: not going back
+        assert json.loads(ws.recv())["t"] == 5.0
+        ws.send(json.dumps({"type": "frame", "image": img, "t": 4.0}))
+        assert "frame time 4 s is before the last frame's 5 s: times must not go back" in json.loads(ws.recv())["detail"]
+        for bad, says in ((json.dumps({"type": "frame", "image": img, "time": 6.0}), "unknown frame key 'time': a frame message holds image, t, type"),
+                          (json.dumps({"type": "reset", "now": True}), "unknown reset key 'now'")):  # fmt: skip
+            ws.send(bad)
+            err = json.loads(ws.recv())
+            assert err["type"] == "error" and says in err["detail"], err
+        ws.send(json.dumps({"type": "reset"}))
+        assert json.loads(ws.recv()) == {"type": "reset"}
+        ws.send(png(frames(1)[0]))
+        assert json.loads(ws.recv())["frame"] == 0
+
+
 def test_a_method_a_path_does_not_answer_names_every_one_it_does(client):
     """A job's path answers GET and DELETE, from two routes: Starlette's 405 named the first's alone."""
     r = client.put("/v1/jobs/abc")
@@ -574,6 +610,20 @@ def test_openapi_is_complete_with_examples(client):
         assert httpx.get(client.base_url.join(asset)).status_code == 200, asset
     assert len(re.findall(r'"(/docs/static/[^"]+)"', html)) >= 2 and "cdn" not in html
     assert httpx.get(client.base_url.join("/docs/static/swagger-ui.css")).status_code == 401
+
+
+def test_the_specs_examples_are_what_the_server_takes_and_answers(client):
+    """The predict example's frames were "<base64 PNG>" ("Try it out" got a 422), and the reflex request
+    example was answered with two events where the response example shows one."""
+    spec = client.get("/openapi.json").json()
+    example = spec["paths"]["/v1/predict"]["post"]["requestBody"]["content"]["application/json"]["example"]
+    r = client.post("/v1/predict", json=example)
+    assert r.status_code == 200, r.text
+    schemas = spec["components"]["schemas"]
+    r = client.post("/v1/reflex", json=schemas["ReflexRequest"]["examples"][0])
+    assert r.status_code == 200, r.text
+    answer, shown = r.json(), schemas["ReflexResponse"]["examples"][0]
+    assert {k: answer[k] for k in shown} == shown
 
 
 # ----------------------------------------------------------------------------- README

@@ -100,6 +100,8 @@ def test_video_job_end_to_end_at_30_hz(client, tmp_path, predictor, robot_hand):
         curve = d["finger_max"][f]
         assert curve[: K5 - 1] == [None] * (K5 - 1)
         assert np.allclose(curve[K5 - 1 :], mag[:, robot_hand.taxel_finger == i].max(axis=1), atol=1e-5)
+    for s in robot_hand.sensor_names:  # no prediction is null in every series, contact too (it was false: "no contact")
+        assert d["contact"][s][: K5 - 1] == [None] * (K5 - 1) and all(isinstance(v, bool) for v in d["contact"][s][K5 - 1 :])
     assert len(d["times"]) == t and d["times"][1] == pytest.approx(1 / 30)
     assert d["source_frame"] == list(range(t))
     from mtnet.reflex import motion_curve, simulate_reflex

@@ -133,7 +133,8 @@ def _nan_to_none(a: np.ndarray):
         "`forces=true` also three columns per taxel, `taxel{i}_normal_N`, `taxel{i}_shear_u_N`, `taxel{i}_shear_v_N` "
         "(i: the taxel's index in the hand description and the NPZ). The reflex events are in JSON and NPZ only. The "
         "first K-1 frames (from `meta.first_predicted_frame`) have no prediction: null in JSON (with `forces=true`, "
-        "each such frame's N x 3 array of nulls), NaN in the NPZ, empty cells in the CSV."
+        "each such frame's N x 3 array of nulls; `contact` null too), NaN in the NPZ (its boolean `contact` is False "
+        "there), empty cells in the CSV."
     ),
     responses={
         200: {"content": {"application/json": {}, "application/octet-stream": {}, "text/csv": {}}},
@@ -161,7 +162,9 @@ def job_result(job_id: str, ctx: Ctx, format: Literal["json", "npz", "csv"] = "j
             "motion": np.round(r["motion"].astype(np.float64), 6).tolist(),
             "finger_max": {f: _nan_to_none(r["finger_max"][:, i]) for i, f in enumerate(meta["fingers"])},
             "contact_prob": {s: _nan_to_none(r["contact_prob"][:, i]) for i, s in enumerate(meta["sensors"])},
-            "contact": {s: r["contact"][:, i].tolist() for i, s in enumerate(meta["sensors"])},
+            # null, not false, where no window has ended yet: "no prediction", as the other series say it
+            "contact": {s: [None if t < meta["first_predicted_frame"] else v for t, v in enumerate(r["contact"][:, i].tolist())]
+                        for i, s in enumerate(meta["sensors"])},  # fmt: skip
             "events": meta["reflex"]["events"],
         }
         if forces:

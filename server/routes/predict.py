@@ -8,6 +8,7 @@ import numpy as np
 import torch
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -17,7 +18,7 @@ from mtnet.predict import PredictionInputError, preprocess
 from server.batching import Busy
 from server.deps import Ctx, retry_headers
 from server.media import MediaError, decode_base64_image, decode_image, loads_json
-from server.schemas import BatchInfo, PredictRequest, PredictResponse
+from server.schemas import GREY_PNG, BatchInfo, PredictRequest, PredictResponse
 from server.uploads import read_limited_body
 
 router = APIRouter(tags=["predict"])
@@ -28,7 +29,7 @@ REQUEST_BODY = {
     "content": {
         "application/json": {
             "schema": PredictRequest.model_json_schema(ref_template="#/components/schemas/{model}"),
-            "example": {"frames": ["<base64 PNG>", "<base64 PNG>", "<base64 PNG>", "<base64 PNG>", "<base64 PNG>"], "include_forces": False},
+            "example": {"frames": [GREY_PNG] * 5, "include_forces": False},  # a window the server takes, for "Try it out"
         },
         "multipart/form-data": {
             "schema": {
@@ -71,8 +72,8 @@ async def predict(request: Request, ctx: Ctx):
             req = PredictRequest.model_validate(loads_json(body))
         except MediaError as exc:
             raise HTTPException(exc.status, str(exc)) from None
-        except ValidationError as exc:
-            raise HTTPException(422, _validation_message(exc)) from None
+        except ValidationError as exc:  # read by hand (the body may be multipart): answered as FastAPI's own 422s are
+            raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]) from None
         raw, include = req.frames, req.include_forces
         decode = decode_base64_image
     elif ctype == "multipart/form-data":
@@ -146,9 +147,3 @@ def _form_bool(value, name: str) -> bool:
     raise HTTPException(422, f"{name} must be true or false, not {str(value)[:40]!r}")
 
 
-def _validation_message(exc: ValidationError) -> str:
-    parts = []
-    for e in exc.errors()[:5]:
-        loc = ".".join(str(x) for x in e["loc"]) or "body"
-        parts.append(f"{loc}: {e['msg']}")
-    return "invalid request: " + "; ".join(parts)

@@ -36,6 +36,7 @@ from server.media import MediaError, decode_base64_image, decode_image, loads_js
 
 router = APIRouter(tags=["stream"])
 FPS = 30.0
+FRAME_KEYS = {"type", "image", "t"}
 CONFIG_KEYS = {"type", "threshold", "reset_s", "forces"}
 
 
@@ -60,9 +61,16 @@ class Session:
     def push(self, img: np.ndarray, t: float | None) -> dict:
         """``t``: the frame's time, s (None: frame index / 30)."""
         frame = self.frame + 1
-        t = frame / FPS if t is None else t
-        if not math.isfinite(t) or t < self.last_t:
-            raise ReflexInputError(f"frame time {t} must be finite and not before the last one ({self.last_t})")
+        untimed, t = t is None, frame / FPS if t is None else t
+        if not math.isfinite(t):
+            raise ReflexInputError(f"frame time {t} must be a finite number of seconds")
+        if t < self.last_t and untimed:  # after a frame with its own time: the index's time lies before it
+            raise ReflexInputError(f"frame {frame} has no time, so it is timed by its index ({frame} / {FPS:g} = {t:.4g} s), "
+                                   f"which is before the last frame's {self.last_t:.4g} s: once a frame gives its time "
+                                   "(\"t\"), give every frame one, or send {\"type\": \"reset\"} to start over")
+        if t < self.last_t:
+            raise ReflexInputError(f"frame time {t:.4g} s is before the last frame's {self.last_t:.4g} s: times must not go "
+                                   "back (a new recording: send {\"type\": \"reset\"} first)")
         pred = self.stream.push(img)
         self.last_forces = None if pred is None else pred.forces
         motion = self.motion.push(img)
@@ -116,6 +124,11 @@ async def _handle(s: Session, msg: dict, ctx) -> dict:
     if not isinstance(m, dict) or "type" not in m:
         raise MediaError("a text message is a JSON object with a 'type': frame, config or reset")
     kind = m["type"]
+    allowed = {"frame": FRAME_KEYS, "reset": {"type"}}.get(kind)
+    unknown = sorted(set(m) - allowed) if allowed else []
+    if unknown:  # a misspelt key ("time" for "t") was ignored, the frame timed by its index without a word
+        raise MediaError(f"unknown {kind} key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}: a {kind} "
+                         f"message holds {', '.join(sorted(allowed))}")
     if kind == "frame":
         t = None if m.get("t") is None else _number(m["t"], "t", "a number of seconds")
         img = await run_in_threadpool(decode_base64_image, m.get("image"), f"frame {s.frame + 1}", *limits)
