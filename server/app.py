@@ -103,7 +103,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )  # fmt: skip
     app.add_middleware(BodyLimitMiddleware, limit=(settings.max_body_bytes, "max_body_bytes"),
                        limits={"/v1/predict": (settings.max_image_bytes, "max_image_bytes")})
-    app.add_middleware(TokenMiddleware, token=settings.token)  # added last: runs first
+    app.add_middleware(TokenMiddleware, token=settings.token,  # added last: runs first
+                       https=(settings.public_url or "").lower().startswith("https://"))
     for r in (health, models, predict, videos, jobs, reflex, stream):
         app.include_router(r.router, prefix="/v1")
     # the browser demo: pages, their static files, the 3D view's proxy (docs/demo.md)

@@ -88,9 +88,10 @@ def same_origin(scope) -> bool:
 
 
 class TokenMiddleware:
-    def __init__(self, app, token: str | None):
+    def __init__(self, app, token: str | None, https: bool = False):
         self.app = app
         self.token = token
+        self.https = https  # reached over HTTPS (its public URL says so): the cookie is then never sent in the clear
 
     async def __call__(self, scope, receive, send):
         if self.token is None or scope["type"] not in ("http", "websocket"):
@@ -101,7 +102,7 @@ class TokenMiddleware:
         cross_site = ok and scope["type"] == "websocket" and source == "cookie" and not same_origin(scope)
         if ok and not cross_site:
             if scope["type"] == "http" and source == "query" and COOKIE_SAFE.match(self.token):
-                return await self.app(scope, receive, self._set_cookie(send))
+                return await self.app(scope, receive, self._set_cookie(send, secure=self.https or scope.get("scheme") == "https"))
             return await self.app(scope, receive, send)
         detail = CROSS_SITE if cross_site else MISSING if given is None else WRONG
         if scope["type"] == "http":
@@ -126,9 +127,9 @@ class TokenMiddleware:
         await send({"type": "websocket.close", "code": 1008, "reason": "unauthorized"})
 
 
-    def _set_cookie(self, send):
+    def _set_cookie(self, send, secure: bool):
         # Lax: see the module's docstring (links from other sites work; their POSTs and sockets do not)
-        cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Lax".encode("latin-1")
+        cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Lax{'; Secure' if secure else ''}".encode("latin-1")
 
         async def wrapped(message):
             if message["type"] == "http.response.start":

@@ -78,7 +78,24 @@ def test_pages_need_the_token_and_a_browser_gets_it_as_a_cookie(server):
                  "/v1/jobs", "/viewer/s/abcdefgh12/"):  # fmt: skip
         assert jar.get(path).status_code == 200, path
     assert "set-cookie" not in jar.get("/live").headers  # set only from ?token=
+    assert "Secure" not in cookie  # plain http on loopback: a Secure cookie would never come back
     assert httpx.get(server.url + "/live", cookies={"mtnet_token": "wrong"}).status_code == 401
+
+
+def test_the_token_cookie_is_secure_over_https():
+    """Behind a TLS proxy the cookie lacked Secure: a later plain-http request to the host carried the token in the clear."""
+    from starlette.applications import Starlette
+    from starlette.responses import PlainTextResponse
+    from starlette.routing import Route
+    from starlette.testclient import TestClient
+
+    from server.security import TokenMiddleware
+
+    inner = Starlette(routes=[Route("/", lambda request: PlainTextResponse("ok"))])
+    for https, base, secure in ((True, "http://testserver", True), (False, "https://testserver", True), (False, "http://testserver", False)):
+        with TestClient(TokenMiddleware(inner, TOKEN, https=https), base_url=base) as c:
+            cookie = c.get(f"/?token={TOKEN}").headers["set-cookie"]
+            assert cookie.startswith(f"mtnet_token={TOKEN};") and ("; Secure" in cookie) == secure, (https, base, cookie)
 
 
 def test_a_websocket_with_the_cookie_alone_must_come_from_this_servers_pages(server):
