@@ -76,8 +76,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         queue = SQLiteJobQueue(data / JOBS_DB)
         for job in queue.recover(settings.job_max_attempts):
             log.warning("job %s was running when the server stopped: now %s", job.id, job.state)
-        for path in sweep(data / "jobs", queue):
+        removed, kept = sweep(data / "jobs", queue)
+        for path in removed:
             log.warning("removed %s, left by a server that was killed while writing it", path)
+        if kept:  # never deleted: the database is what lost them
+            log.warning("%d job folder(s) in %s have no job in the database (%s), which was emptied, damaged or replaced: "
+                        "kept, not listed; put back a copy of the database to see them again, or move them away",
+                        len(kept), data / "jobs", ", ".join(p.name for p in kept[:3]) + (" ..." if len(kept) > 3 else ""))
         pool = WorkerPool(queue, {}, settings.workers)
         pool.handlers["video"] = partial(_video_handler, predictor=predictor, queue=queue, settings=settings)
         batcher = Batcher(predictor, settings.max_batch, settings.max_batch_wait_ms / 1000, settings.predict_queue,

@@ -168,7 +168,13 @@ def iter_frames(path: str | Path, size: tuple[int, int]):
     from mtnet.video import VideoError, resize_frame, upright_rgb
 
     first = None
-    with av.open(str(path)) as container:
+    try:
+        container = av.open(str(path))
+    except (av.error.FFmpegError, OSError, ValueError) as exc:  # its text names the server's path: not for the job's reader
+        reason = (getattr(exc, "strerror", None) or "unreadable").rstrip(".").lower()
+        raise VideoError(f"the stored video cannot be opened any more ({reason}): it was damaged after the upload; "
+                         "upload it again") from None
+    with container:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
         rate = stream.average_rate or stream.guessed_rate

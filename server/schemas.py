@@ -36,6 +36,7 @@ class Ready(BaseModel):
     workers: int
     jobs: dict[str, int]
     predict_waiting: int
+    problem: str | None = Field(None, description="Why the server is not ready, when it can say (its job database gone).")
 
 
 class HandInfo(BaseModel):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import socket
 import sqlite3
 import threading
@@ -113,6 +114,48 @@ def test_a_job_whose_upload_was_removed_fails_saying_so(checkpoint, tmp_path):
         s.stop()
 
 
+def test_a_stored_upload_damaged_after_it_was_accepted_fails_its_job(checkpoint, tmp_path):
+    """Cut after the upload, a video whose index comes first decoded partway and its job ended done with a part
+    of the video, without a word; one whose index is at the end failed naming the server's own path."""
+    whole = write_mp4(tmp_path / "clip.mp4", frames(40, seed=8), faststart=True)
+    index_last = write_mp4(tmp_path / "late.mp4", frames(40, seed=9))
+    s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=0.5).start()
+    try:
+        with s.client() as c:
+            a = _upload(c, whole).json()["id"]
+            wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["state"] == "running", "job A running")
+            b, d = _upload(c, whole).json()["id"], _upload(c, index_last).json()["id"]  # wait behind A
+            for job in (b, d):
+                stored = s.data_dir / "jobs" / job / "input.video"
+                stored.write_bytes(stored.read_bytes()[: stored.stat().st_size // 2])  # a disk error, a bad copy
+            assert c.delete(f"/v1/jobs/{a}").status_code == 204
+            for job, says in ((b, r"the stored video decoded to \d+ of the 40 frames it held at the upload: it was damaged since"),
+                              (d, r"the stored video cannot be opened any more \(.*\): it was damaged after the upload")):
+                assert sse_events(c, f"/v1/jobs/{job}/events")[-1]["event"] == "failed"
+                error = c.get(f"/v1/jobs/{job}").json()["error"]
+                assert re.search(says, error) and str(s.data_dir) not in error, error
+    finally:
+        s.stop()
+
+
+def test_a_result_file_damaged_since_it_was_written_is_said(checkpoint, tmp_path):
+    """Cut by a disk error or a bad copy, a result answered a bare 500 as JSON, CSV and replay, and was sent broken as NPZ."""
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=10))
+    s = Server(tmp_path / "data", checkpoint).start()
+    try:
+        with s.client() as c:
+            job = _upload(c, video).json()["id"]
+            assert sse_events(c, f"/v1/jobs/{job}/events")[-1]["event"] == "done"
+            result = s.data_dir / "jobs" / job / "result.npz"
+            result.write_bytes(result.read_bytes()[: result.stat().st_size // 2])
+            for path in (f"/v1/jobs/{job}/result", f"/v1/jobs/{job}/result?format=csv", f"/v1/jobs/{job}/result?format=npz",
+                         f"/v1/jobs/{job}/replay.html"):  # fmt: skip
+                r = c.get(path)
+                assert r.status_code in (409, 500) and "the job's result file is damaged" in r.json()["detail"], (path, r.status_code, r.text[:200])
+    finally:
+        s.stop()
+
+
 # ----------------------------------------------------------------------------- a client that goes away
 def _spooled(pid: int) -> list[str]:
     """The server's open files that are deleted temporary files: an upload's spooled part on disk."""
@@ -169,8 +212,10 @@ def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tm
     # then by hand), one being probed, and a result being written (both read from the code)
     storing, probing = jobs / ("a" * 32), jobs / ("b" * 32)
     storing.mkdir()
+    (storing / ".uploading").touch()
     (storing / ".input.video.k1ll3d00.tmp").write_bytes(video.read_bytes())
     probing.mkdir()
+    (probing / ".uploading").touch()  # marked from the folder's making until its job is in the database
     (probing / "input.video").write_bytes(video.read_bytes())
     half_result = jobs / done / ".result.npz.k1ll3d00.tmp"
     half_result.write_bytes(b"PK\x03\x04 cut short")
@@ -186,6 +231,39 @@ def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tm
             assert c.get("/v1/jobs").json()["counts"]["done"] == 1
     finally:
         s2.stop()
+
+
+def test_job_folders_a_lost_database_no_longer_lists_are_kept(checkpoint, tmp_path):
+    """A job database moved away (as its refusal advises), emptied or replaced: the start took every job's
+    folder for a killed upload's and deleted the uploads and results, so putting back a copy found nothing."""
+    import shutil
+
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=6))
+    s = Server(tmp_path / "data", checkpoint).start()
+    with s.client() as c:
+        done = _upload(c, video).json()["id"]
+        assert sse_events(c, f"/v1/jobs/{done}/events")[-1]["event"] == "done"
+    s.stop()
+    db = s.data_dir / "jobs.sqlite3"
+    shutil.move(db, tmp_path / "jobs.sqlite3.copy")
+    for suffix in ("-wal", "-shm"):
+        (s.data_dir / f"jobs.sqlite3{suffix}").unlink(missing_ok=True)
+    s2 = Server(s.data_dir, checkpoint).start()
+    try:
+        with s2.client() as c:
+            assert c.get("/v1/jobs").json()["counts"]["done"] == 0
+        assert sorted(p.name for p in (s.data_dir / "jobs" / done).iterdir()) == ["input.video", "result.npz"]
+    finally:
+        s2.stop()
+    log = s2.log.read_text()
+    assert f"1 job folder(s) in {s.data_dir / 'jobs'} have no job in the database ({done})" in log and "kept" in log
+    shutil.move(tmp_path / "jobs.sqlite3.copy", db)
+    s3 = Server(s.data_dir, checkpoint).start()
+    try:
+        with s3.client() as c:
+            assert c.get(f"/v1/jobs/{done}/result").status_code == 200
+    finally:
+        s3.stop()
 
 
 # ----------------------------------------------------------------------------- a job database it cannot use
@@ -300,3 +378,45 @@ def test_listing_jobs_newest_first_reads_an_index_not_every_job(tmp_path):
         assert "USING INDEX" in steps and "TEMP B-TREE" not in steps, steps
     finally:
         queue.close()
+
+
+def test_a_job_database_on_a_full_disk_is_not_called_damaged(tmp_path, monkeypatch):
+    """On a full disk SQLite says "disk I/O error", and the refusal advised moving a healthy database away."""
+    import server.jobs.sqlite as store
+
+    assert store._disk_short(tmp_path / "jobs.sqlite3", room=1 << 62) and not store._disk_short(tmp_path / "jobs.sqlite3", room=1)
+    store.SQLiteJobQueue(tmp_path / "jobs.sqlite3").close()
+
+    class FullDisk:  # what SQLite answers on a full disk, which a test cannot make without mounting one
+        row_factory = None
+
+        def execute(self, *a):
+            raise sqlite3.OperationalError("disk I/O error")
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(store, "_disk_short", lambda path, room=1 << 20: True)  # the file system's answer, not ours
+    monkeypatch.setattr(store.sqlite3, "connect", lambda *a, **k: FullDisk())
+    with pytest.raises(store.JobStoreError, match=r"\(disk I/O error\): the disk holding it is full; free some space .*do not move it"):
+        store.SQLiteJobQueue(tmp_path / "jobs.sqlite3")
+
+
+def test_a_data_directory_removed_under_a_running_server_is_said(checkpoint, tmp_path):
+    """rm -rf of the data directory went unnoticed: /v1/ready said 200 and uploads got 202, their jobs written
+    to the deleted database and lost at the next start."""
+    import shutil
+
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=7))
+    s = Server(tmp_path / "data", checkpoint).start()
+    try:
+        with s.client() as c:
+            assert c.get("/v1/ready").status_code == 200 and c.get("/v1/ready").json()["problem"] is None
+            shutil.rmtree(s.data_dir)
+            r = c.get("/v1/ready")
+            assert r.status_code == 503 and "the job database" in r.json()["problem"] and "restart the server" in r.json()["problem"]
+            r = _upload(c, video)
+            assert r.status_code == 503 and "is gone (the data directory was removed or moved" in r.json()["detail"]
+            assert "retry-after" in r.headers
+    finally:
+        s.stop()

@@ -85,9 +85,12 @@ class SQLiteJobQueue(JobQueue):
             if version < SCHEMA_VERSION:
                 self._db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         except sqlite3.DatabaseError as exc:
+            if isinstance(exc, sqlite3.OperationalError) and _disk_short(self.path):  # a healthy file on a full disk
+                raise JobStoreError(f"cannot use {self.path} as the job database ({exc}): the disk holding it is full; free "
+                                    "some space and start again (the database is most likely whole: do not move it)") from None
             raise JobStoreError(
                 f"cannot use {self.path} as the job database ({exc}): if it is damaged or not this server's, move it "
-                "away (the server then starts with no jobs) or put back a copy"
+                "away and put back a copy, or start with no jobs (the jobs' folders are kept, not listed)"
             ) from None
 
     # ------------------------------------------------------------------ helpers
@@ -260,4 +263,15 @@ class _Tx:
             self.db.execute("ROLLBACK" if exc_type else "COMMIT")
         finally:
             self.lock.release()
+        return False
+
+
+def _disk_short(path: Path, room: int = 1 << 20) -> bool:
+    """Whether the file system holding ``path`` has under ``room`` bytes free (SQLite says only
+    "disk I/O error" when it cannot write its journal)."""
+    import shutil
+
+    try:
+        return shutil.disk_usage(path.parent).free < room
+    except OSError:
         return False

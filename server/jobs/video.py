@@ -38,7 +38,7 @@ from mtnet.metrics import DEFAULT_THRESHOLD as CONTACT_THRESHOLD
 from mtnet.metrics import sensor_max
 from mtnet.predict import PredictionInputError, Predictor, preprocess
 from mtnet.reflex import MotionStream, ReflexConfig, finger_max, simulate_reflex
-from mtnet.video import frames_at_rate
+from mtnet.video import VideoError, frames_at_rate
 from server.jobs.queue import Job, JobGone
 from server.media import Resampler, iter_frames
 
@@ -124,10 +124,13 @@ def run_video_job(job: Job, pool, predictor: Predictor, queue, data_dir: Path, c
             for fut, _ in encoding:
                 fut.cancel()
     t = len(source)
+    n_in = resampler.n_in
+    if probed.get("frames") and n_in < int(probed["frames"]):  # the decoder ends quietly at a cut: no part-video result
+        raise VideoError(f"the stored video decoded to {n_in} of the {probed['frames']} frames it held at the upload: it was "
+                         "damaged since; upload it again")
     if t < k:
         raise PredictionInputError(f"the video has {t} frame(s) at 30 Hz; a prediction needs at least {k}")
     source_arr = np.asarray(source, np.int64)
-    n_in = resampler.n_in
     resampled = None
     if t != n_in or not np.array_equal(source_arr, np.arange(n_in)):  # as mtnet predict: the frames are not taken one to one
         resampled = {"from_fps": fps, "to_fps": TARGET_FPS, "source_frames": n_in, "frames": t}
@@ -199,8 +202,33 @@ def _assemble(chunks: list[np.ndarray], t: int, k: int, shape: tuple) -> np.ndar
     return out
 
 
+class ResultDamaged(Exception):
+    """A job's result file that no longer reads (cut or changed since it was written)."""
+
+
+DAMAGED = "the job's result file is damaged (changed or cut since it was written): delete the job and upload the video again"
+
+
 def load_result(data_dir: Path, job_id: str) -> dict:
-    with np.load(job_dir(data_dir, job_id) / RESULT, allow_pickle=False) as z:
-        out = {k: z[k] for k in z.files if k != "meta"}
-        out["meta"] = json.loads(str(z["meta"]))
+    import zipfile
+
+    try:
+        with np.load(job_dir(data_dir, job_id) / RESULT, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files if k != "meta"}
+            out["meta"] = json.loads(str(z["meta"]))
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:  # a bare 500 was the answer
+        raise ResultDamaged(DAMAGED) from exc
     return out
+
+
+def result_readable(path: Path) -> bool:
+    """Whether the result file's zip directory reads (at its end: a cut file fails at once), before it is sent whole."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return bool(z.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False

@@ -8,7 +8,7 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
 from mtnet import __version__
-from server.deps import Ctx
+from server.deps import Ctx, storage_problem
 from server.schemas import Health, Metrics, Ready
 
 router = APIRouter(tags=["health"])
@@ -22,8 +22,10 @@ def health(ctx: Ctx) -> Health:
 @router.get("/ready", response_model=Ready, summary="The model is loaded and the workers run",
             responses={503: {"description": "Not ready (yet, or any more)"}})  # fmt: skip
 def ready(ctx: Ctx):
-    ok = not ctx.pool.stopping.is_set()
-    body = Ready(ready=ok, model="mtnet", workers=ctx.pool.n, jobs=ctx.queue.counts(), predict_waiting=ctx.batcher.waiting)
+    problem = storage_problem(ctx)
+    ok = not ctx.pool.stopping.is_set() and problem is None
+    body = Ready(ready=ok, model="mtnet", workers=ctx.pool.n, jobs=ctx.queue.counts(), predict_waiting=ctx.batcher.waiting,
+                 problem=problem)
     return body if ok else JSONResponse(body.model_dump(), status_code=503)
 
 

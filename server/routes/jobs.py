@@ -16,7 +16,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 
 from server.deps import Ctx
 from server.jobs.queue import TERMINAL, Job
-from server.jobs.video import RESULT, job_dir, load_result
+from server.jobs.video import DAMAGED, RESULT, ResultDamaged, job_dir, load_result, result_readable
 from server.schemas import JobList, JobPublic
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -151,8 +151,13 @@ def job_result(job_id: str, ctx: Ctx, format: Literal["json", "npz", "csv"] = "j
     if not path.exists():
         raise HTTPException(410, "the job's result file is gone from the data directory")
     if format == "npz":
+        if not result_readable(path):  # it was sent as it lay, broken
+            raise HTTPException(500, DAMAGED)
         return FileResponse(path, media_type="application/octet-stream", filename=f"{job_id}.npz")
-    r = load_result(ctx.settings.data_dir, job_id)
+    try:
+        r = load_result(ctx.settings.data_dir, job_id)
+    except ResultDamaged as exc:
+        raise HTTPException(500, str(exc)) from None
     meta = r["meta"]
     if format == "json":
         out = {

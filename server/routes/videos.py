@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import math
 import shutil
 import sqlite3
@@ -14,9 +16,10 @@ from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
 from mtnet.io import atomic_path
-from server.deps import Ctx, retry_headers
+from server.deps import Ctx, retry_headers, storage_problem
 from server.disk import no_room
 from server.jobs.queue import QueueFull
+from server.jobs.cleanup import UPLOADING
 from server.jobs.video import job_dir
 from server.media import MediaError, VideoLimits, check_header, probe_video
 from server.routes.jobs import public
@@ -120,6 +123,8 @@ async def upload_video(request: Request, ctx: Ctx):
     ctype = request.headers.get("content-type", "")
     if not ctype.lower().startswith("multipart/form-data"):
         raise HTTPException(415, "upload the video as multipart/form-data with the field 'file'")
+    if (problem := storage_problem(ctx)) is not None:  # a 202 now would be a job lost at the next start
+        raise HTTPException(503, problem, headers=retry_headers(ctx))
     if ctx.queue.counts()["queued"] >= s.max_queued_jobs:
         raise HTTPException(503, f"the job queue is full ({s.max_queued_jobs} waiting); try again later", headers=retry_headers(ctx))
     limits = VideoLimits(s.max_duration_s, s.max_width, s.max_height)
@@ -149,6 +154,7 @@ async def upload_video(request: Request, ctx: Ctx):
 
         def store_and_probe() -> dict:
             d.mkdir(parents=True, exist_ok=True)
+            (d / UPLOADING).touch()  # until the job is in the database: a server killed meanwhile leaves it marked for removal
             with atomic_path(d / name) as tmp, open(tmp, "wb") as out:
                 up.file.seek(0)
                 shutil.copyfileobj(up.file, out, 1 << 20)
@@ -167,6 +173,8 @@ async def upload_video(request: Request, ctx: Ctx):
             raise HTTPException(503, f"the job queue is full ({exc}); try again later", headers=retry_headers(ctx)) from None
         except sqlite3.OperationalError as exc:
             raise _no_room(exc) from None
+        with contextlib.suppress(OSError):  # queued now: a mark left behind only keeps a finished job's folder the same
+            (d / UPLOADING).unlink()
     except BaseException:
         shutil.rmtree(d, ignore_errors=True)
         raise

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnet.hand.description import HandDescription
+from server.jobs.video import ResultDamaged
 from server.viewer.scene import (
     HandGeometry,
     HandView,
@@ -304,7 +305,11 @@ class Viewer:
             if jf is not None:
                 self.cache.move_to_end(job_id)
                 return jf
-        jf = load_job_frames(job_id, self.load_result(job_id), self.geom.hand)
+        try:
+            result = self.load_result(job_id)
+        except ResultDamaged as exc:  # said to the tab (and the replay's request), not a traceback
+            raise ViewerError(str(exc)) from None
+        jf = load_job_frames(job_id, result, self.geom.hand)
         with self.lock:
             self.cache[job_id] = jf
             while sum(j.nbytes for j in self.cache.values()) > CACHE_BYTES and len(self.cache) > 1:

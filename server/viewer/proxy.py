@@ -211,7 +211,7 @@ async def replay_html(job_id: str, request: Request, ctx: Ctx):
                 raise FileNotFoundError(out)
         # read now, not streamed from the file afterwards: a deletion from here on cannot make it a 500
         html = await run_in_threadpool(out.read_bytes)
-    except ViewerError as exc:  # predicted for another hand than this server's
+    except ViewerError as exc:  # predicted for another hand than this server's, or its result damaged
         raise HTTPException(409, str(exc)) from None
     except FileNotFoundError:  # its result (being read) or its replay went with a deletion
         if ctx.queue.get(job_id) is None:
