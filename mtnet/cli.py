@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import warnings
 from functools import wraps
 from pathlib import Path
 
@@ -62,6 +63,19 @@ def friendly_errors(func):
 @click.version_option(__version__, prog_name="mtnet")
 def main() -> None:
     """Mirror Touch: predict a robot hand's touch from what a camera sees."""
+    warnings.showwarning = _plain_warning
+
+
+_default_showwarning = warnings.showwarning
+
+
+def _plain_warning(message, category, filename, lineno, file=None, line=None):
+    """mtnet's own warnings as one line, ``warning: ...``, as the commands' other messages are
+    (Python's form gave the library's file, line and a line of its source); others as Python shows them."""
+    if issubclass(category, UserWarning) and Path(filename).resolve().is_relative_to(Path(__file__).resolve().parent):
+        print(f"warning: {message}", file=file or sys.stderr)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
 
 
 # --------------------------------------------------------------------- data

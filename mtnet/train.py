@@ -713,8 +713,11 @@ def train(data: str | Path, out: str | Path, cfg: TrainConfig, resume: bool = Fa
         writer = _tensorboard(out, purge_step=start + 1 if resume else None)
     # the full-size encoder's widths, whatever the run's name says (a --config may shrink the paper preset)
     if dist.main and tuple(cfg.model.channels) == tuple(preset("paper").model.channels) and device.type == "cpu":
+        minutes = (cfg.steps - start) * 30 / 60  # tens of seconds a step: said for the steps this run has left, at 30 s
+        took = "days" if minutes > 48 * 60 else f"about {minutes / 60:.0f} h" if minutes >= 90 else f"about {max(minutes, 1):.0f} min"
+        left = f"its {cfg.steps - start:,} steps would take {took}"
         warnings.warn("the paper preset's model is the full-size one, meant for a GPU: on a CPU a step takes tens of seconds "
-                      f"(its {cfg.steps:,} steps would take days); train on a GPU (--device cuda), or use --preset demo", stacklevel=2)
+                      f"({left}); train on a GPU (--device cuda), or use --preset demo", stacklevel=2)
     model.train()
     bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.preset}", unit="step", disable=not (progress and dist.main))
     t0 = time.perf_counter() - seconds_before  # a resumed run's clock goes on from its checkpoint's

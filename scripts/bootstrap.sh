@@ -79,11 +79,12 @@ fi
 rm -f "$STAMP"
 log "installing $TORCH_REQ (CPU build)"
 pip_q install ${TORCH_INDEX_URL:+--extra-index-url "$TORCH_INDEX_URL"} "$TORCH_REQ"
+log "installing the project: pip install -e '.[dev]'"
+pip_q install -e '.[dev]'
+# after the project's packages: torch imported before numpy is there warns "Failed to initialize NumPy"
 if "$VENV/bin/python" -c 'import sys, torch; sys.exit(0 if torch.version.cuda else 1)'; then
     log "WARNING: pip installed a CUDA build of torch (several GB of NVIDIA libraries; it runs, on the CPU)." >&2
     log "For the CPU build set TORCH_INDEX_URL to an index holding torch-2.13.0+cpu and run: make distclean bootstrap" >&2
 fi
-log "installing the project: pip install -e '.[dev]'"
-pip_q install -e '.[dev]'
 printf '%s\n' "$want" > "$STAMP"
 log "done"

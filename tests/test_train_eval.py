@@ -757,6 +757,12 @@ def test_the_model_takes_the_datasets_frame_size_and_says_so(small_dataset, tmp_
     with pytest.warns(UserWarning, match=r"the model takes the dataset's 160 x 120 frames, not the 80 x 60 of its settings"):
         train(small_dataset, tmp_path / "run", tiny_config(steps=1, val_every=0, model=small), progress=False)
     assert read_info(tmp_path / "run")["model_config"]["image_width"] == 160
+    # the command line says it in one line, as its other messages (Python's form gave the library's file and source line)
+    config = tmp_path / "small.json"
+    config.write_text(json.dumps({**TINY, "steps": 1, "val_every": 0, "model": small}))
+    res = run_cli("train", "--data", str(small_dataset), "--out", str(tmp_path / "cli"), "--config", str(config), "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert "warning: the model takes the dataset's 160 x 120 frames" in res.stderr and "UserWarning" not in res.stderr
 
 
 def test_resume_with_nothing_to_resume_says_so(small_dataset, tmp_path):
