@@ -96,27 +96,10 @@ def test_a_full_disk_is_said_at_the_upload_and_at_the_result(checkpoint, tmp_pat
 
 
 # ----------------------------------------------------------------------------- files changed behind the server's back
-def test_a_job_whose_upload_was_removed_fails_saying_so(checkpoint, tmp_path):
-    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=4))
-    s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=0.5).start()
-    try:
-        with s.client() as c:
-            a = _upload(c, video).json()["id"]
-            wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["state"] == "running", "job A running")
-            b = _upload(c, video).json()["id"]  # waits behind A
-            (s.data_dir / "jobs" / b / "input.video").unlink()  # a clean-up script, an operator
-            assert c.delete(f"/v1/jobs/{a}").status_code == 204  # B's turn
-            events = sse_events(c, f"/v1/jobs/{b}/events")
-            assert events[-1]["event"] == "failed"
-            error = c.get(f"/v1/jobs/{b}").json()["error"]
-            assert error.startswith("the uploaded video is gone from the server's data directory"), error
-    finally:
-        s.stop()
-
-
-def test_a_stored_upload_damaged_after_it_was_accepted_fails_its_job(checkpoint, tmp_path):
-    """Cut after the upload, a video whose index comes first decoded partway and its job ended done with a part
-    of the video, without a word; one whose index is at the end failed naming the server's own path."""
+def test_a_stored_upload_removed_or_damaged_after_it_was_accepted_fails_its_job(checkpoint, tmp_path):
+    """Uploads changed behind the server's back while their jobs wait: one removed (a clean-up script, an
+    operator) fails saying so; one cut whose index comes first decoded partway and its job ended done with a
+    part of the video, without a word; one cut whose index is at the end failed naming the server's own path."""
     whole = write_mp4(tmp_path / "clip.mp4", frames(40, seed=8), faststart=True)
     index_last = write_mp4(tmp_path / "late.mp4", frames(40, seed=9))
     s = Server(tmp_path / "data", checkpoint, job_chunk_frames=2, job_throttle_s=0.5).start()
@@ -124,13 +107,15 @@ def test_a_stored_upload_damaged_after_it_was_accepted_fails_its_job(checkpoint,
         with s.client() as c:
             a = _upload(c, whole).json()["id"]
             wait_for(lambda: c.get(f"/v1/jobs/{a}").json()["state"] == "running", "job A running")
-            b, d = _upload(c, whole).json()["id"], _upload(c, index_last).json()["id"]  # wait behind A
-            for job in (b, d):
+            gone, cut, cut_late = (_upload(c, v).json()["id"] for v in (whole, whole, index_last))  # wait behind A
+            (s.data_dir / "jobs" / gone / "input.video").unlink()
+            for job in (cut, cut_late):
                 stored = s.data_dir / "jobs" / job / "input.video"
                 stored.write_bytes(stored.read_bytes()[: stored.stat().st_size // 2])  # a disk error, a bad copy
-            assert c.delete(f"/v1/jobs/{a}").status_code == 204
-            for job, says in ((b, r"the stored video decoded to \d+ of the 40 frames it held at the upload: it was damaged since"),
-                              (d, r"the stored video cannot be opened any more \(.*\): it was damaged after the upload")):
+            assert c.delete(f"/v1/jobs/{a}").status_code == 204  # their turn
+            for job, says in ((gone, r"^the uploaded video is gone from the server's data directory"),
+                              (cut, r"the stored video decoded to \d+ of the 40 frames it held at the upload: it was damaged since"),
+                              (cut_late, r"the stored video cannot be opened any more \(.*\): it was damaged after the upload")):
                 assert sse_events(c, f"/v1/jobs/{job}/events")[-1]["event"] == "failed"
                 error = c.get(f"/v1/jobs/{job}").json()["error"]
                 assert re.search(says, error) and str(s.data_dir) not in error, error
@@ -140,12 +125,9 @@ def test_a_stored_upload_damaged_after_it_was_accepted_fails_its_job(checkpoint,
 
 def test_a_result_file_damaged_since_it_was_written_is_said(checkpoint, tmp_path):
     """Cut by a disk error or a bad copy, a result answered a bare 500 as JSON, CSV and replay, and was sent broken as NPZ."""
-    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=10))
-    s = Server(tmp_path / "data", checkpoint).start()
+    s, job, _ = _server_with_a_done_job(checkpoint, tmp_path, seed=10)
     try:
         with s.client() as c:
-            job = _upload(c, video).json()["id"]
-            assert sse_events(c, f"/v1/jobs/{job}/events")[-1]["event"] == "done"
             result = s.data_dir / "jobs" / job / "result.npz"
             result.write_bytes(result.read_bytes()[: result.stat().st_size // 2])
             for path in (f"/v1/jobs/{job}/result", f"/v1/jobs/{job}/result?format=csv", f"/v1/jobs/{job}/result?format=npz",
@@ -200,12 +182,18 @@ def test_a_client_that_goes_away_mid_upload_is_one_log_line_and_leaves_nothing(c
 
 
 # ----------------------------------------------------------------------------- what a kill leaves
-def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tmp_path):
-    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=5))
+def _server_with_a_done_job(checkpoint, tmp_path, seed: int):
+    """A running server on ``tmp_path/data`` with one finished job -> (server, job id, its video)."""
+    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=seed))
     s = Server(tmp_path / "data", checkpoint).start()
     with s.client() as c:
         done = _upload(c, video).json()["id"]
         assert sse_events(c, f"/v1/jobs/{done}/events")[-1]["event"] == "done"
+    return s, done, video
+
+
+def test_a_restart_removes_what_a_killed_server_left_half_written(checkpoint, tmp_path):
+    s, done, video = _server_with_a_done_job(checkpoint, tmp_path, seed=5)
     s.kill()
     jobs = s.data_dir / "jobs"
     # what a SIGKILL leaves: an upload being stored (its job not queued yet; seen by killing a server
@@ -238,11 +226,7 @@ def test_job_folders_a_lost_database_no_longer_lists_are_kept(checkpoint, tmp_pa
     folder for a killed upload's and deleted the uploads and results, so putting back a copy found nothing."""
     import shutil
 
-    video = write_mp4(tmp_path / "clip.mp4", frames(40, seed=6))
-    s = Server(tmp_path / "data", checkpoint).start()
-    with s.client() as c:
-        done = _upload(c, video).json()["id"]
-        assert sse_events(c, f"/v1/jobs/{done}/events")[-1]["event"] == "done"
+    s, done, _ = _server_with_a_done_job(checkpoint, tmp_path, seed=6)
     s.stop()
     db = s.data_dir / "jobs.sqlite3"
     shutil.move(db, tmp_path / "jobs.sqlite3.copy")
