@@ -279,7 +279,8 @@ def markdown_table(result: dict) -> str:
              "", *rows, "",
              "NRMSE is the RMSE of |F| per taxel over the set's frames divided by the range of the true |F| in that set, so each "
              "set has its own normaliser (the JSON gives each set's `rmse_n`, in N, and `nrmse_range_n`).", ""]
-    lines += [f"Warning: {w}.", ""] if (w := next(iter(result.get("warnings") or []), None)) else []
+    for warning in result.get("warnings") or []:
+        lines += [f"Warning: {warning}.", ""]
     stored = result.get("stored_contact_disagreement") or {}
     if stored.get("sensor_frames"):
         from mtnet.metrics import DEFAULT_THRESHOLD

@@ -305,7 +305,7 @@ def check_version(meta: dict, path: Path) -> None:
 
 
 def _check(path: Path, meta: dict, arrays: dict, fields: dict, hand_sizes: dict | None) -> None:
-    check_meta(meta, path)
+    """``arrays`` against ``fields`` and the hand; ``meta`` is :func:`check_meta`'s already (the reader's) or the writer's own."""
     sizes: dict[str, int] = dict(hand_sizes or {})
     sizes.setdefault("T", meta["frames"])
     for name, (dtype, shape) in fields.items():
