@@ -574,6 +574,8 @@ def test_a_hand_of_another_size_is_filmed_whole(robot_hand, tmp_path):
     from mtnet.sim.render import CAMERA_DISTANCE, HAND_CENTRE, camera_placement
 
     assert camera_placement(robot_hand) == (HAND_CENTRE, CAMERA_DISTANCE)  # the default hand's data unchanged
+    # also as a generator worker gets it back from its dict (taxels rounded to 1e-9 m: the camera moved by 1e-10 m)
+    assert camera_placement(type(robot_hand).from_dict(robot_hand.to_dict())) == (HAND_CENTRE, CAMERA_DISTANCE)
     hand = scaled_hand(robot_hand, 1.8)
     centre, distance = camera_placement(hand)
     assert abs(distance / CAMERA_DISTANCE - 1.8) < 1e-6

@@ -12,6 +12,8 @@ that knows those numbers; everything else reads them from the description.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from mtnet.geometry import axis_angle, matrix_to_quat
@@ -180,13 +182,22 @@ def framing(hand: HandDescription, point) -> tuple[np.ndarray, float]:
     so scaled, frames ``hand`` as it framed the default one (the data's camera,
     the 3D view). The default hand gets ``point`` and 1.0 exactly, so what is
     framed for it does not move by a rounding."""
-    low, high = _taxel_box(hand)
-    ref_low, ref_high = _taxel_box(default_robot_hand())
     point = np.asarray(point, dtype=np.float64)
-    if np.array_equal(low, ref_low) and np.array_equal(high, ref_high):
+    # by identity, not by the taxels' floats: the hand a generator worker gets back from its dict has them
+    # rounded to 1e-9 m, which moved the default hand's camera by 1e-10 m
+    if hand.identity() == _default_box_and_identity()[1]:
         return point, 1.0
+    low, high = _taxel_box(hand)
+    ref_low, ref_high = _default_box_and_identity()[0]
     ratio = float(np.linalg.norm(high - low) / np.linalg.norm(ref_high - ref_low))
     return (low + high) / 2 + ratio * (point - (ref_low + ref_high) / 2), ratio
+
+
+@functools.cache
+def _default_box_and_identity() -> tuple[tuple[np.ndarray, np.ndarray], str]:
+    """The default hand's taxel box and identity, worked out once (generation frames every episode by them)."""
+    hand = default_robot_hand()
+    return _taxel_box(hand), hand.identity()
 
 
 def _taxel_box(hand: HandDescription) -> tuple[np.ndarray, np.ndarray]:

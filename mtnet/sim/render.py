@@ -75,9 +75,7 @@ def camera_placement(hand) -> tuple[tuple[float, float, float], float]:
     the contact frames). The default hand's data are unchanged."""
     from mtnet.hand.robot import framing
 
-    target, ratio = framing(hand, HAND_CENTRE)
-    if ratio == 1.0 and np.array_equal(target, HAND_CENTRE):
-        return HAND_CENTRE, CAMERA_DISTANCE
+    target, ratio = framing(hand, HAND_CENTRE)  # the default hand: HAND_CENTRE and 1.0 exactly
     return tuple(float(c) for c in target), CAMERA_DISTANCE * ratio
 
 #: Where hidden objects (and a hidden hand) go: far behind the camera and
